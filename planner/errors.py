@@ -1,0 +1,96 @@
+"""Typed planner failures, each with a stable ``code`` shown to CLI and API clients.
+
+The codes are part of the public interface: clients switch on them, so a code never
+changes meaning once released. Messages are one line, for humans.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal
+
+
+class PlannerError(Exception):
+    """Base of all planner failures; ``code`` is stable and shown to clients."""
+
+    code: ClassVar[str] = "planner_error"
+
+
+class InvalidInputError(PlannerError, ValueError):
+    """Bad request data (arrays of the wrong shape, parameters out of range, ...)."""
+
+    code = "invalid_input"
+
+
+class InvalidTerrainError(InvalidInputError):
+    """Terrain data that cannot be used (base of the terrain-input errors below)."""
+
+    code = "invalid_terrain"
+
+
+class UnknownFormatError(InvalidTerrainError):
+    """The bytes are not a raster or mesh format that ridgevalley reads."""
+
+    code = "unknown_format"
+
+
+class CorruptFileError(InvalidTerrainError):
+    """The file claims a known format but its content is broken or cut short."""
+
+    code = "corrupt_file"
+
+
+class MissingCRSError(InvalidTerrainError):
+    """The source has no coordinate reference system and the caller gave none."""
+
+    code = "missing_crs"
+
+
+class CRSMismatchError(InvalidTerrainError):
+    """Coordinates that cannot be expressed in the stated CRS (e.g. metres read as degrees)."""
+
+    code = "crs_mismatch"
+
+
+class NoDataError(InvalidTerrainError):
+    """Every cell (or all but a handful) is no-data: there is no terrain to plan on."""
+
+    code = "all_nodata"
+
+
+class NonFiniteError(InvalidTerrainError):
+    """Elevations contain NaN or infinity that the source did not declare as no-data."""
+
+    code = "non_finite"
+
+
+class TerrainTooLargeError(InvalidTerrainError):
+    """The raster has more cells than the configured limit (checked before reading pixels)."""
+
+    code = "terrain_too_large"
+
+    def __init__(self, cells: int, max_cells: int) -> None:
+        super().__init__(f"raster has {cells:,} cells, more than the limit of {max_cells:,}")
+        self.cells = cells
+        self.max_cells = max_cells
+
+
+class PointOffTerrainError(InvalidInputError):
+    """Start or goal outside the tile or in a no-data hole."""
+
+    code = "point_off_terrain"
+
+    def __init__(self, which: Literal["start", "goal"], x_m: float, y_m: float) -> None:
+        super().__init__(f"{which} ({x_m:.1f} m, {y_m:.1f} m) lies outside the terrain")
+        self.which = which
+
+
+class NoPathError(PlannerError):
+    """The goal cannot be reached, e.g. walled in by the slope limit or no-go areas."""
+
+    code = "no_path"
+
+
+class PlanningTimeout(PlannerError):
+    """``should_stop()`` returned True; the message names the stage that was running."""
+
+    code = "timeout"

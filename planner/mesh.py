@@ -1,0 +1,203 @@
+"""Terrain -> triangle mesh in local ENU metres.
+
+A raster becomes two triangles per cell (the quad between four cell centres), split
+along the diagonal that follows the terrain, or an error-bounded TIN when asked. No-data
+cells leave holes. A TIN read from a file is smoothed on the mesh itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+from scipy.sparse import diags
+from scipy.sparse.linalg import splu
+
+from planner.errors import InvalidTerrainError
+from planner.operators import cotan_laplacian, lumped_mass
+from planner.params import MeshParams
+from planner.types import BoolArray, FloatArray, IndexArray, Mesh, Terrain
+
+
+def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mesh:
+    """Return the analysis mesh of a raster terrain or a TIN.
+
+    Parameters
+    ----------
+    terrain : Terrain or Mesh
+        A raster tile, or a cleaned TIN (as :func:`planner.terrain.read_terrain` returns).
+    params : MeshParams, optional
+        Smoothing length and optional simplification; defaults to ``MeshParams()``.
+
+    Returns
+    -------
+    Mesh
+        ``vertices[:, 2]`` is the smoothed analysis surface, ``raw_z_m`` the source height.
+        From a raster: ``vertex_cell`` maps each vertex to its cell, and ``normals`` come
+        from central differences of the smoothed raster.
+
+    Raises
+    ------
+    InvalidTerrainError
+        If no triangle has three valid corners.
+    """
+    params = params or MeshParams()
+    if isinstance(terrain, Mesh):
+        return _smooth_tin(terrain, params.smooth_m)
+    z = smooth_raster(terrain, params.smooth_m)
+    if params.simplify_m is None:
+        faces = grid_faces(z, terrain.valid)
+    else:
+        faces = tin_faces(z, terrain.valid, params.simplify_m)
+    if len(faces) == 0:
+        raise InvalidTerrainError("no triangle of the terrain has three cells with data")
+    # Keep only referenced cells, numbered in raster order.
+    used = np.zeros(z.size, dtype=bool)
+    used[faces.ravel()] = True
+    cells = np.flatnonzero(used)
+    renumber = np.full(z.size, -1, dtype=np.int64)
+    renumber[cells] = np.arange(len(cells))
+    xyz = np.column_stack(
+        [terrain.x_m.ravel()[cells], terrain.y_m.ravel()[cells], z.ravel()[cells]]
+    )
+    faces = orient_up(xyz, renumber[faces])
+    normals = raster_normals(terrain.x_m, terrain.y_m, z).reshape(-1, 3)[cells]
+    return Mesh(
+        vertices=xyz,
+        faces=faces,
+        raw_z_m=terrain.elevation_m.ravel()[cells],
+        normals=normals,
+        vertex_cell=cells,
+        grid_shape=terrain.shape,
+        georef=terrain.georef,
+    )
+
+
+def smooth_raster(terrain: Terrain, smooth_m: float | None) -> FloatArray:
+    """Return Gaussian-smoothed heights, ndarray of shape (H, W), float64, metres.
+
+    The standard deviation is `smooth_m` metres along both ground axes (None: one cell).
+    Smoothing moves heights only, never positions, so the surface cannot shrink
+    sideways as Laplacian smoothing of 3-D positions does. No-data cells do not bleed
+    into their neighbours: the kernel is renormalised over valid cells (normalised
+    convolution, Knutsson & Westin 1993).
+    """
+    dy_m, dx_m = terrain.spacing_m
+    sigma_m = np.sqrt(dx_m * dy_m) if smooth_m is None else smooth_m
+    if sigma_m == 0:
+        return terrain.elevation_m.copy()
+    sigma_cells = (sigma_m / dy_m, sigma_m / dx_m)
+    if terrain.valid.all():
+        return gaussian_filter(terrain.elevation_m, sigma_cells, mode="nearest")
+    weight = terrain.valid.astype(np.float64)
+    num = gaussian_filter(terrain.elevation_m * weight, sigma_cells, mode="nearest")
+    den = gaussian_filter(weight, sigma_cells, mode="nearest")
+    smoothed = np.divide(num, den, out=terrain.elevation_m.copy(), where=den > 1e-9)
+    return np.where(terrain.valid, smoothed, terrain.elevation_m)
+
+
+def grid_faces(z: FloatArray, valid: BoolArray) -> IndexArray:
+    """Return two triangles per grid quad, ndarray of shape (F, 3), int64 flat cell indices.
+
+    Each quad between cell centres (r, c), (r, c+1), (r+1, c), (r+1, c+1) is split along
+    the diagonal on which the terrain is straightest: the smaller magnitude of the
+    second difference of the four heights on that diagonal line, two inside the quad and
+    one beyond each corner. Along a crest or valley floor the terrain is straight while
+    across it is sharply bent, so crests and valley floors that run diagonally become
+    chains of mesh edges instead of saw teeth. The four corners alone cannot tell: on a
+    symmetric crest both diagonals join equal heights. A quad with one no-data corner
+    keeps the one triangle of its three valid corners; the rest are holes.
+    """
+    h, w = z.shape
+    idx = np.arange(h * w, dtype=np.int64).reshape(h, w)
+    nw, ne, sw, se = (idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:])
+    ok = valid.ravel()
+    # Odd reflection extrapolates linearly, so planes have zero second difference everywhere.
+    p = np.pad(z, 1, mode="reflect", reflect_type="odd")  # p[r + 1, c + 1] == z[r, c]
+    bend_main = np.abs(p[:-3, :-3] - p[1:-2, 1:-2] - p[2:-1, 2:-1] + p[3:, 3:])  # NW-SE
+    bend_anti = np.abs(p[:-3, 3:] - p[1:-2, 2:-1] - p[2:-1, 1:-2] + p[3:, :-3])  # NE-SW
+    main = bend_main <= bend_anti  # split NW-SE
+    all_ok = ok[nw] & ok[ne] & ok[sw] & ok[se]
+    # With a corner missing, split so that the three valid corners share a triangle.
+    main = np.where(all_ok, main, ok[nw] & ok[se])
+    # NW-SE split: (nw, sw, se) + (nw, se, ne); NE-SW split: (nw, sw, ne) + (sw, se, ne).
+    # Both keep the counter-clockwise order seen from +z for a north-up raster.
+    nw, ne, sw, se, main = (a.ravel() for a in (nw, ne, sw, se, main))
+    tri_a = np.column_stack([nw, sw, np.where(main, se, ne)])
+    tri_b = np.column_stack([np.where(main, nw, sw), se, ne])
+    faces = np.concatenate([tri_a, tri_b])
+    return np.asarray(faces[ok[faces].all(axis=1)], dtype=np.int64)
+
+
+def tin_faces(z: FloatArray, valid: BoolArray, max_error_m: float) -> IndexArray:
+    """Return an error-bounded TIN over the grid, ndarray of shape (F, 3), int64 cell indices.
+
+    Greedy insertion (pydelatin, a port of Fogleman's hmm) adds grid points until every
+    grid height lies within `max_error_m` of the TIN. No-data cells are set far below
+    the terrain first, so the TIN is refined to single cells around every hole; the
+    triangles that touch a no-data cell are then dropped, leaving the same holes as
+    the full grid.
+    """
+    from pydelatin import Delatin
+
+    h, w = z.shape
+    span = float(np.ptp(z[valid])) if valid.any() else 0.0
+    heights = np.where(valid, z, z[valid].min() - 10.0 * (span + max_error_m) if valid.any() else 0)
+    tin = Delatin(heights.astype(np.float64), width=w, height=h, max_error=max_error_m)
+    cols = np.rint(tin.vertices[:, 0]).astype(np.int64)
+    rows = (h - 1) - np.rint(tin.vertices[:, 1]).astype(np.int64)  # pydelatin's y runs up
+    cell = rows * w + cols
+    faces = cell[np.asarray(tin.triangles, dtype=np.int64)]
+    return np.asarray(faces[valid.ravel()[faces].all(axis=1)], dtype=np.int64)
+
+
+def orient_up(vertices: FloatArray, faces: IndexArray) -> IndexArray:
+    """Return `faces` (F, 3) with each row ordered counter-clockwise seen from +z."""
+    x, y = vertices[:, 0], vertices[:, 1]
+    a, b, c = faces.T
+    signed = (x[b] - x[a]) * (y[c] - y[a]) - (y[b] - y[a]) * (x[c] - x[a])
+    flip = signed < 0
+    if not flip.any():
+        return faces
+    out = faces.copy()
+    out[flip, 1], out[flip, 2] = faces[flip, 2], faces[flip, 1]
+    return out
+
+
+def raster_normals(x_m: FloatArray, y_m: FloatArray, z_m: FloatArray) -> FloatArray:
+    """Return unit surface normals from central differences, ndarray of shape (H, W, 3).
+
+    The tangents are the derivatives of the cell-centre positions along columns and
+    rows (second-order central differences, one-sided at the edges), so the normals are
+    right on curvilinear grids too. They point up (+z).
+    """
+    p = np.stack([x_m, y_m, z_m], axis=-1)
+    along_col = np.gradient(p, axis=1)
+    along_row = np.gradient(p, axis=0)
+    n = np.cross(along_col, along_row)
+    n *= np.sign(n[..., 2:3]) + (n[..., 2:3] == 0)
+    return np.asarray(n / np.linalg.norm(n, axis=-1, keepdims=True), dtype=np.float64)
+
+
+def _smooth_tin(mesh: Mesh, smooth_m: float | None, *, steps: int = 4) -> Mesh:
+    """Gaussian-smooth the heights of a TIN by implicit heat diffusion over its plan view.
+
+    Diffusing for time ``t = sigma^2 / 2`` is a Gaussian of standard deviation sigma
+    (``smooth_m``; None: one mean edge length). `steps` backward-Euler steps
+    ``(M + t/steps L) z' = M z`` with the cotan Laplacian of the (x, y) triangulation,
+    one factorisation for all of them, keep the mass-weighted mean height (no
+    shrinkage), are stable on any non-uniform mesh, and damp a wave of number k by
+    ``(1 + t k^2 / steps)^-steps``, close to the Gaussian's ``exp(-t k^2)``.
+    """
+    sigma_m = mesh.mean_edge_length_m if smooth_m is None else smooth_m
+    if sigma_m == 0:
+        return mesh
+    xy = mesh.vertices[:, :2]
+    laplacian = cotan_laplacian(xy, mesh.faces)
+    mass = lumped_mass(xy, mesh.faces)
+    dt = 0.5 * sigma_m**2 / steps
+    solve = splu((diags(mass) + dt * laplacian).tocsc()).solve
+    z = np.array(mesh.raw_z_m)
+    for _ in range(steps):  # a few time steps, not a loop over vertices
+        z = solve(mass * z)
+    vertices = np.column_stack([xy, z])
+    return Mesh(vertices=vertices, faces=mesh.faces, raw_z_m=mesh.raw_z_m, georef=mesh.georef)

@@ -1,0 +1,110 @@
+"""Frozen parameter sets of the planner stages, each default with its unit.
+
+Each set has a :meth:`fingerprint` that goes into cache keys: two runs with equal
+parameters produce identical results, so equal fingerprints may share cached arrays.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import asdict, dataclass
+
+from planner.errors import InvalidInputError
+
+
+def _fingerprint(params: object) -> str:
+    items = sorted(asdict(params).items())  # type: ignore[call-overload]
+    return hashlib.sha256(f"{type(params).__name__}{items!r}".encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeshParams:
+    """How a terrain becomes the analysis mesh.
+
+    Attributes
+    ----------
+    smooth_m : float or None
+        Gaussian smoothing length (standard deviation) in metres, applied to heights
+        before meshing. It is the feature scale of everything downstream: terrain
+        features narrower than about this are smoothed away. None: one grid cell (or,
+        for a TIN, one mean edge length); 0: no smoothing.
+    simplify_m : float or None
+        For rasters: build an error-bounded TIN instead of the full grid, keeping every
+        grid height within this vertical error in metres (greedy insertion, Garland &
+        Heckbert 1995, via pydelatin). None: full grid, two triangles per cell.
+    """
+
+    smooth_m: float | None = None
+    simplify_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.smooth_m is not None and not self.smooth_m >= 0:
+            raise InvalidInputError(f"smooth_m must be >= 0 metres, got {self.smooth_m}")
+        if self.simplify_m is not None and not self.simplify_m > 0:
+            raise InvalidInputError(f"simplify_m must be > 0 metres, got {self.simplify_m}")
+
+    def fingerprint(self) -> str:
+        """Return a short stable hash of the values (part of cache keys)."""
+        return _fingerprint(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FeatureParams:
+    """How ridge and valley lines are found and which of them count.
+
+    A line counts (is *salient*) when its strength, the integral of its curvature along
+    it, reaches ``k_ref * L_min`` (``spec/algorithm.md`` section 3) with
+    ``k_ref = min_height_m / feature_scale_m**2``, the crest curvature of a Gaussian
+    ridge of that height and width, and ``L_min = min_length_edges`` mean edge lengths.
+    So the user states the smallest terrain feature that matters in metres, and the
+    same value means the same on every tile and mesh resolution.
+
+    Attributes
+    ----------
+    min_height_m : float
+        Height in metres of the smallest ridge (or depth of the smallest valley) that
+        should count, at the feature scale: a crest ``min_height_m`` above flanks one
+        ``feature_scale_m`` away, followed for ``L_min``. Larger keeps fewer lines.
+    feature_scale_m : float or None
+        Width (Gaussian standard deviation) in metres of that smallest feature: pass the
+        smoothing length of :class:`MeshParams` (``smooth_m``) when it was set. None:
+        the mesh's mean edge length ``rho_e``, which matches MeshParams' default
+        smoothing of one cell.
+    min_length_edges : float
+        ``L_min`` as a multiple of the mean edge length ``rho_e`` (spec: about 5).
+    rings : int
+        Neighbourhood of the curvature fit in edges (1: one-ring, 2: two-ring).
+    join_distance_edges : float
+        Fragments whose ends are closer than this many mean edge lengths are joined...
+    join_angle_deg : float
+        ... when their end directions and the gap between them agree within this angle.
+    """
+
+    min_height_m: float = 5.0
+    feature_scale_m: float | None = None
+    min_length_edges: float = 5.0
+    rings: int = 1
+    join_distance_edges: float = 1.0
+    join_angle_deg: float = 45.0
+
+    def __post_init__(self) -> None:
+        if not self.min_height_m >= 0:
+            raise InvalidInputError(f"min_height_m must be >= 0 metres, got {self.min_height_m}")
+        if self.feature_scale_m is not None and not self.feature_scale_m > 0:
+            raise InvalidInputError(
+                f"feature_scale_m must be > 0 metres, got {self.feature_scale_m}"
+            )
+        if not self.min_length_edges >= 0:
+            raise InvalidInputError(f"min_length_edges must be >= 0, got {self.min_length_edges}")
+        if self.rings not in (1, 2, 3):
+            raise InvalidInputError(f"rings must be 1, 2 or 3, got {self.rings}")
+        if not self.join_distance_edges >= 0:
+            raise InvalidInputError(
+                f"join_distance_edges must be >= 0, got {self.join_distance_edges}"
+            )
+        if not 0 <= self.join_angle_deg <= 90:
+            raise InvalidInputError(f"join_angle_deg must be in [0, 90], got {self.join_angle_deg}")
+
+    def fingerprint(self) -> str:
+        """Return a short stable hash of the values (part of cache keys)."""
+        return _fingerprint(self)

@@ -1,0 +1,1 @@
+"""ridgevalley service: CLI, REST API, jobs and storage around `planner` and `mavlink`."""

@@ -1,0 +1,188 @@
+"""The ``ridgevalley`` command: argument parsing and files only; the work is in `planner`.
+
+Every failure ends with one line ``error [code]: message`` on stderr and exit status 2
+(1 for internal errors), never a traceback (``--debug`` shows one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from planner import MeshParams, build_mesh, describe
+from planner.terrain import DEFAULT_MAX_CELLS
+from service.files import DemoDEM, load_terrain, write_mesh
+from service.progress import TerminalProgress
+
+# A value that argparse would mistake for an option: "-84.3,36.6", "-12", "-1e3".
+_NEGATIVE_VALUE = re.compile(r"^-\d[\d.,eE+-]*$|^-\.\d[\d.,eE+-]*$")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """Glue a negative-number value to its option: ``--start -84.3,36.6`` -> ``--start=-84.3,36.6``.
+
+    argparse takes any token starting with "-" for an option unless it is a plain
+    negative number, so western longitudes and southern latitudes typed the natural way
+    would fail. This rewrite keeps them working.
+    """
+    out: list[str] = []
+    for token in argv:
+        if out and _NEGATIVE_VALUE.match(token) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
+def _add_terrain_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "terrain",
+        help="DEM (GeoTIFF, SRTM .hgt, ESRI .asc, .npz) or mesh (PLY/OBJ/OFF/STL); "
+        "'demo' for the embedded Jacksboro DEM",
+    )
+    parser.add_argument("--crs", help="horizontal CRS if the file lacks one or is wrong (EPSG:...)")
+    parser.add_argument("--vertical-datum", help="what the heights are measured from")
+    parser.add_argument(
+        "--max-cells",
+        type=int,
+        default=DEFAULT_MAX_CELLS,
+        help="refuse rasters with more cells (default %(default)s)",
+    )
+
+
+def _add_mesh_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--smooth-m",
+        type=float,
+        default=None,
+        help="Gaussian smoothing length in metres: the feature scale (default: one cell)",
+    )
+    parser.add_argument(
+        "--simplify-m",
+        type=float,
+        default=None,
+        help="build an error-bounded TIN keeping heights within this many metres",
+    )
+
+
+def _load(args: argparse.Namespace, progress: TerminalProgress) -> Any:
+    progress("reading terrain", 0.0)
+    terrain = load_terrain(
+        args.terrain, crs=args.crs, vertical_datum=args.vertical_datum, max_cells=args.max_cells
+    )
+    progress("reading terrain", 1.0)
+    return terrain
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Print a terrain's metadata as JSON."""
+    terrain = _load(args, TerminalProgress(quiet=True))
+    print(json.dumps(describe(terrain), indent=2))
+    return 0
+
+
+def cmd_mesh(args: argparse.Namespace) -> int:
+    """Write the analysis mesh of a terrain as PLY in the local frame."""
+    progress = TerminalProgress(quiet=args.quiet)
+    terrain = _load(args, progress)
+    progress("building mesh", 0.0)
+    mesh = build_mesh(terrain, MeshParams(smooth_m=args.smooth_m, simplify_m=args.simplify_m))
+    progress("building mesh", 1.0)
+    progress("writing mesh", 0.0)
+    sidecar = write_mesh(Path(args.output), mesh)
+    progress.close()
+    frame = json.loads(sidecar.read_text())
+    print(f"wrote {args.output}: {mesh.n_vertices:,} vertices, {len(mesh.faces):,} triangles")
+    print(f"frame: {frame['frame']}; details in {sidecar}")
+    if mesh.georef is not None:
+        print(
+            f"origin: lon {mesh.georef.frame.lon0_deg:.7f}, lat {mesh.georef.frame.lat0_deg:.7f} "
+            f"({mesh.georef.frame.proj4}); source CRS {mesh.georef.source_crs}; "
+            f"heights: {mesh.georef.vertical_datum}"
+        )
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Run the main job on the embedded real DEM and say where the results are."""
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = TerminalProgress(quiet=args.quiet)
+    progress("reading embedded DEM", 0.0)
+    terrain = load_terrain("demo")
+    info = describe(terrain)
+    (out / "info.json").write_text(json.dumps(info, indent=2) + "\n")
+    progress("building mesh", 0.0)
+    mesh = build_mesh(terrain)
+    progress("writing mesh", 0.0)
+    write_mesh(out / "mesh.ply", mesh)
+    progress.close()
+    print(f"demo terrain: {DemoDEM.name} (USGS DEM, Jacksboro fault, Tennessee), {DemoDEM.path()}")
+    print(f"  {info['size']['rows']} x {info['size']['cols']} cells, {mesh.n_vertices:,} vertices")
+    print(f"results in {out.resolve()}/: info.json, mesh.ply, mesh.frame.json")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the ``ridgevalley`` argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="ridgevalley",
+        description="Tactical ridge/valley path planning on terrain, exported as MAVLink missions.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    info = sub.add_parser("info", help="print a terrain's metadata as JSON")
+    _add_terrain_options(info)
+    info.set_defaults(handler=cmd_info)
+
+    mesh = sub.add_parser("mesh", help="write the terrain's mesh in the local frame (PLY)")
+    _add_terrain_options(mesh)
+    _add_mesh_options(mesh)
+    mesh.add_argument("-o", "--output", required=True, help="output .ply path")
+    mesh.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    mesh.set_defaults(handler=cmd_mesh)
+
+    demo = sub.add_parser("demo", help="run on the embedded real DEM (no download)")
+    demo.add_argument(
+        "-o", "--output", default="out/demo", help="output folder (default %(default)s)"
+    )
+    demo.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    demo.set_defaults(handler=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit status."""
+    args_list = join_negative_values(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(args_list)
+    try:
+        return int(args.handler(args))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `ridgevalley info ... | head`: the reader left, not an error
+        sys.stderr.close()
+        return 0
+    except Exception as exc:
+        if args.debug:
+            raise
+        code = getattr(exc, "code", None)
+        if isinstance(code, str):
+            print(f"error [{code}]: {exc}", file=sys.stderr)
+            return 2
+        print(
+            f"error [internal]: {type(exc).__name__}: {exc} (run with --debug for details)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

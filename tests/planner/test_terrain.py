@@ -1,0 +1,359 @@
+"""Terrain readers: every format a user has, the real shared DEMs, every bad input's code."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+from rasterio.io import MemoryFile
+
+from planner.errors import (
+    CorruptFileError,
+    CRSMismatchError,
+    MissingCRSError,
+    NoDataError,
+    NonFiniteError,
+    TerrainTooLargeError,
+    UnknownFormatError,
+)
+from planner.mesh import build_mesh
+from planner.params import MeshParams
+from planner.terrain import _apply, describe, read_terrain
+from planner.types import Mesh, Terrain
+
+
+def from_origin(west: float, north: float, dx: float, dy: float) -> Affine:
+    """North-up geotransform (rasterio's own from_origin warns under affine >= 3.1)."""
+    return Affine(dx, 0.0, west, 0.0, -dy, north)
+
+
+def geotiff(
+    z: np.ndarray,
+    *,
+    crs: str | None,
+    transform: rasterio.Affine,
+    nodata: float | None = None,
+    **options: object,
+) -> bytes:
+    """Encode `z` as a one-band GeoTIFF in memory."""
+    profile = {
+        "driver": "GTiff",
+        "height": z.shape[0],
+        "width": z.shape[1],
+        "count": 1,
+        "dtype": z.dtype.name,
+        "transform": transform,
+        "nodata": nodata,
+        **options,
+    }
+    if crs is not None:
+        profile["crs"] = crs
+    with MemoryFile() as memfile:
+        with memfile.open(**profile) as ds:
+            ds.write(z, 1)
+        return bytes(memfile.read())
+
+
+# -- the shared real DEMs (numbers from ../shared/data/dem/README.md) ---------------
+
+
+def test_srtm_geotiff_in_utm(shared_dem):
+    path: Path = shared_dem("srtm_bigtujunga30m_utm11.tif")
+    terrain = read_terrain(path.read_bytes(), name=path.name)
+    assert isinstance(terrain, Terrain)
+    info = describe(terrain)
+    assert info["crs"] == "EPSG:32611"
+    assert info["size"] == {"rows": 643, "cols": 1197}
+    # 30 m UTM cells; the local frame's scale differs from UTM's 0.9996 by 4e-4
+    assert info["resolution_m"]["x"] == pytest.approx(30.0, rel=2e-3)
+    assert info["elevation_m"]["min"] == 315 and info["elevation_m"]["max"] == 2295
+    b = info["bounds_lonlat"]
+    assert (b["west"], b["east"]) == pytest.approx((-118.346, -117.953), abs=1e-3)
+    assert (b["south"], b["north"]) == pytest.approx((34.231, 34.409), abs=1e-3)
+    assert info["nodata_fraction"] == 0.0
+
+
+def test_srtm_hgt_is_placed_by_its_name(shared_dem):
+    path: Path = shared_dem("N00E010.hgt")
+    terrain = read_terrain(path.read_bytes(), name=path.name)
+    info = describe(terrain)
+    assert info["format"] == "SRTMHGT"
+    assert info["vertical_datum"] == "EGM96 geoid"
+    assert info["size"] == {"rows": 1201, "cols": 1201}
+    b = info["bounds_lonlat"]
+    assert b == pytest.approx(
+        {"west": 9.999583, "south": -0.000417, "east": 11.000417, "north": 1.000417}, abs=1e-6
+    )
+    assert info["elevation_m"]["min"] == 1 and info["elevation_m"]["max"] == 1005
+    # 1/1200 degree: 92.6 m N-S, and E-W at the equator
+    dy_m, dx_m = terrain.spacing_m
+    assert dy_m == pytest.approx(92.1, abs=0.3) and dx_m == pytest.approx(92.8, abs=0.3)
+    # sample (i, j) sits at lat 1 - i/1200, lon 10 + j/1200 (README)
+    assert terrain.georef is not None
+    lon, lat = terrain.georef.frame.to_lonlat(
+        terrain.x_m[[0, 600], [0, 1200]], terrain.y_m[[0, 600], [0, 1200]]
+    )
+    np.testing.assert_allclose(lon, [10.0, 11.0], atol=1e-9)
+    np.testing.assert_allclose(lat, [1.0, 0.5], atol=1e-9)
+    raw = np.frombuffer(path.read_bytes(), dtype=">i2").reshape(1201, 1201)
+    np.testing.assert_array_equal(terrain.elevation_m, raw)
+
+
+def test_esri_ascii_grid_needs_a_crs(shared_dem):
+    path: Path = shared_dem("boulder_srtmgl3_3arcsec.asc")
+    with pytest.raises(MissingCRSError, match="--crs"):
+        read_terrain(path.read_bytes(), name=path.name)
+    terrain = read_terrain(path.read_bytes(), name=path.name, crs="EPSG:4326")
+    info = describe(terrain)
+    assert info["size"] == {"rows": 758, "cols": 758}
+    b = info["bounds_lonlat"]
+    assert b == pytest.approx(
+        {"west": -105.81625, "south": 39.834583, "east": -105.184583, "north": 40.46625}, abs=1e-6
+    )
+    assert info["resolution_m"]["x"] == pytest.approx(71.0, abs=0.3)
+    assert info["resolution_m"]["y"] == pytest.approx(92.6, abs=0.3)
+    assert info["elevation_m"]["min"] == 1547 and info["elevation_m"]["max"] == 4320
+    # a .prj sidecar's text counts as the CRS too
+    wkt = rasterio.crs.CRS.from_epsg(4326).to_wkt()
+    assert describe(read_terrain(path.read_bytes(), name=path.name, prj=wkt))["crs"] == "EPSG:4326"
+
+
+def test_messy_tin_with_a_wrong_header_crs(shared_dem):
+    path: Path = shared_dem("mdal_terrain_tin.ply")
+    with pytest.raises(CRSMismatchError, match="cannot be longitudes") as caught:
+        read_terrain(path.read_bytes(), name=path.name)
+    assert caught.value.code == "crs_mismatch"
+    mesh = read_terrain(path.read_bytes(), name=path.name, crs="EPSG:27700")
+    assert isinstance(mesh, Mesh) and mesh.georef is not None
+    notes = " ".join(mesh.georef.notes)
+    assert "3,239 groups" in notes and "zero area" in notes
+    # clean: unique plan positions, non-degenerate CCW faces, every vertex used
+    assert len(np.unique(np.round(mesh.vertices[:, :2], 3), axis=0)) == mesh.n_vertices
+    p = mesh.vertices[mesh.faces]
+    u, v = p[:, 1, :2] - p[:, 0, :2], p[:, 2, :2] - p[:, 0, :2]
+    cross = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    assert (cross > 0).all()
+    assert np.bincount(mesh.faces.ravel(), minlength=mesh.n_vertices).min() > 0
+    # plan area kept (README: about 3.96 km^2)
+    assert 0.5 * cross.sum() / 1e6 == pytest.approx(3.96, abs=0.01)
+    # Bradwell Moor / Hope Valley, Peak District
+    west, south, east, north = mesh.georef.bounds_lonlat
+    assert -1.80 < west < east < -1.74 and 53.31 < south < north < 53.34
+    assert mesh.raw_z_m.min() == pytest.approx(178.64, abs=0.01)
+    build_mesh(mesh)  # smoothing runs on the cleaned TIN
+
+
+def test_jacksboro_npz_y_bounds_are_stored_north_first():
+    """matplotlib's sample DEM stores the north edge as 'ymin'; row 0 is north."""
+    from matplotlib import cbook
+
+    data = Path(cbook.get_sample_data("jacksboro_fault_dem.npz", asfileobj=False)).read_bytes()
+    terrain = read_terrain(data, name="jacksboro_fault_dem.npz")
+    assert isinstance(terrain, Terrain) and terrain.georef is not None
+    info = describe(terrain)
+    assert info["bounds_lonlat"] == pytest.approx(
+        {"west": -84.41375, "south": 36.44625, "east": -84.0779167, "north": 36.7329167}, abs=1e-6
+    )
+    _, lat = terrain.georef.frame.to_lonlat(terrain.x_m[[0, -1], 0], terrain.y_m[[0, -1], 0])
+    assert lat[0] == pytest.approx(36.7329167 - 0.0008333 / 2, abs=1e-6)  # row 0 north
+    assert lat[1] == pytest.approx(36.44625 + 0.0008333 / 2, abs=1e-6)
+
+
+def test_npz_with_inconsistent_cell_size_is_corrupt():
+    buffer = io.BytesIO()
+    np.savez(buffer, elevation=np.zeros((10, 10)), xmin=0.0, xmax=1.0, ymin=0.0, ymax=1.0, dx=0.5)
+    with pytest.raises(CorruptFileError, match="cell size"):
+        read_terrain(buffer.getvalue(), name="dem.npz")
+
+
+# -- formats, CRSs and no-data on synthetic files -----------------------------------
+
+
+def test_same_terrain_written_in_two_crss_gives_the_same_mesh():
+    """One analytic surface z(lon, lat), sampled on a UTM grid and on a lon/lat grid.
+
+    Both meshes must describe the same surface: each UTM-grid vertex, placed in the
+    lon/lat mesh's frame, lies on that mesh to within its linear interpolation error.
+    """
+    from matplotlib.tri import LinearTriInterpolator, Triangulation
+    from pyproj import Transformer
+
+    def surface(lon: np.ndarray, lat: np.ndarray) -> np.ndarray:
+        return 500 + 80 * np.sin((lon + 118.15) * 60) * np.cos((lat - 34.32) * 45)
+
+    to_lonlat = Transformer.from_crs("EPSG:32611", "EPSG:4326", always_xy=True)
+    utm_t = from_origin(390_000, 3_801_000, 30, 30)
+    rows, cols = np.indices((200, 220))
+    e, n = _apply(utm_t, cols + 0.5, rows + 0.5)
+    z_utm = surface(*to_lonlat.transform(e, n)).astype(np.float64)
+    lon_u, lat_u = to_lonlat.transform(e, n)
+    step = 0.0003  # degrees: about 28 x 33 m
+    geo_t = from_origin(lon_u.min() - 10 * step, lat_u.max() + 10 * step, step, step)
+    shape = (
+        int((lat_u.max() - lat_u.min()) / step) + 20,
+        int((lon_u.max() - lon_u.min()) / step) + 20,
+    )
+    rows, cols = np.indices(shape)
+    lon, lat = _apply(geo_t, cols + 0.5, rows + 0.5)
+    z_geo = surface(lon, lat).astype(np.float64)
+    utm = read_terrain(geotiff(z_utm, crs="EPSG:32611", transform=utm_t), name="a.tif")
+    geo = read_terrain(geotiff(z_geo, crs="EPSG:4326", transform=geo_t), name="b.tif")
+    mesh_utm = build_mesh(utm, MeshParams(smooth_m=0))
+    mesh_geo = build_mesh(geo, MeshParams(smooth_m=0))
+    assert mesh_utm.georef is not None and mesh_geo.georef is not None
+    lon_u, lat_u = mesh_utm.georef.frame.to_lonlat(mesh_utm.vertices[:, 0], mesh_utm.vertices[:, 1])
+    x, y = mesh_geo.georef.frame.from_lonlat(lon_u, lat_u)
+    on_geo = LinearTriInterpolator(
+        Triangulation(mesh_geo.vertices[:, 0], mesh_geo.vertices[:, 1], mesh_geo.faces),
+        mesh_geo.vertices[:, 2],
+    )(x, y)
+    inside = ~np.ma.getmaskarray(on_geo)
+    assert inside.mean() > 0.99
+    diff = np.abs(np.ma.getdata(on_geo)[inside] - mesh_utm.vertices[inside, 2])
+    # linear interpolation error of the surface on 27 x 33 m cells: about 0.3 m at most
+    assert diff.max() < 0.5 and np.median(diff) < 0.1
+
+
+def test_nodata_cells_become_holes_in_the_mesh():
+    z = np.full((20, 30), 250, dtype=np.int16)
+    z[5:9, 10:15] = -9999
+    data = geotiff(
+        z, crs="EPSG:32611", transform=from_origin(400_000, 3_800_000, 30, 30), nodata=-9999
+    )
+    terrain = read_terrain(data, name="holes.tif")
+    assert isinstance(terrain, Terrain)
+    assert terrain.nodata_fraction == pytest.approx(20 / 600)
+    assert (terrain.elevation_m[terrain.valid] == 250).all()
+    mesh = build_mesh(terrain)
+    assert mesh.n_vertices == 600 - 20
+    np.testing.assert_allclose(mesh.vertices[:, 2], 250.0)  # no spikes, no zeros
+
+
+def test_float_raster_with_nan_nodata():
+    z = np.full((10, 10), 12.5, dtype=np.float32)
+    z[3, 3] = np.nan
+    data = geotiff(z, crs="EPSG:4326", transform=from_origin(10, 1, 0.001, 0.001), nodata=np.nan)
+    terrain = read_terrain(data, name="nan.tif")
+    assert isinstance(terrain, Terrain)
+    assert not terrain.valid[3, 3] and terrain.valid.sum() == 99
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_undeclared_non_finite_heights_are_refused(bad):
+    z = np.full((10, 10), 12.5, dtype=np.float32)
+    z[3, 3] = bad
+    data = geotiff(z, crs="EPSG:4326", transform=from_origin(10, 1, 0.001, 0.001))
+    with pytest.raises(NonFiniteError) as caught:
+        read_terrain(data, name="bad.tif")
+    assert caught.value.code == "non_finite"
+
+
+def test_all_nodata_is_refused():
+    z = np.full((10, 10), -1, dtype=np.int16)
+    data = geotiff(z, crs="EPSG:4326", transform=from_origin(10, 1, 0.001, 0.001), nodata=-1)
+    with pytest.raises(NoDataError) as caught:
+        read_terrain(data, name="empty.tif")
+    assert caught.value.code == "all_nodata"
+
+
+def test_size_limit_is_checked_from_the_header():
+    """A sparse 60000 x 60000 GeoTIFF is a few kB; reading its pixels would take 7 GB."""
+    with MemoryFile() as memfile:
+        with memfile.open(
+            driver="GTiff",
+            height=60_000,
+            width=60_000,
+            count=1,
+            dtype="int16",
+            crs="EPSG:4326",
+            transform=from_origin(10, 1, 1e-5, 1e-5),
+            tiled=True,
+            sparse_ok=True,
+            compress="deflate",
+        ):
+            pass
+        data = bytes(memfile.read())
+    assert len(data) < 1_000_000
+    with pytest.raises(TerrainTooLargeError, match="3,600,000,000 cells") as caught:
+        read_terrain(data, name="huge.tif")
+    assert caught.value.code == "terrain_too_large"
+    small = geotiff(
+        np.zeros((50, 50), np.int16), crs="EPSG:4326", transform=from_origin(10, 1, 1e-3, 1e-3)
+    )
+    with pytest.raises(TerrainTooLargeError):
+        read_terrain(small, name="small.tif", max_cells=2000)
+
+
+def test_truncated_and_corrupt_files(shared_dem):
+    tif = shared_dem("srtm_bigtujunga30m_utm11.tif").read_bytes()
+    with pytest.raises(CorruptFileError) as caught:
+        read_terrain(tif[: len(tif) // 2], name="cut.tif")
+    assert caught.value.code == "corrupt_file"
+    hgt = shared_dem("N00E010.hgt").read_bytes()
+    with pytest.raises(CorruptFileError, match="truncated"):
+        read_terrain(hgt[:-100], name="N00E010.hgt")
+    with pytest.raises(CorruptFileError):
+        read_terrain(b"II*\x00" + b"\x17" * 500, name="noise.tif")
+    with pytest.raises(CorruptFileError, match="empty"):
+        read_terrain(b"", name="x.tif")
+    ply = shared_dem("mdal_terrain_tin.ply").read_bytes()
+    with pytest.raises(CorruptFileError):
+        read_terrain(ply[: len(ply) // 3], name="cut.ply", crs="EPSG:27700")
+
+
+def test_hgt_needs_its_tile_name(shared_dem):
+    hgt = shared_dem("N00E010.hgt").read_bytes()
+    with pytest.raises(MissingCRSError, match="N00E010"):
+        read_terrain(hgt, name="tile.hgt")
+
+
+def test_unknown_formats():
+    with pytest.raises(UnknownFormatError) as caught:
+        read_terrain(b"just some text\n", name="notes.txt")
+    assert caught.value.code == "unknown_format"
+    with pytest.raises(UnknownFormatError):
+        read_terrain(b"\x00\x01\x02\x03" * 100)
+
+
+def test_format_is_sniffed_without_a_name(shared_dem):
+    data = shared_dem("srtm_bigtujunga30m_utm11.tif").read_bytes()
+    assert describe(read_terrain(data))["format"] == "GTiff"
+
+
+def small_ply(header_crs: str | None, xy_scale: float = 1.0) -> bytes:
+    comment = f"comment crs: {header_crs}\n" if header_crs else ""
+    vertices = np.array([[0, 0, 1], [1, 0, 2], [1, 1, 3], [0, 1, 4], [0, 0, 9]], float)
+    vertices[:, :2] = vertices[:, :2] * xy_scale + [500_000.0, 4_000_000.0]
+    faces = [[0, 1, 2], [0, 2, 3], [4, 1, 2], [0, 0, 1]]
+    lines = [
+        "ply",
+        "format ascii 1.0",
+        comment.strip(),
+        f"element vertex {len(vertices)}",
+        "property double x",
+        "property double y",
+        "property double z",
+        f"element face {len(faces)}",
+        "property list uchar int vertex_indices",
+        "end_header",
+    ]
+    body = [" ".join(map(str, v)) for v in vertices] + [f"3 {a} {b} {c}" for a, b, c in faces]
+    return ("\n".join(line for line in lines if line) + "\n" + "\n".join(body) + "\n").encode()
+
+
+def test_mesh_crs_from_header_or_caller():
+    with pytest.raises(MissingCRSError):
+        read_terrain(small_ply(None), name="m.ply")
+    mesh = read_terrain(small_ply("EPSG:32633", xy_scale=100.0), name="m.ply")
+    assert isinstance(mesh, Mesh)
+    assert mesh.n_vertices == 4  # vertex 4 duplicates vertex 0's plan position
+    assert (
+        len(mesh.faces) == 2
+    )  # (4, 1, 2) duplicates (0, 1, 2) after merging; (0, 0, 1) degenerate
+    assert mesh.raw_z_m.max() == 5.0  # merged heights are averaged: (1 + 9) / 2
+    stated = read_terrain(small_ply("EPSG:4326", xy_scale=100.0), name="m.ply", crs="EPSG:32633")
+    np.testing.assert_allclose(stated.vertices, mesh.vertices)

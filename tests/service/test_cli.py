@@ -1,0 +1,110 @@
+"""The ``ridgevalley`` command as a user runs it: a real subprocess, real files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from service.cli import join_negative_values
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=120,
+        check=False,
+    )
+
+
+def test_negative_coordinates_work_as_typed():
+    argv = ["plan", "dem.tif", "--start", "-84.3,36.6", "--goal", "-84.2,-36.5", "-o", "out"]
+    assert join_negative_values(argv) == [
+        "plan",
+        "dem.tif",
+        "--start=-84.3,36.6",
+        "--goal=-84.2,-36.5",
+        "-o",
+        "out",
+    ]
+    assert join_negative_values(["--smooth-m", "-1"]) == ["--smooth-m=-1"]
+    assert join_negative_values(["-o", "-x"]) == ["-o", "-x"]  # not a number: left alone
+
+
+def test_info_prints_json(shared_dem):
+    result = run("info", str(shared_dem("N00E010.hgt")))
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    assert info["size"] == {"rows": 1201, "cols": 1201}
+    assert info["vertical_datum"] == "EGM96 geoid"
+    assert set(info) >= {
+        "format",
+        "crs",
+        "vertical_datum",
+        "size",
+        "resolution_m",
+        "bounds_lonlat",
+        "elevation_m",
+        "nodata_fraction",
+    }
+
+
+def test_errors_are_one_line_with_a_code(shared_dem, tmp_path):
+    result = run("info", str(shared_dem("mdal_terrain_tin.ply")))
+    assert result.returncode == 2
+    assert result.stderr.startswith("error [crs_mismatch]: ")
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    missing = run("info", str(tmp_path / "nope.tif"))
+    assert missing.returncode == 2 and missing.stderr.startswith("error [file_not_found]")
+    garbage = tmp_path / "garbage.tif"
+    garbage.write_bytes(b"II*\x00" + b"\x01" * 300)
+    corrupt = run("info", str(garbage))
+    assert corrupt.returncode == 2 and corrupt.stderr.startswith("error [corrupt_file]")
+
+
+def test_mesh_writes_ply_in_the_local_frame_that_reads_back(shared_dem, tmp_path):
+    out = tmp_path / "mesh.ply"
+    result = run(
+        "mesh",
+        str(shared_dem("mdal_terrain_tin.ply")),
+        "--crs",
+        "EPSG:27700",
+        "--smooth-m",
+        "5",
+        "-o",
+        str(out),
+        "-q",
+    )
+    assert result.returncode == 0, result.stderr
+    assert "origin: lon -1.77" in result.stdout
+    frame = json.loads((tmp_path / "mesh.frame.json").read_text())
+    assert frame["source_crs"] == "EPSG:27700"
+    assert frame["crs"].startswith("+proj=tmerc")
+    # the PLY carries the frame in its header, so it reads back in the right place
+    from planner import MeshParams, build_mesh, read_terrain
+
+    again = read_terrain(out.read_bytes(), name="mesh.ply")
+    assert again.georef is not None
+    assert again.georef.frame.lon0_deg == frame["origin_lon_deg"]
+    assert again.georef.notes == ()  # nothing to clean: the written mesh was clean
+    source = shared_dem("mdal_terrain_tin.ply").read_bytes()
+    written = build_mesh(
+        read_terrain(source, name="t.ply", crs="EPSG:27700"), MeshParams(smooth_m=5)
+    )
+    np.testing.assert_array_equal(again.vertices, written.vertices)  # type: ignore[union-attr]
+    np.testing.assert_array_equal(again.faces, written.faces)  # type: ignore[union-attr]
+
+
+def test_demo_runs_on_the_embedded_dem(tmp_path):
+    result = run("demo", "-o", str(tmp_path / "demo"), "-q")
+    assert result.returncode == 0, result.stderr
+    assert str((tmp_path / "demo").resolve()) in result.stdout
+    info = json.loads((tmp_path / "demo" / "info.json").read_text())
+    assert info["size"] == {"rows": 344, "cols": 403}
+    assert (tmp_path / "demo" / "mesh.ply").stat().st_size > 1_000_000
