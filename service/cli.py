@@ -16,6 +16,7 @@ from typing import Any
 
 from planner import MeshParams, build_mesh, describe
 from planner.terrain import DEFAULT_MAX_CELLS
+from service import cli_mission
 from service.files import DemoDEM, load_terrain, write_mesh
 from service.progress import TerminalProgress
 
@@ -154,6 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     demo.set_defaults(handler=cmd_demo)
+
+    cli_mission.register(sub)  # mission, upload, download
     return parser
 
 

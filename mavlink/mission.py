@@ -1,0 +1,923 @@
+"""Vehicle profiles, mission items and :func:`build_mission` (dense path -> vehicle mission).
+
+Numbers of frames and commands are those of MAVLink ``common.xml`` (checked against the
+generated ``pymavlink.dialects.v20.common``: MAV_FRAME_GLOBAL = 0, MISSION = 2,
+GLOBAL_RELATIVE_ALT = 3, GLOBAL_INT = 5, GLOBAL_RELATIVE_ALT_INT = 6, GLOBAL_TERRAIN_ALT = 10,
+GLOBAL_TERRAIN_ALT_INT = 11; MAV_CMD_NAV_WAYPOINT = 16, NAV_RETURN_TO_LAUNCH = 20, NAV_LAND = 21,
+NAV_TAKEOFF = 22, DO_CHANGE_SPEED = 178).
+
+Autopilot conventions encoded in the profiles, and where they come from:
+
+- ArduPilot keeps the home position in mission slot 0 and overwrites it with the vehicle's
+  own home; PX4 has no home item (mavlink.io, "Mission Protocol", ArduPilot implementation
+  notes).
+- ArduPilot (``libraries/AP_Mission/AP_Mission.cpp``, ``mavlink_int_to_mission_cmd``) stores a
+  NAV_WAYPOINT's param1 (hold, s) as a 16-bit integer on Copter/Rover and drops param2-4; on
+  Plane it keeps param2 (acceptance radius) and param3 as 8-bit integers and drops param1.
+  Altitudes are stored in integer centimetres, and read back with the non-``_INT`` frame
+  spellings (0, 3, 10). Profiles therefore emit integer params, altitudes that survive the
+  centimetre store, and frames 0/3/10, so a read-back compares equal.
+- PX4 (``src/modules/mavlink/mavlink_mission.cpp``) accepts GLOBAL / GLOBAL_INT (AMSL) and
+  GLOBAL_RELATIVE_ALT / _INT; it has no terrain frame. It keeps float params, so the profiles
+  send NaN yaw (param4: "keep the current yaw mode", common.xml) and the spec's -1 "no
+  change" throttle in DO_CHANGE_SPEED.
+- ArduPilot's terrain frame (10) gives altitude above the vehicle's own terrain database,
+  so its items carry the clearance itself.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from enum import IntEnum
+from typing import Literal, TypeAlias
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mavlink.errors import CapacityError, DatumError, InvalidWaypointError, UnknownProfileError
+from mavlink.geometry import (
+    douglas_peucker,
+    from_local_m,
+    sample_leg_m,
+    segment_distance_m,
+    to_local_m,
+)
+
+FloatArray: TypeAlias = NDArray[np.float64]
+
+TerrainHeightFn: TypeAlias = Callable[[FloatArray, FloatArray], FloatArray]
+"""``terrain_height_m(lon_deg, lat_deg) -> height_m``: (S,) float64 arrays in and out,
+heights in the same vertical datum as the path's ``alt_m``."""
+
+Finish: TypeAlias = Literal["none", "rtl", "land"]
+
+
+class Frame(IntEnum):
+    """MAV_FRAME values used by missions (MAVLink common.xml)."""
+
+    GLOBAL = 0
+    MISSION = 2
+    GLOBAL_RELATIVE_ALT = 3
+    GLOBAL_INT = 5
+    GLOBAL_RELATIVE_ALT_INT = 6
+    GLOBAL_TERRAIN_ALT = 10
+    GLOBAL_TERRAIN_ALT_INT = 11
+
+    @property
+    def base(self) -> Frame:
+        """The non-``_INT`` spelling of this frame (same meaning, as ArduPilot reports it)."""
+        return _FRAME_BASE.get(self, self)
+
+    @property
+    def is_global(self) -> bool:
+        """True if x/y are latitude/longitude."""
+        return self is not Frame.MISSION
+
+
+_FRAME_BASE = {
+    Frame.GLOBAL_INT: Frame.GLOBAL,
+    Frame.GLOBAL_RELATIVE_ALT_INT: Frame.GLOBAL_RELATIVE_ALT,
+    Frame.GLOBAL_TERRAIN_ALT_INT: Frame.GLOBAL_TERRAIN_ALT,
+}
+
+
+class Command(IntEnum):
+    """MAV_CMD values ridgevalley emits (MAVLink common.xml)."""
+
+    NAV_WAYPOINT = 16
+    NAV_RETURN_TO_LAUNCH = 20
+    NAV_LAND = 21
+    NAV_TAKEOFF = 22
+    DO_CHANGE_SPEED = 178
+
+
+#: Commands whose x/y/z are a position (the others use frame MISSION and free params).
+POSITIONAL_COMMANDS = frozenset({Command.NAV_WAYPOINT, Command.NAV_TAKEOFF, Command.NAV_LAND})
+
+
+def base_frame(frame: int) -> int:
+    """Map a frame number to its non-``_INT`` spelling; unknown numbers pass through."""
+    try:
+        return int(Frame(frame).base)
+    except ValueError:
+        return frame
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionItem:
+    """One mission item, as MISSION_ITEM_INT carries it.
+
+    Attributes
+    ----------
+    command : int
+        MAV_CMD number (a :class:`Command` for the ones ridgevalley emits).
+    frame : int
+        MAV_FRAME number (a :class:`Frame`).
+    lat_deg, lon_deg : float
+        WGS84 latitude and longitude, degrees, for global frames (sent as degE7 integers).
+        For frame MISSION they hold param5/param6 unscaled.
+    alt_m : float
+        Altitude in metres in the item's frame (AMSL, above home, or above terrain); param7.
+    param1, param2, param3, param4 : float
+        Command parameters (see the MAV_CMD definition); NaN means "default".
+    autocontinue : bool
+        Continue to the next item when this one completes.
+    """
+
+    command: int
+    frame: int
+    lat_deg: float = 0.0
+    lon_deg: float = 0.0
+    alt_m: float = 0.0
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    autocontinue: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.command <= 0xFFFF:
+            raise InvalidWaypointError(f"command {self.command} is outside 0..65535")
+        if not 0 <= self.frame <= 0xFF:
+            raise InvalidWaypointError(f"frame {self.frame} is outside 0..255")
+        if self.is_positional:
+            if not (math.isfinite(self.lat_deg) and math.isfinite(self.lon_deg)):
+                raise InvalidWaypointError(
+                    f"position ({self.lat_deg}, {self.lon_deg}) is not finite"
+                )
+            if not math.isfinite(self.alt_m):
+                raise InvalidWaypointError(f"altitude {self.alt_m} is not finite")
+            if not (-90.0 <= self.lat_deg <= 90.0 and -180.0 <= self.lon_deg <= 180.0):
+                raise InvalidWaypointError(
+                    f"position ({self.lat_deg}, {self.lon_deg}) is outside the valid range"
+                )
+
+    @property
+    def is_positional(self) -> bool:
+        """True if this item's x/y/z are a position (positional command in a global frame)."""
+        return self.command in POSITIONAL_COMMANDS and self.frame != Frame.MISSION
+
+    @property
+    def hold_s(self) -> float:
+        """Hold time at a NAV_WAYPOINT, seconds (param1)."""
+        return self.param1
+
+    @property
+    def acceptance_radius_m(self) -> float:
+        """Acceptance radius of a NAV_WAYPOINT, metres (param2; 0 = the vehicle's default)."""
+        return self.param2
+
+    @property
+    def speed_m_s(self) -> float:
+        """Target speed of a DO_CHANGE_SPEED, metres per second (param2)."""
+        return self.param2
+
+
+#: Names of the vehicle classes ("rover" drives, the others fly).
+VehicleClass: TypeAlias = Literal["rover", "copter", "plane"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleProfile:
+    """What one autopilot + vehicle type accepts and how ridgevalley writes missions for it.
+
+    Attributes
+    ----------
+    name : str
+        Short CLI name, e.g. ``"ardupilot-copter"``.
+    autopilot : {"ardupilot", "px4"}
+    vehicle_class : {"rover", "copter", "plane"}
+    mav_autopilot : int
+        MAV_AUTOPILOT (3 = ArduPilot, 12 = PX4); the .plan ``firmwareType``.
+    mav_type : int
+        MAV_TYPE (10 = ground rover, 2 = quadrotor, 1 = fixed wing); the .plan ``vehicleType``.
+    home_item : bool
+        The mission starts with a home item at seq 0 (ArduPilot).
+    frames : tuple of Frame
+        Altitude frames accepted, in their non-``_INT`` spelling.
+    default_frame : Frame
+        Frame used when the options name none.
+    finishes : tuple of str
+        Allowed end-of-mission actions ("none", "rtl", "land").
+    default_finish : str
+    capacity_items : int
+        Mission items the vehicle stores (ArduPilot ~700 on common boards, PX4 500 by default).
+    acceptance_radius_m : float
+        Waypoint acceptance radius written per item where the autopilot keeps it, metres.
+    per_item_acceptance_radius : bool
+        Whether NAV_WAYPOINT param2 is stored (PX4, ArduPlane) or dropped (ArduCopter/Rover,
+        which use WPNAV_RADIUS / WP_RADIUS instead).
+    hold_supported : bool
+        Whether NAV_WAYPOINT param1 (hold) is kept.
+    cruise_speed_m_s, hover_speed_m_s : float
+        Default mission speed (DO_CHANGE_SPEED) and the .plan cruise/hover speeds, m/s.
+    speed_type : int
+        DO_CHANGE_SPEED param1: 0 airspeed, 1 ground speed.
+    takeoff_pitch_deg : float
+        NAV_TAKEOFF param1 (minimum pitch, fixed wing), degrees.
+    default_clearance_m : float
+        Height above the terrain flown by aircraft when the options give none, metres.
+    ardupilot_storage : bool
+        Quantise values as ArduPilot stores them (integer params, centimetre altitudes).
+    description : str
+        One line for ``--help``.
+    """
+
+    name: str
+    autopilot: Literal["ardupilot", "px4"]
+    vehicle_class: VehicleClass
+    mav_autopilot: int
+    mav_type: int
+    home_item: bool
+    frames: tuple[Frame, ...]
+    default_frame: Frame
+    finishes: tuple[Finish, ...]
+    default_finish: Finish
+    capacity_items: int
+    acceptance_radius_m: float
+    per_item_acceptance_radius: bool
+    hold_supported: bool
+    cruise_speed_m_s: float
+    hover_speed_m_s: float
+    speed_type: int
+    takeoff_pitch_deg: float
+    default_clearance_m: float
+    ardupilot_storage: bool
+    description: str
+
+    @property
+    def is_aircraft(self) -> bool:
+        """True for copters and planes (they take off and fly at a clearance)."""
+        return self.vehicle_class != "rover"
+
+    @property
+    def yaw_param_deg(self) -> float:
+        """param4 of positional items: NaN (keep yaw mode) where stored, else 0."""
+        return 0.0 if self.ardupilot_storage else math.nan
+
+    @property
+    def throttle_param(self) -> float:
+        """DO_CHANGE_SPEED param3: -1 "no change" (spec) for PX4; 0 for ArduPilot's int8 store."""
+        return 0.0 if self.ardupilot_storage else -1.0
+
+
+_AP_FRAMES = (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL, Frame.GLOBAL_TERRAIN_ALT)
+_PX4_FRAMES = (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL)
+
+PROFILES: dict[str, VehicleProfile] = {
+    p.name: p
+    for p in (
+        VehicleProfile(
+            name="ardupilot-rover", autopilot="ardupilot", vehicle_class="rover",
+            mav_autopilot=3, mav_type=10, home_item=True,
+            frames=(Frame.GLOBAL, Frame.GLOBAL_RELATIVE_ALT), default_frame=Frame.GLOBAL,
+            finishes=("none", "rtl"), default_finish="none", capacity_items=700,
+            acceptance_radius_m=2.0, per_item_acceptance_radius=False, hold_supported=True,
+            cruise_speed_m_s=2.0, hover_speed_m_s=2.0, speed_type=1, takeoff_pitch_deg=0.0,
+            default_clearance_m=0.0, ardupilot_storage=True,
+            description="ArduPilot Rover: ground vehicle, home at seq 0, AMSL terrain heights",
+        ),
+        VehicleProfile(
+            name="ardupilot-copter", autopilot="ardupilot", vehicle_class="copter",
+            mav_autopilot=3, mav_type=2, home_item=True,
+            frames=_AP_FRAMES, default_frame=Frame.GLOBAL_RELATIVE_ALT,
+            finishes=("rtl", "land", "none"), default_finish="rtl", capacity_items=700,
+            acceptance_radius_m=2.0, per_item_acceptance_radius=False, hold_supported=True,
+            cruise_speed_m_s=5.0, hover_speed_m_s=5.0, speed_type=1, takeoff_pitch_deg=0.0,
+            default_clearance_m=40.0, ardupilot_storage=True,
+            description="ArduCopter: takeoff, clearance AGL (relative/AMSL/terrain frame), RTL",
+        ),
+        VehicleProfile(
+            name="ardupilot-plane", autopilot="ardupilot", vehicle_class="plane",
+            mav_autopilot=3, mav_type=1, home_item=True,
+            frames=_AP_FRAMES, default_frame=Frame.GLOBAL_RELATIVE_ALT,
+            # NAV_LAND on a plane needs a planned approach, which ridgevalley does not make.
+            finishes=("rtl", "none"), default_finish="rtl", capacity_items=700,
+            acceptance_radius_m=30.0, per_item_acceptance_radius=True, hold_supported=False,
+            cruise_speed_m_s=15.0, hover_speed_m_s=15.0, speed_type=0, takeoff_pitch_deg=15.0,
+            default_clearance_m=80.0, ardupilot_storage=True,
+            description="ArduPlane: takeoff (15 deg pitch), clearance AGL, RTL",
+        ),
+        VehicleProfile(
+            name="px4-rover", autopilot="px4", vehicle_class="rover",
+            mav_autopilot=12, mav_type=10, home_item=False,
+            frames=(Frame.GLOBAL, Frame.GLOBAL_RELATIVE_ALT), default_frame=Frame.GLOBAL,
+            finishes=("none", "rtl"), default_finish="none", capacity_items=500,
+            acceptance_radius_m=2.0, per_item_acceptance_radius=True, hold_supported=True,
+            cruise_speed_m_s=2.0, hover_speed_m_s=2.0, speed_type=1, takeoff_pitch_deg=0.0,
+            default_clearance_m=0.0, ardupilot_storage=False,
+            description="PX4 rover: ground vehicle, no home item, AMSL terrain heights",
+        ),
+        VehicleProfile(
+            name="px4-multicopter", autopilot="px4", vehicle_class="copter",
+            mav_autopilot=12, mav_type=2, home_item=False,
+            frames=_PX4_FRAMES, default_frame=Frame.GLOBAL_RELATIVE_ALT,
+            finishes=("rtl", "land", "none"), default_finish="rtl", capacity_items=500,
+            acceptance_radius_m=2.0, per_item_acceptance_radius=True, hold_supported=True,
+            cruise_speed_m_s=5.0, hover_speed_m_s=5.0, speed_type=1, takeoff_pitch_deg=0.0,
+            default_clearance_m=40.0, ardupilot_storage=False,
+            description="PX4 multicopter: takeoff, clearance AGL (relative/AMSL), RTL",
+        ),
+        VehicleProfile(
+            name="px4-fixedwing", autopilot="px4", vehicle_class="plane",
+            mav_autopilot=12, mav_type=1, home_item=False,
+            frames=_PX4_FRAMES, default_frame=Frame.GLOBAL_RELATIVE_ALT,
+            finishes=("rtl", "none"), default_finish="rtl", capacity_items=500,
+            acceptance_radius_m=30.0, per_item_acceptance_radius=True, hold_supported=False,
+            cruise_speed_m_s=15.0, hover_speed_m_s=15.0, speed_type=0, takeoff_pitch_deg=15.0,
+            default_clearance_m=80.0, ardupilot_storage=False,
+            description="PX4 fixed-wing: takeoff (15 deg pitch), clearance AGL, RTL",
+        ),
+    )
+}  # fmt: skip
+
+
+def get_profile(name: str) -> VehicleProfile:
+    """Return the profile called `name`.
+
+    Raises
+    ------
+    UnknownProfileError
+        If no profile has that name; the message lists the valid ones.
+    """
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise UnknownProfileError(
+            f"unknown vehicle profile {name!r}; choose one of {', '.join(PROFILES)}"
+        ) from None
+
+
+# --- vertical datums -----------------------------------------------------------------
+
+_MSL_WORDS = ("geoid", "egm96", "egm2008", "egm08", "msl", "amsl", "sea level", "navd88")
+_ELLIPSOID_WORDS = ("ellipsoid", "wgs84", "wgs 84", "hae")
+
+
+def datum_kind(vertical_datum: str) -> Literal["msl", "ellipsoid"]:
+    """Classify a vertical datum name as mean-sea-level (geoid) or ellipsoidal.
+
+    Parameters
+    ----------
+    vertical_datum : str
+        E.g. ``"EGM96 geoid"``, ``"EGM2008"``, ``"MSL"``, ``"WGS84 ellipsoid"``.
+
+    Raises
+    ------
+    DatumError
+        If the name says neither.
+    """
+    lowered = vertical_datum.strip().lower()
+    if any(word in lowered for word in _MSL_WORDS):
+        return "msl"
+    if any(word in lowered for word in _ELLIPSOID_WORDS):
+        return "ellipsoid"
+    raise DatumError(
+        f"unknown vertical datum {vertical_datum!r}; name a geoid/MSL datum (e.g. 'EGM96 geoid')"
+        " or the WGS84 ellipsoid"
+    )
+
+
+def amsl_offset_m(vertical_datum: str, geoid_offset_m: float | None) -> float | None:
+    """Metres to subtract from heights in `vertical_datum` to get heights above mean sea level.
+
+    Parameters
+    ----------
+    vertical_datum : str
+        Datum of the input heights.
+    geoid_offset_m : float or None
+        Geoid undulation N (geoid height above the WGS84 ellipsoid) over the mission area,
+        metres; only meaningful for ellipsoidal heights (``H_msl = h_ellipsoid - N``).
+
+    Returns
+    -------
+    float or None
+        0 for an MSL datum, N for ellipsoidal heights with a given N, None when AMSL heights
+        cannot be formed.
+    """
+    kind = datum_kind(vertical_datum)
+    if kind == "msl":
+        if geoid_offset_m is not None:
+            raise DatumError("geoid_offset_m applies only to ellipsoidal heights")
+        return 0.0
+    return geoid_offset_m
+
+
+# --- options and result ---------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionOptions:
+    """How to turn a path into a mission. Defaults carry units in their names.
+
+    Attributes
+    ----------
+    vertical_datum : str
+        Datum of the path's ``alt_m`` and of the terrain callback, e.g. ``"EGM96 geoid"``.
+    clearance_m : float or None
+        Aircraft height above the terrain (AGL), metres; None = the profile's default.
+    frame : Frame or None
+        Altitude frame (either spelling); None = the profile's default.
+    tolerance_m : float
+        Largest cross-track distance of the dense path from the straight legs, metres.
+    speed_m_s : float or None
+        Mission speed written as DO_CHANGE_SPEED; None = the profile's cruise speed, 0 = none.
+    finish : {"none", "rtl", "land"} or None
+        End-of-mission action; None = the profile's default.
+    hold_s : float
+        Hold time at every waypoint, seconds (rounded to whole seconds for ArduPilot).
+    capacity_items : int or None
+        Override of the vehicle's item capacity.
+    geoid_offset_m : float or None
+        Geoid undulation N for ellipsoidal input heights (needed for AMSL frames and the
+        ArduPilot home item), metres.
+    leg_sample_spacing_m : float
+        Spacing of the terrain samples used to check each leg, metres.
+    """
+
+    vertical_datum: str
+    clearance_m: float | None = None
+    frame: Frame | None = None
+    tolerance_m: float = 5.0
+    speed_m_s: float | None = None
+    finish: Finish | None = None
+    hold_s: float = 0.0
+    capacity_items: int | None = None
+    geoid_offset_m: float | None = None
+    leg_sample_spacing_m: float = 10.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mission:
+    """A vehicle-ready mission and what was decided to build it.
+
+    Attributes
+    ----------
+    items : tuple of MissionItem
+        In upload order (seq = index); the ArduPilot home item is items[0].
+    profile : VehicleProfile
+    home_lat_deg, home_lon_deg : float
+        Planned home (launch) position: the first path point, degE7-quantised.
+    home_alt_amsl_m : float or None
+        Ground height at home above mean sea level, metres (None if the datum gives none).
+    home_ground_m : float
+        Ground height at home in `vertical_datum`, metres.
+    vertical_datum : str
+    frame : Frame
+        Altitude frame of the positional items.
+    waypoint_count : int
+        NAV_WAYPOINT items (home excluded).
+    max_cross_track_m : float
+        Largest distance of a dense path point from the flown legs, metres.
+    clearance_waypoints_added : int
+        Waypoints inserted to keep every leg above terrain + clearance.
+    legs_raised : int
+        Short legs whose end altitudes were raised instead.
+    """
+
+    items: tuple[MissionItem, ...]
+    profile: VehicleProfile
+    home_lat_deg: float
+    home_lon_deg: float
+    home_alt_amsl_m: float | None
+    home_ground_m: float
+    vertical_datum: str
+    frame: Frame
+    waypoint_count: int
+    max_cross_track_m: float
+    clearance_waypoints_added: int = 0
+    legs_raised: int = 0
+    notes: tuple[str, ...] = field(default=())
+
+
+# --- quantisation ------------------------------------------------------------------------
+
+
+def quantise_deg(value_deg: float, *, limit_deg: float) -> float:
+    """Round to the degE7 grid of MISSION_ITEM_INT, never to exactly 0.
+
+    A coordinate of exactly 0 reads as "unset / current position" to several autopilots, so
+    a value that rounds to 0 is moved one step (1e-7 deg, about 1.1 cm) towards positive.
+
+    Parameters
+    ----------
+    value_deg : float
+        Latitude or longitude, degrees.
+    limit_deg : float
+        90 for latitude, 180 for longitude.
+
+    Returns
+    -------
+    float
+        ``n / 1e7`` for an integer ``n != 0`` with ``|n| <= limit_deg * 1e7``.
+    """
+    steps = round(value_deg * 1e7)
+    limit = round(limit_deg * 1e7)
+    steps = max(-limit, min(limit, steps))
+    if steps == 0:
+        steps = 1
+    return steps / 1e7
+
+
+def ardupilot_alt_m(alt_m: float) -> float:
+    """Nearest altitude that survives ArduPilot's integer-centimetre store unchanged.
+
+    AP_Mission keeps ``int(packet.z * 100.0f)`` (truncation, float32 maths) and reports
+    ``alt_cm * 0.01f``. Some centimetre values do not come back as themselves (their float32
+    times 100 truncates to the centimetre below), so the nearest centimetre whose reported
+    value is a fixed point of the store is chosen (within 10 cm of `alt_m`; 5.3 cm
+    seen at 2403.37 m).
+    """
+    f32 = np.float32
+
+    def reported(cm: int) -> np.float32:
+        return f32(f32(cm) * f32(0.01))
+
+    def stored(z: np.float32) -> np.float32:
+        return reported(int(f32(z * f32(100.0))))
+
+    centre = round(alt_m * 100.0)
+    fixed = [reported(cm) for cm in range(centre - 8, centre + 9)]
+    fixed = [z for z in fixed if stored(z) == z]
+    return float(min(fixed, key=lambda z: abs(float(z) - alt_m)))
+
+
+# --- the builder --------------------------------------------------------------------------
+
+
+@dataclass
+class _Waypoint:
+    xy_m: FloatArray  # (2,) local east/north metres
+    ground_m: float  # terrain height under the waypoint, input datum
+    target_m: float  # altitude flown, input datum (ground + clearance for aircraft)
+    path_index: float  # position along the dense path (fractional for inserted points)
+
+
+def _check_path(lon_deg: FloatArray, lat_deg: FloatArray, alt_m: FloatArray) -> None:
+    if lon_deg.ndim != 1 or lon_deg.shape != lat_deg.shape or lat_deg.shape != alt_m.shape:
+        raise InvalidWaypointError(
+            "lon_deg, lat_deg and alt_m must be 1-D arrays of one length, got shapes "
+            f"{lon_deg.shape}, {lat_deg.shape}, {alt_m.shape}"
+        )
+    if len(lon_deg) < 2:
+        raise InvalidWaypointError(f"a path needs at least 2 points, got {len(lon_deg)}")
+    for name, values in (("lon_deg", lon_deg), ("lat_deg", lat_deg), ("alt_m", alt_m)):
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise InvalidWaypointError(f"{name}[{bad[0]}] is not finite ({values[bad[0]]})")
+    for name, values, limit in (("lat_deg", lat_deg, 90.0), ("lon_deg", lon_deg, 180.0)):
+        bad = np.flatnonzero(np.abs(values) > limit)
+        if bad.size:
+            raise InvalidWaypointError(f"{name}[{bad[0]}] = {values[bad[0]]} is out of range")
+
+
+def build_mission(
+    lon_deg: FloatArray,
+    lat_deg: FloatArray,
+    alt_m: FloatArray,
+    *,
+    profile: VehicleProfile | str,
+    options: MissionOptions,
+    terrain_height_m: TerrainHeightFn | None = None,
+) -> Mission:
+    """Turn a dense planned path into a mission for one vehicle profile.
+
+    The path is simplified by Douglas–Peucker in a local metric frame so that every path
+    point stays within ``options.tolerance_m`` of the straight legs flown. Altitudes:
+
+    - ground vehicles carry the terrain elevation of each waypoint (``alt_m``), as AMSL
+      (frame GLOBAL) or relative to home;
+    - aircraft fly ``clearance_m`` above the terrain: ``ground + clearance`` converted to the
+      frame: relative to home subtracts the home ground height (both in the input datum,
+      so it is datum-independent), AMSL subtracts the geoid offset of ellipsoidal heights
+      (an MSL datum needs none), and ArduPilot's terrain frame carries the clearance itself.
+
+    For aircraft in the relative and AMSL frames every straight leg is checked against the
+    terrain along its whole length: samples every ``leg_sample_spacing_m`` come from
+    `terrain_height_m`, or, without it, from the dense path's own heights. Where a leg
+    dips below terrain + clearance, a waypoint is inserted at the worst sample (on the
+    leg, so the horizontal track is unchanged; with the path's point there when no callback
+    is given) and both halves are checked again; a leg shorter than two sample spacings is
+    instead raised, both ends lifted by the deficit. The terrain frame is not checked: the
+    vehicle follows its own terrain data between waypoints.
+
+    Parameters
+    ----------
+    lon_deg, lat_deg : ndarray of shape (P,), float64
+        WGS84 path positions, degrees, P >= 2; the first point is home (launch).
+    alt_m : ndarray of shape (P,), float64
+        Terrain elevation at each path point, metres in ``options.vertical_datum``.
+    profile : VehicleProfile or str
+        The vehicle, or its name in :data:`PROFILES`.
+    options : MissionOptions
+    terrain_height_m : callable, optional
+        ``(lon_deg (S,), lat_deg (S,)) -> height_m (S,)`` in the same datum as `alt_m`.
+
+    Returns
+    -------
+    Mission
+
+    Raises
+    ------
+    InvalidWaypointError
+        NaN or out-of-range input, options the profile does not support.
+    DatumError
+        The frame (or the ArduPilot home item) needs AMSL heights the datum cannot give.
+    CapacityError
+        The mission needs more items than the vehicle stores.
+    """
+    vehicle = get_profile(profile) if isinstance(profile, str) else profile
+    lon = np.asarray(lon_deg, dtype=np.float64)
+    lat = np.asarray(lat_deg, dtype=np.float64)
+    ground = np.asarray(alt_m, dtype=np.float64)
+    _check_path(lon, lat, ground)
+    if not options.tolerance_m > 0:
+        raise InvalidWaypointError(f"tolerance_m must be > 0, got {options.tolerance_m}")
+    if not options.leg_sample_spacing_m > 0:
+        raise InvalidWaypointError("leg_sample_spacing_m must be > 0")
+    if not (math.isfinite(options.hold_s) and options.hold_s >= 0):
+        raise InvalidWaypointError(f"hold_s must be >= 0, got {options.hold_s}")
+
+    # `is None`, not `or`: Frame.GLOBAL is 0 and falsy.
+    frame = Frame(vehicle.default_frame if options.frame is None else options.frame).base
+    if frame not in vehicle.frames:
+        allowed = ", ".join(f.name for f in vehicle.frames)
+        raise InvalidWaypointError(
+            f"{vehicle.name} does not take frame {frame.name}; use {allowed}"
+        )
+    finish = options.finish or vehicle.default_finish
+    if finish not in vehicle.finishes:
+        raise InvalidWaypointError(
+            f"{vehicle.name} cannot finish with {finish!r}; use {', '.join(vehicle.finishes)}"
+        )
+    clearance_m = 0.0
+    if vehicle.is_aircraft:
+        clearance_m = (
+            vehicle.default_clearance_m if options.clearance_m is None else options.clearance_m
+        )
+        if not (math.isfinite(clearance_m) and clearance_m > 0):
+            raise InvalidWaypointError(f"clearance_m must be > 0 for aircraft, got {clearance_m}")
+    capacity = vehicle.capacity_items if options.capacity_items is None else options.capacity_items
+    if capacity < 1:
+        raise InvalidWaypointError(f"capacity_items must be >= 1, got {capacity}")
+    offset_m = amsl_offset_m(options.vertical_datum, options.geoid_offset_m)
+    needs_amsl = frame is Frame.GLOBAL or vehicle.home_item
+    if needs_amsl and offset_m is None:
+        why = "frame GLOBAL (AMSL)" if frame is Frame.GLOBAL else "the ArduPilot home item (AMSL)"
+        raise DatumError(
+            f"{why} needs heights above mean sea level, but {options.vertical_datum!r} is "
+            "ellipsoidal: give geoid_offset_m (geoid height above the ellipsoid)"
+        )
+
+    lon0, lat0 = float(lon[0]), float(lat[0])
+    xy_m = to_local_m(lon, lat, lon0, lat0)  # (P, 2)
+    kept = douglas_peucker(xy_m, options.tolerance_m)
+
+    if terrain_height_m is not None and vehicle.is_aircraft:
+        under = np.asarray(terrain_height_m(lon[kept], lat[kept]), dtype=np.float64)
+        if under.shape != kept.shape or not np.all(np.isfinite(under)):
+            raise InvalidWaypointError("terrain_height_m returned a bad array for the waypoints")
+        ground_kept = np.maximum(ground[kept], under)
+    else:
+        ground_kept = ground[kept]
+    waypoints = [
+        _Waypoint(xy_m=xy_m[i], ground_m=float(g), target_m=float(g) + clearance_m, path_index=i)
+        for i, g in zip(kept, ground_kept, strict=True)
+    ]
+    added = raised = 0
+    if vehicle.is_aircraft and frame is not Frame.GLOBAL_TERRAIN_ALT:
+        waypoints, added, raised = _keep_legs_clear(
+            waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity
+        )
+
+    home_ground_m = float(ground[0])
+    home_amsl = None if offset_m is None else home_ground_m - offset_m
+
+    def frame_alt(target_m: float) -> float:
+        if frame is Frame.GLOBAL_RELATIVE_ALT:
+            value = target_m - home_ground_m
+        elif frame is Frame.GLOBAL:
+            assert offset_m is not None
+            value = target_m - offset_m
+        else:  # terrain frame: height above the vehicle's terrain data
+            value = clearance_m
+        # float32 is what MISSION_ITEM_INT.z carries: files then hold what the vehicle stores.
+        return ardupilot_alt_m(value) if vehicle.ardupilot_storage else float(np.float32(value))
+
+    home_lat = quantise_deg(lat0, limit_deg=90.0)
+    home_lon = quantise_deg(lon0, limit_deg=180.0)
+    hold_s = float(
+        round(options.hold_s) if vehicle.ardupilot_storage else np.float32(options.hold_s)
+    )
+    accept_m = vehicle.acceptance_radius_m if vehicle.per_item_acceptance_radius else 0.0
+    if vehicle.ardupilot_storage:
+        accept_m = float(min(255, round(accept_m)))
+    yaw = vehicle.yaw_param_deg
+
+    items: list[MissionItem] = []
+    if vehicle.home_item:
+        assert home_amsl is not None
+        items.append(
+            MissionItem(
+                command=Command.NAV_WAYPOINT, frame=Frame.GLOBAL, lat_deg=home_lat,
+                lon_deg=home_lon, alt_m=ardupilot_alt_m(home_amsl),
+            )
+        )  # fmt: skip
+    if vehicle.is_aircraft:
+        items.append(
+            MissionItem(
+                command=Command.NAV_TAKEOFF, frame=frame, lat_deg=home_lat, lon_deg=home_lon,
+                alt_m=frame_alt(waypoints[0].target_m), param1=vehicle.takeoff_pitch_deg,
+                param4=yaw,
+            )
+        )  # fmt: skip
+    speed_m_s = vehicle.cruise_speed_m_s if options.speed_m_s is None else options.speed_m_s
+    if not (math.isfinite(speed_m_s) and speed_m_s >= 0):
+        raise InvalidWaypointError(f"speed_m_s must be >= 0, got {speed_m_s}")
+    if speed_m_s > 0:
+        items.append(
+            MissionItem(
+                command=Command.DO_CHANGE_SPEED, frame=Frame.MISSION,
+                param1=float(vehicle.speed_type), param2=float(np.float32(speed_m_s)),
+                param3=vehicle.throttle_param,
+            )
+        )  # fmt: skip
+    wp_xy = np.array([w.xy_m for w in waypoints])  # (W, 2)
+    wp_lon, wp_lat = from_local_m(wp_xy, lon0, lat0)
+    # Kept path points are re-projected from the same local frame; use the exact input
+    # coordinates for them so only inserted points carry projection round-off.
+    for k, w in enumerate(waypoints):
+        if float(w.path_index).is_integer():
+            wp_lon[k], wp_lat[k] = lon[int(w.path_index)], lat[int(w.path_index)]
+    for k, w in enumerate(waypoints):
+        items.append(
+            MissionItem(
+                command=Command.NAV_WAYPOINT, frame=frame,
+                lat_deg=quantise_deg(float(wp_lat[k]), limit_deg=90.0),
+                lon_deg=quantise_deg(float(wp_lon[k]), limit_deg=180.0),
+                alt_m=frame_alt(w.target_m if vehicle.is_aircraft else w.ground_m),
+                param1=hold_s if vehicle.hold_supported else 0.0, param2=accept_m, param4=yaw,
+            )
+        )  # fmt: skip
+    if finish == "rtl":
+        items.append(MissionItem(command=Command.NAV_RETURN_TO_LAUNCH, frame=Frame.MISSION))
+    elif finish == "land":
+        last = items[-1]
+        # AP_Mission reports NAV_LAND param4 as +1/-1 (deepstall yaw direction), never 0.
+        land_param4 = 1.0 if vehicle.ardupilot_storage else yaw
+        items.append(
+            MissionItem(
+                command=Command.NAV_LAND, frame=frame, lat_deg=last.lat_deg, lon_deg=last.lon_deg,
+                alt_m=frame_alt(waypoints[-1].ground_m) if frame is not Frame.GLOBAL_TERRAIN_ALT
+                else 0.0, param4=land_param4,
+            )
+        )  # fmt: skip
+    if len(items) > capacity:
+        raise CapacityError(
+            len(items), capacity, f"raise tolerance_m (now {options.tolerance_m:g} m)"
+        )
+    check_emittable(items)
+    flown = np.array([w.xy_m for w in waypoints])
+    return Mission(
+        items=tuple(items),
+        profile=vehicle,
+        home_lat_deg=home_lat,
+        home_lon_deg=home_lon,
+        home_alt_amsl_m=home_amsl,
+        home_ground_m=home_ground_m,
+        vertical_datum=options.vertical_datum,
+        frame=frame,
+        waypoint_count=len(waypoints),
+        max_cross_track_m=max_cross_track_m(xy_m, flown),
+        clearance_waypoints_added=added,
+        legs_raised=raised,
+    )
+
+
+def max_cross_track_m(path_m: FloatArray, legs_m: FloatArray) -> float:
+    """Largest distance of any path point from the polyline of legs.
+
+    Parameters
+    ----------
+    path_m : ndarray of shape (P, 2), float64
+        Dense path, local metres.
+    legs_m : ndarray of shape (W, 2), float64
+        Waypoints, local metres, W >= 1.
+
+    Returns
+    -------
+    float
+        Metres; each point is measured against its nearest leg.
+    """
+    if len(legs_m) == 1:
+        return float(np.max(np.hypot(*(path_m - legs_m[0]).T)))
+    best = np.full(len(path_m), np.inf)
+    for a, b in itertools.pairwise(legs_m):
+        best = np.minimum(best, segment_distance_m(path_m, a, b))
+    return float(best.max())
+
+
+def _keep_legs_clear(
+    waypoints: list[_Waypoint],
+    path_m: FloatArray,
+    path_ground_m: FloatArray,
+    clearance_m: float,
+    options: MissionOptions,
+    terrain_height_m: TerrainHeightFn | None,
+    lon0: float,
+    lat0: float,
+    capacity: int,
+) -> tuple[list[_Waypoint], int, int]:
+    """Insert waypoints (or raise short legs) until every leg keeps the clearance."""
+    spacing_m = options.leg_sample_spacing_m
+    slack_m = 0.01  # centimetre store of ArduPilot; below this a deficit is rounding
+    added = raised = 0
+    k = 0
+    while k < len(waypoints) - 1:
+        a, b = waypoints[k], waypoints[k + 1]
+        if terrain_height_m is not None:
+            samples_m, fraction = sample_leg_m(a.xy_m, b.xy_m, spacing_m)
+            s_lon, s_lat = from_local_m(samples_m, lon0, lat0)
+            terrain_m = np.asarray(terrain_height_m(s_lon, s_lat), dtype=np.float64)
+            if terrain_m.shape != fraction.shape or not np.all(np.isfinite(terrain_m)):
+                raise InvalidWaypointError("terrain_height_m returned a bad array for a leg")
+        else:
+            # Dense path points between the two waypoints, placed by projection on the leg.
+            lo, hi = math.floor(a.path_index) + 1, math.ceil(b.path_index)
+            if hi <= lo:
+                k += 1
+                continue
+            samples_m = path_m[lo:hi]
+            ab = b.xy_m - a.xy_m
+            length2 = float(ab @ ab)
+            fraction = (
+                np.clip((samples_m - a.xy_m) @ ab / length2, 0.0, 1.0)
+                if length2 > 0
+                else np.zeros(hi - lo)
+            )
+            terrain_m = path_ground_m[lo:hi]
+        flown_m = a.target_m + fraction * (b.target_m - a.target_m)
+        deficit_m = terrain_m + clearance_m - flown_m
+        worst = int(np.argmax(deficit_m))
+        if deficit_m[worst] <= slack_m:
+            k += 1
+            continue
+        length_m = float(np.hypot(*(b.xy_m - a.xy_m)))
+        interior = 0.0 < fraction[worst] < 1.0
+        if terrain_height_m is None and interior:
+            index = lo + worst
+            point = _Waypoint(
+                xy_m=path_m[index], ground_m=float(path_ground_m[index]),
+                target_m=float(path_ground_m[index]) + clearance_m, path_index=index,
+            )  # fmt: skip
+        elif terrain_height_m is not None and interior and length_m > 2 * spacing_m:
+            point = _Waypoint(
+                xy_m=samples_m[worst], ground_m=float(terrain_m[worst]),
+                target_m=float(terrain_m[worst]) + clearance_m,
+                path_index=a.path_index + float(fraction[worst]) * (b.path_index - a.path_index),
+            )  # fmt: skip
+        else:
+            # Too short to split: lift both ends; a higher end never hurts the neighbour legs.
+            lift_m = float(deficit_m[worst]) + slack_m
+            a.target_m += lift_m
+            b.target_m += lift_m
+            raised += 1
+            k = max(0, k - 1)  # the previous leg ends higher now: re-check is cheap
+            continue
+        waypoints.insert(k + 1, point)
+        added += 1
+        if len(waypoints) > capacity:
+            raise CapacityError(
+                len(waypoints), capacity, "terrain clearance needs too many extra waypoints"
+            )
+    return waypoints, added, raised
+
+
+def check_emittable(items: Sequence[MissionItem]) -> None:
+    """Refuse items that must never reach a vehicle.
+
+    Positional items must have finite, in-range latitude/longitude whose degE7 value is not 0
+    (autopilots read 0 as "unset"), and a finite altitude.
+
+    Raises
+    ------
+    InvalidWaypointError
+        Naming the first offending item's index.
+    """
+    for seq, item in enumerate(items):
+        if not item.is_positional:
+            continue
+        if round(item.lat_deg * 1e7) == 0 or round(item.lon_deg * 1e7) == 0:
+            raise InvalidWaypointError(
+                f"item {seq}: latitude/longitude of exactly 0 would read as 'unset' on the vehicle"
+            )
+
+
+def with_capacity(profile: VehicleProfile, capacity_items: int) -> VehicleProfile:
+    """Return `profile` with another item capacity (e.g. a board with more storage)."""
+    if capacity_items < 1:
+        raise InvalidWaypointError(f"capacity_items must be >= 1, got {capacity_items}")
+    return replace(profile, capacity_items=capacity_items)

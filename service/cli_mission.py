@@ -1,0 +1,242 @@
+"""``ridgevalley mission | upload | download``: mission files from a planned path, and transfer.
+
+Argument parsing and files only; the work is in :mod:`mavlink`. Each handler takes the
+parsed Namespace and returns an exit code; failures raise exceptions with a stable ``.code``
+(:class:`mavlink.MissionError` and :class:`CliError`), which the main CLI prints as
+``error [code]: message``.
+
+The planned-path GeoJSON contract: a FeatureCollection whose path is the Feature with a
+LineString geometry and ``properties.role == "path"``; coordinates are ``[lon_deg, lat_deg,
+elevation_m]`` (terrain elevation at the point) and ``properties.vertical_datum`` names the
+datum of the elevations (e.g. ``"EGM96 geoid"``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from mavlink import Frame, Mission, MissionItem, MissionOptions, build_mission
+from mavlink.geojson import write_geojson
+from mavlink.mission import PROFILES
+from mavlink.plan_file import read_plan, write_plan
+from mavlink.qgc_wpl import read_qgc_wpl, write_qgc_wpl
+from mavlink.transfer import MissionClient, TransferSettings, open_link
+
+
+class CliError(Exception):
+    """A command-line input problem (missing file, bad GeoJSON); ``code`` is stable."""
+
+    code: ClassVar[str] = "invalid_input"
+
+
+_FRAMES = {
+    "relative": Frame.GLOBAL_RELATIVE_ALT,
+    "amsl": Frame.GLOBAL,
+    "terrain": Frame.GLOBAL_TERRAIN_ALT,
+}
+
+
+def path_from_geojson(document: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Extract ``(lon_deg, lat_deg, elevation_m, vertical_datum)`` from a planned-path document.
+
+    Raises
+    ------
+    CliError
+        If there is no single path LineString with 3-D coordinates and a vertical datum.
+    """
+    if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
+        raise CliError("the path file must be a GeoJSON FeatureCollection")
+    paths = [
+        f
+        for f in document.get("features", [])
+        if isinstance(f, dict)
+        and (f.get("properties") or {}).get("role") == "path"
+        and (f.get("geometry") or {}).get("type") == "LineString"
+    ]
+    if len(paths) != 1:
+        raise CliError(f'expected one LineString feature with role "path", found {len(paths)}')
+    datum = paths[0]["properties"].get("vertical_datum")
+    if not isinstance(datum, str) or not datum:
+        raise CliError("the path feature has no properties.vertical_datum")
+    coords = paths[0]["geometry"].get("coordinates")
+    try:
+        xyz = np.asarray(coords, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CliError("path coordinates must be numbers") from None
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise CliError("path coordinates must be [lon_deg, lat_deg, elevation_m] triples")
+    return xyz[:, 0], xyz[:, 1], xyz[:, 2], datum
+
+
+def write_mission_files(out_dir: Path, mission: Mission, *, stem: str = "mission") -> list[Path]:
+    """Write ``<stem>.waypoints``, ``<stem>.plan`` and ``<stem>.geojson`` into `out_dir`.
+
+    Each file is rendered in memory first, so a failure (e.g. a .plan that needs an AMSL
+    home altitude) leaves no partial set behind. Returns the paths written.
+    """
+    rendered: dict[str, str] = {}
+    for suffix, writer in (
+        (".waypoints", None),
+        (".plan", write_plan),
+        (".geojson", write_geojson),
+    ):
+        buffer = io.StringIO()
+        if writer is None:
+            write_qgc_wpl(buffer, mission.items)
+        else:
+            writer(buffer, mission)
+        rendered[suffix] = buffer.getvalue()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for suffix, text in rendered.items():
+        target = out_dir / f"{stem}{suffix}"
+        target.write_text(text, encoding="utf-8")
+        written.append(target)
+    return written
+
+
+def read_mission_file(path: Path) -> list[MissionItem]:
+    """Read a ``.waypoints`` (QGC WPL 110) or ``.plan`` file into upload-order items."""
+    try:
+        with path.open(encoding="utf-8") as fp:
+            if path.suffix == ".plan":
+                return list(read_plan(fp).upload_items)
+            return read_qgc_wpl(fp)
+    except OSError as exc:
+        raise CliError(f"cannot read {path}: {exc.strerror}") from None
+
+
+def _say(text: str, *, err: bool = False) -> None:
+    # The CLI edge writes to the terminal; the library never does (house rule 3.1.1).
+    (sys.stderr if err else sys.stdout).write(text)
+
+
+def _progress(stage: str, done: int, total: int) -> None:
+    _say(f"\r{stage}: {done}/{total}" + ("\n" if done >= total else ""), err=True)
+
+
+def cmd_mission(args: argparse.Namespace) -> int:
+    """Build mission files from a planned-path GeoJSON."""
+    try:
+        document = json.loads(Path(args.path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CliError(f"cannot read {args.path}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{args.path} is not JSON: {exc.msg}") from None
+    lon, lat, elevation, datum = path_from_geojson(document)
+    options = MissionOptions(
+        vertical_datum=datum,
+        clearance_m=args.clearance_m,
+        frame=_FRAMES[args.frame] if args.frame else None,
+        tolerance_m=args.tolerance_m,
+        speed_m_s=args.speed_m_s,
+        finish=args.finish,
+        geoid_offset_m=args.geoid_offset_m,
+        capacity_items=args.capacity,
+    )
+    # --terrain-sampler none: legs are checked against the path's own elevations only.
+    mission = build_mission(lon, lat, elevation, profile=args.vehicle, options=options)
+    written = write_mission_files(Path(args.output), mission)
+    _say(
+        f"{mission.profile.name}: {len(mission.items)} items ({mission.waypoint_count} waypoints,"
+        f" max cross-track {mission.max_cross_track_m:.1f} m,"
+        f" {mission.clearance_waypoints_added} added for clearance)\n",
+        err=True,
+    )
+    for path in written:
+        _say(f"{path}\n")
+    return 0
+
+
+def _settings(args: argparse.Namespace) -> TransferSettings:
+    defaults = TransferSettings()
+    return TransferSettings(
+        timeout_s=args.timeout_s or defaults.timeout_s,
+        item_timeout_s=args.item_timeout_s or defaults.item_timeout_s,
+        retries=defaults.retries if args.retries is None else args.retries,
+        heartbeat_timeout_s=args.heartbeat_timeout_s or defaults.heartbeat_timeout_s,
+    )
+
+
+def cmd_upload(args: argparse.Namespace) -> int:
+    """Upload a mission file, read it back and print the verification."""
+    items = read_mission_file(Path(args.mission_file))
+    with MissionClient(open_link(args.connect), settings=_settings(args), progress=_progress) as c:
+        vehicle = c.connect()
+        report = c.upload_verified(items)
+    home = " (seq 0 position: the vehicle's own home)" if report.skipped_home_position else ""
+    _say(
+        f"verified: {len(report.received)} items on system {vehicle.system_id}"
+        f" component {vehicle.component_id} match the upload{home}\n"
+    )
+    return 0
+
+
+def cmd_download(args: argparse.Namespace) -> int:
+    """Download the vehicle's mission to a .waypoints file."""
+    with MissionClient(open_link(args.connect), settings=_settings(args), progress=_progress) as c:
+        items = c.download()
+    buffer = io.StringIO()
+    write_qgc_wpl(buffer, items)
+    Path(args.output).write_text(buffer.getvalue(), encoding="utf-8")
+    _say(f"downloaded {len(items)} items to {args.output}\n")
+    return 0
+
+
+def _transfer_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--connect", required=True, metavar="ADDR",
+        help="udpout:HOST:PORT (send first), udpin:HOST:PORT (listen) or tcp:HOST:PORT",
+    )  # fmt: skip
+    parser.add_argument("--timeout-s", type=float, help="reply timeout (default 1.5 s)")
+    parser.add_argument("--item-timeout-s", type=float, help="item timeout (default 0.25 s)")
+    parser.add_argument("--retries", type=int, help="retries per step (default 5)")
+    parser.add_argument("--heartbeat-timeout-s", type=float, help="wait for HEARTBEAT (5 s)")
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``mission``, ``upload`` and ``download`` subcommands to `subparsers`."""
+    profiles = "\n".join(f"  {name:18s} {p.description}" for name, p in PROFILES.items())
+    mission = subparsers.add_parser(
+        "mission",
+        help="write .waypoints/.plan/.geojson from a planned path",
+        description="Build a vehicle mission from a planned-path GeoJSON.",
+        epilog=f"vehicle profiles:\n{profiles}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    mission.add_argument("path", help="planned path GeoJSON (LineString with role 'path')")
+    mission.add_argument("--vehicle", required=True, choices=list(PROFILES), metavar="PROFILE",
+                         help="vehicle profile: " + ", ".join(PROFILES))  # fmt: skip
+    mission.add_argument("-o", "--output", required=True, metavar="OUT_DIR")
+    mission.add_argument("--clearance-m", type=float, help="aircraft height above terrain")
+    mission.add_argument("--tolerance-m", type=float, default=5.0,
+                         help="max cross-track deviation from the path (default 5 m)")  # fmt: skip
+    mission.add_argument("--frame", choices=list(_FRAMES), help="altitude frame")
+    mission.add_argument("--speed-m-s", type=float, help="mission speed (0: none)")
+    mission.add_argument("--finish", choices=["none", "rtl", "land"])
+    mission.add_argument(
+        "--geoid-offset-m", type=float, help="geoid height above the ellipsoid (ellipsoidal input)"
+    )
+    mission.add_argument("--capacity", type=int, help="override the vehicle's item capacity")
+    mission.add_argument(
+        "--terrain-sampler", choices=["none"], default="none",
+        help="terrain source for leg checks (none: the path's own elevations)",
+    )  # fmt: skip
+    mission.set_defaults(handler=cmd_mission)
+
+    upload = subparsers.add_parser("upload", help="upload a mission file and verify it")
+    upload.add_argument("mission_file", help=".waypoints or .plan")
+    _transfer_options(upload)
+    upload.set_defaults(handler=cmd_upload)
+
+    download = subparsers.add_parser("download", help="download the vehicle's mission")
+    download.add_argument("-o", "--output", required=True, help=".waypoints file to write")
+    _transfer_options(download)
+    download.set_defaults(handler=cmd_download)

@@ -1,0 +1,258 @@
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from mavlink.errors import (
+    CapacityError,
+    DatumError,
+    InvalidWaypointError,
+    UnknownProfileError,
+)
+from mavlink.geometry import to_local_m
+from mavlink.mission import (
+    PROFILES,
+    Command,
+    Frame,
+    MissionOptions,
+    ardupilot_alt_m,
+    build_mission,
+    get_profile,
+    quantise_deg,
+)
+
+MSL = MissionOptions(vertical_datum="EGM96 geoid")
+
+
+def straight(n: int = 101, ground_m: float = 500.0) -> tuple[np.ndarray, ...]:
+    t = np.linspace(0.0, 1.0, n)
+    return 8.0 + 0.02 * t, np.full(n, 47.0) + 0.0 * t, np.full(n, ground_m)
+
+
+@pytest.mark.parametrize("name", list(PROFILES))
+def test_profile_conventions(name: str) -> None:
+    profile = get_profile(name)
+    mission = build_mission(*straight(), profile=name, options=MSL)
+    commands = [item.command for item in mission.items]
+    assert (commands[0] == Command.NAV_WAYPOINT and mission.items[0].frame == Frame.GLOBAL) == (
+        profile.home_item
+    )
+    assert (Command.NAV_TAKEOFF in commands) == profile.is_aircraft
+    if not profile.is_aircraft:
+        assert Command.NAV_LAND not in commands
+    assert commands[-1] == (
+        Command.NAV_RETURN_TO_LAUNCH if profile.is_aircraft else Command.NAV_WAYPOINT
+    )
+    assert Command.DO_CHANGE_SPEED in commands
+    for item in mission.items:
+        assert item.frame == Frame.MISSION or Frame(item.frame).base in (
+            *profile.frames,
+            Frame.GLOBAL,
+        )
+    wps = [
+        it for it in mission.items[int(profile.home_item) :] if it.command == Command.NAV_WAYPOINT
+    ]
+    assert len(wps) == mission.waypoint_count == 2  # a straight path needs its two ends only
+    if profile.autopilot == "px4":
+        assert all(math.isnan(w.param4) for w in wps)
+        assert mission.items[0].command != Command.NAV_WAYPOINT or not profile.is_aircraft
+    else:  # ArduPilot stores integers and drops what it does not use
+        assert all(w.param4 == 0.0 and float(w.param1).is_integer() for w in wps)
+
+
+def test_aircraft_altitudes_per_frame_and_datum() -> None:
+    lon, lat, ground = straight(ground_m=500.0)
+    rel = build_mission(
+        lon,
+        lat,
+        ground,
+        profile="px4-multicopter",
+        options=MissionOptions(vertical_datum="EGM96 geoid", clearance_m=40.0),
+    )
+    amsl = build_mission(
+        lon,
+        lat,
+        ground,
+        profile="px4-multicopter",
+        options=MissionOptions(
+            vertical_datum="EGM96 geoid", clearance_m=40.0, frame=Frame.GLOBAL_INT
+        ),
+    )
+    ell = build_mission(
+        lon,
+        lat,
+        ground + 47.0,
+        profile="px4-multicopter",
+        options=MissionOptions(
+            vertical_datum="WGS84 ellipsoid",
+            clearance_m=40.0,
+            frame=Frame.GLOBAL,
+            geoid_offset_m=47.0,
+        ),
+    )
+    ell_rel = build_mission(
+        lon,
+        lat,
+        ground + 47.0,
+        profile="px4-multicopter",
+        options=MissionOptions(vertical_datum="WGS84 ellipsoid", clearance_m=40.0),
+    )
+    terrain = build_mission(lon, lat, ground, profile="ardupilot-copter",
+                            options=MissionOptions(vertical_datum="EGM96 geoid", clearance_m=40.0,
+                                                   frame=Frame.GLOBAL_TERRAIN_ALT))  # fmt: skip
+
+    def wp_alts(m):
+        return [it.alt_m for it in m.items if it.command == Command.NAV_WAYPOINT][-2:]
+
+    assert wp_alts(rel) == [40.0, 40.0]
+    assert wp_alts(amsl) == [540.0, 540.0]
+    assert amsl.frame is Frame.GLOBAL
+    assert wp_alts(ell) == [540.0, 540.0]  # h - N
+    assert wp_alts(ell_rel) == [40.0, 40.0]  # relative to home: datum cancels
+    assert wp_alts(terrain) == [40.0, 40.0]
+    assert terrain.items[0].alt_m == 500.0  # ArduPilot home item: ground AMSL
+
+
+def test_ground_vehicle_carries_terrain_elevation() -> None:
+    t = np.linspace(0, 1, 201)
+    ground = 300.0 + 20.0 * t
+    m = build_mission(8.0 + 0.02 * t, 47.0 + 0.01 * np.sin(3 * t), ground, profile="px4-rover",
+                      options=MSL)  # fmt: skip
+    lon = np.array([it.lon_deg for it in m.items if it.command == Command.NAV_WAYPOINT])
+    alts = np.array([it.alt_m for it in m.items if it.command == Command.NAV_WAYPOINT])
+    np.testing.assert_allclose(alts, np.interp(lon, 8.0 + 0.02 * t, ground), atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"vertical_datum": "WGS84 ellipsoid"}, DatumError, "geoid_offset_m"),  # rover AMSL
+        ({"vertical_datum": "Martian areoid"}, DatumError, "unknown vertical datum"),
+        ({"vertical_datum": "MSL", "geoid_offset_m": 3.0}, DatumError, "ellipsoidal"),
+        (
+            {"vertical_datum": "MSL", "frame": Frame.GLOBAL_TERRAIN_ALT},
+            InvalidWaypointError,
+            "frame",
+        ),
+        ({"vertical_datum": "MSL", "finish": "land"}, InvalidWaypointError, "finish"),
+        ({"vertical_datum": "MSL", "tolerance_m": 0.0}, InvalidWaypointError, "tolerance"),
+    ],
+)
+def test_option_errors(kwargs: dict, error: type[Exception], match: str) -> None:
+    with pytest.raises(error, match=match):
+        build_mission(*straight(), profile="px4-rover", options=MissionOptions(**kwargs))
+
+
+def test_unknown_profile_lists_the_valid_ones() -> None:
+    with pytest.raises(UnknownProfileError, match="ardupilot-rover, ardupilot-copter"):
+        build_mission(*straight(), profile="dji", options=MSL)
+    assert UnknownProfileError.code == "unknown_vehicle_profile"
+
+
+@pytest.mark.parametrize(
+    ("index", "value", "match"),
+    [(0, math.nan, "lon_deg\\[0\\] is not finite"), (1, 95.0, "lat_deg\\[3\\]"),
+     (2, math.inf, "alt_m\\[3\\] is not finite")],
+)  # fmt: skip
+def test_bad_path_values_are_typed_errors(index: int, value: float, match: str) -> None:
+    arrays = [a.copy() for a in straight()]
+    arrays[index][0 if index == 0 else 3] = value
+    with pytest.raises(InvalidWaypointError, match=match):
+        build_mission(*arrays, profile="px4-rover", options=MSL)
+
+
+def test_cross_track_bound_and_capacity() -> None:
+    t = np.linspace(0.0, 1.0, 2001)
+    lon, lat = 8.0 + 0.05 * t, 47.0 + 0.002 * np.sin(40 * np.pi * t)  # 20 wiggles of ~220 m
+    ground = np.full_like(t, 100.0)
+    for tol in (2.0, 10.0, 50.0):
+        m = build_mission(
+            lon,
+            lat,
+            ground,
+            profile="px4-rover",
+            options=MissionOptions(vertical_datum="MSL", tolerance_m=tol),
+        )
+        # independent check: distance of every path point to the polyline of the waypoints
+        wps = [(it.lon_deg, it.lat_deg) for it in m.items if it.command == Command.NAV_WAYPOINT]
+        path = to_local_m(lon, lat, lon[0], lat[0])
+        legs = to_local_m(*np.array(wps).T, lon[0], lat[0])
+        a, b = legs[:-1, None, :], legs[1:, None, :]
+        ab = b - a
+        tt = np.clip(((path[None] - a) * ab).sum(-1) / (ab**2).sum(-1), 0, 1)[..., None]
+        dist = np.linalg.norm(path[None] - (a + tt * ab), axis=-1).min(axis=0)
+        assert dist.max() <= tol + 0.05  # + degE7 rounding (1 cm)
+        assert m.max_cross_track_m <= tol
+    options = MissionOptions(vertical_datum="MSL", tolerance_m=1.0, capacity_items=40)
+    with pytest.raises(CapacityError, match="raise tolerance_m") as info:
+        build_mission(lon, lat, ground, profile="px4-rover", options=options)
+    assert info.value.capacity == 40
+
+
+def hill(lon: np.ndarray, lat: np.ndarray) -> np.ndarray:
+    """A 150 m Gaussian hill centred 1 km along the path."""
+    x = (np.asarray(lon) - 8.0) * 111_195.0 * math.cos(math.radians(47.0))
+    return 100.0 + 150.0 * np.exp(-(((x - 1000.0) / 150.0) ** 2))
+
+
+@pytest.mark.parametrize("frame", [Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL])
+def test_every_leg_clears_the_terrain(frame: Frame) -> None:
+    # The dense path's own elevations say "flat": only the callback knows the hill.
+    lon, lat, ground = straight(n=201, ground_m=100.0)
+    lon = 8.0 + 0.03 * np.linspace(0, 1, 201)
+    m = build_mission(lon, lat, ground, profile="ardupilot-plane", terrain_height_m=hill,
+                      options=MissionOptions(vertical_datum="MSL", clearance_m=60.0, frame=frame,
+                                             leg_sample_spacing_m=5.0))  # fmt: skip
+    assert m.clearance_waypoints_added > 0
+    wps = [it for it in m.items[1:] if it.command == Command.NAV_WAYPOINT]
+    offset = m.home_ground_m if frame is Frame.GLOBAL_RELATIVE_ALT else 0.0
+    for a, b in itertools.pairwise(wps):
+        f = np.linspace(0, 1, 400)
+        s_lon = a.lon_deg + f * (b.lon_deg - a.lon_deg)
+        flown = offset + a.alt_m + f * (b.alt_m - a.alt_m)
+        assert np.all(flown >= hill(s_lon, lat[:1]) + 60.0 - 0.5)  # sampling at 5 m of a 150 m hill
+
+
+def test_without_callback_the_path_heights_are_used() -> None:
+    t = np.linspace(0, 1, 301)
+    lon = 8.0 + 0.03 * t
+    lat = np.full_like(t, 47.0)
+    ground = hill(lon, lat)
+    m = build_mission(lon, lat, ground, profile="px4-multicopter",
+                      options=MissionOptions(vertical_datum="MSL", clearance_m=30.0))  # fmt: skip
+    wps = [it for it in m.items if it.command == Command.NAV_WAYPOINT]
+    path_x = lon
+    for a, b in itertools.pairwise(wps):
+        inside = (path_x > a.lon_deg) & (path_x < b.lon_deg)
+        f = (path_x[inside] - a.lon_deg) / (b.lon_deg - a.lon_deg)
+        flown = m.home_ground_m + a.alt_m + f * (b.alt_m - a.alt_m)
+        assert np.all(flown >= ground[inside] + 30.0 - 0.02)
+
+
+def test_never_zero_nan_or_out_of_range() -> None:
+    t = np.linspace(-1, 1, 101)
+    m = build_mission(0.001 * t, 0.001 * t, np.full(101, 5.0), profile="px4-rover",
+                      options=MissionOptions(vertical_datum="MSL", tolerance_m=0.01))  # fmt: skip
+    positional = [it for it in m.items if it.is_positional]
+    assert len(positional) == 2  # the straight line through (0, 0)
+    for it in positional:
+        assert round(it.lat_deg * 1e7) != 0
+        assert round(it.lon_deg * 1e7) != 0
+        assert math.isfinite(it.alt_m)
+    assert quantise_deg(0.0, limit_deg=90) == 1e-7
+    assert quantise_deg(-4e-8, limit_deg=90) == 1e-7
+    assert quantise_deg(200.0, limit_deg=180) == 180.0
+
+
+@given(st.floats(-1000.0, 9000.0))
+def test_ardupilot_altitude_survives_the_centimetre_store(alt_m: float) -> None:
+    f32 = np.float32
+    z = ardupilot_alt_m(alt_m)
+    stored = float(f32(f32(int(f32(f32(z) * f32(100.0)))) * f32(0.01)))
+    assert stored == z
+    assert abs(z - alt_m) <= 0.1  # float32 spacing at 9 km is 1 mm; fixed points are sparse
