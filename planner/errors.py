@@ -79,9 +79,21 @@ class PointOffTerrainError(InvalidInputError):
 
     code = "point_off_terrain"
 
-    def __init__(self, which: Literal["start", "goal"], x_m: float, y_m: float) -> None:
-        super().__init__(f"{which} ({x_m:.1f} m, {y_m:.1f} m) lies outside the terrain")
+    def __init__(
+        self, which: Literal["start", "goal"], x_m: float, y_m: float, *, where: str = ""
+    ) -> None:
+        where = where or "outside the terrain (or in a no-data hole)"
+        super().__init__(f"{which} ({x_m:.1f} m, {y_m:.1f} m) lies {where}")
         self.which = which
+
+
+class PointInNoGoError(PointOffTerrainError):
+    """Start or goal inside a no-go area."""
+
+    code = "point_in_no_go"
+
+    def __init__(self, which: Literal["start", "goal"], x_m: float, y_m: float) -> None:
+        super().__init__(which, x_m, y_m, where="in a no-go area")
 
 
 class NoPathError(PlannerError):

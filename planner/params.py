@@ -108,3 +108,77 @@ class FeatureParams:
     def fingerprint(self) -> str:
         """Return a short stable hash of the values (part of cache keys)."""
         return _fingerprint(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SearchParams:
+    """Potentials, descent and vehicle limits of a plan (``spec/algorithm.md`` 5-7).
+
+    Lengths of the paper's method are multiples of the mesh's mean edge length
+    ``rho_e``, so the same values mean the same on every mesh (paper defaults).
+
+    Attributes
+    ----------
+    zeta : float
+        Weight of the attractive potential (paper: 0.65 on real terrain, 0.8 on the
+        gap example).
+    eta : float or None
+        Weight of the repulsive potential; None: ``1 - zeta`` (the paper's rule).
+    transition_rho_e : float
+        ``d``: where the attractive well turns from parabolic to conic, in ``rho_e``.
+    influence_rho_e : float
+        ``rho_o``: how far the obstacle lines repel, in ``rho_e``. The path then keeps
+        about ``0.6-1.0 rho_o`` from them (:meth:`keep_off_m` gives metres).
+    step_rho_e : float
+        ``omega``: the descent's step length, in ``rho_e``.
+    clamp : float
+        Smallest ``r = rho / rho_o`` the repulsion uses (solver distances at a line are 0).
+    max_slope_deg : float
+        Steepest ground the vehicle may drive along its path, degrees. The default
+        suits a wheeled UGV (most stop climbing well before 30 degrees); use 90 for
+        aircraft, which have no slope limit.
+    feature_weight : float
+        The global planner's penalty at an obstacle line: the cost per metre there is
+        ``1 + feature_weight`` times the cost far from it, falling to 1 at ``rho_o``.
+    max_steps_factor : float
+        The descent gives up after this many times the steps a straight walk would
+        need (a trap that neither oscillates nor stalls still ends).
+    """
+
+    zeta: float = 0.65
+    eta: float | None = None
+    transition_rho_e: float = 10.0
+    influence_rho_e: float = 4.0
+    step_rho_e: float = 0.1
+    clamp: float = 1e-3
+    max_slope_deg: float = 25.0
+    feature_weight: float = 4.0
+    max_steps_factor: float = 8.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.zeta <= 1:
+            raise InvalidInputError(f"zeta must be in [0, 1], got {self.zeta}")
+        if self.eta is not None and not 0 <= self.eta <= 1:
+            raise InvalidInputError(f"eta must be in [0, 1], got {self.eta}")
+        for name in ("transition_rho_e", "influence_rho_e", "step_rho_e", "max_steps_factor"):
+            if not getattr(self, name) > 0:
+                raise InvalidInputError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.clamp < 1:
+            raise InvalidInputError(f"clamp must be in (0, 1), got {self.clamp}")
+        if not 0 < self.max_slope_deg <= 90:
+            raise InvalidInputError(f"max_slope_deg must be in (0, 90], got {self.max_slope_deg}")
+        if not self.feature_weight >= 0:
+            raise InvalidInputError(f"feature_weight must be >= 0, got {self.feature_weight}")
+
+    @property
+    def repulsion(self) -> float:
+        """``eta``, defaulting to ``1 - zeta``."""
+        return 1.0 - self.zeta if self.eta is None else self.eta
+
+    def keep_off_m(self, rho_e_m: float) -> float:
+        """Return ``rho_o`` in metres on a mesh of mean edge length `rho_e_m`."""
+        return self.influence_rho_e * rho_e_m
+
+    def fingerprint(self) -> str:
+        """Return a short stable hash of the values (part of cache keys)."""
+        return _fingerprint(self)

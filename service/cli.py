@@ -16,7 +16,11 @@ from typing import Any
 
 from planner import MeshParams, build_mesh, describe
 from planner.terrain import DEFAULT_MAX_CELLS
-from service import cli_mission
+from planner.params import SearchParams
+from planner.pipeline import prepare_terrain
+from planner.pipeline_types import Method, PlanRequest, Tactic
+from service import cli_mission, cli_plan
+from service.cli_plan import print_summary, run_plan
 from service.files import DemoDEM, load_terrain, write_mesh
 from service.progress import TerminalProgress
 
@@ -110,22 +114,34 @@ def cmd_mesh(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Run the main job on the embedded real DEM and say where the results are."""
+    """Plan on the embedded real DEM and say where the results are."""
     out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
     progress = TerminalProgress(quiet=args.quiet)
     progress("reading embedded DEM", 0.0)
     terrain = load_terrain("demo")
-    info = describe(terrain)
-    (out / "info.json").write_text(json.dumps(info, indent=2) + "\n")
-    progress("building mesh", 0.0)
-    mesh = build_mesh(terrain)
-    progress("writing mesh", 0.0)
-    write_mesh(out / "mesh.ply", mesh)
-    progress.close()
-    print(f"demo terrain: {DemoDEM.name} (USGS DEM, Jacksboro fault, Tennessee), {DemoDEM.path()}")
-    print(f"  {info['size']['rows']} x {info['size']['cols']} cells, {mesh.n_vertices:,} vertices")
-    print(f"results in {out.resolve()}/: info.json, mesh.ply, mesh.frame.json")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "info.json").write_text(json.dumps(describe(terrain), indent=2) + "\n")
+    frame = terrain.georef.frame if terrain.georef else None
+    assert frame is not None
+    (sx,), (sy,) = frame.from_lonlat([DemoDEM.start_lonlat[0]], [DemoDEM.start_lonlat[1]])
+    (gx,), (gy,) = frame.from_lonlat([DemoDEM.goal_lonlat[0]], [DemoDEM.goal_lonlat[1]])
+    request = PlanRequest(
+        start_xy_m=(float(sx), float(sy)),
+        goal_xy_m=(float(gx), float(gy)),
+        tactic=Tactic(args.tactic),
+        method=Method(args.method),
+        params=SearchParams(zeta=args.zeta, eta=args.eta, max_slope_deg=args.max_slope_deg),
+    )
+    model = prepare_terrain(terrain, progress=progress)
+    print(f"demo terrain: {DemoDEM.name} (USGS DEM, Jacksboro fault, Tennessee) from matplotlib")
+    print(
+        f"  {args.tactic} path from lon,lat {DemoDEM.start_lonlat} to {DemoDEM.goal_lonlat}, "
+        f"vehicle {args.vehicle}"
+    )
+    path, outputs = run_plan(
+        model, request, out, vehicle=args.vehicle, clearance_m=None, progress=progress
+    )
+    print_summary(path, outputs, out)
     return 0
 
 
@@ -149,12 +165,18 @@ def build_parser() -> argparse.ArgumentParser:
     mesh.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     mesh.set_defaults(handler=cmd_mesh)
 
-    demo = sub.add_parser("demo", help="run on the embedded real DEM (no download)")
-    demo.add_argument(
-        "-o", "--output", default="out/demo", help="output folder (default %(default)s)"
-    )
+    demo = sub.add_parser("demo", help="plan on the embedded real DEM (no download)")
+    demo.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
+    demo.add_argument("--tactic", choices=[t.value for t in Tactic], default="covert")
+    demo.add_argument("--method", choices=[m.value for m in Method], default="auto")
+    demo.add_argument("--zeta", type=float, default=0.65)
+    demo.add_argument("--eta", type=float, default=None)
+    demo.add_argument("--max-slope-deg", type=float, default=25.0)
+    demo.add_argument("--vehicle", default="ardupilot-copter", help="mission profile")
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     demo.set_defaults(handler=cmd_demo)
+
+    cli_plan.register(sub, _add_terrain_options)
 
     cli_mission.register(sub)  # mission, upload, download
     return parser

@@ -33,6 +33,9 @@ class DemoDEM:
     """
 
     name: ClassVar[str] = "jacksboro_fault_dem.npz"
+    vertical_datum: ClassVar[str] = "mean sea level (USGS DEM: NGVD29 or NAVD88, not stated)"
+    start_lonlat: ClassVar[tuple[float, float]] = (-84.36, 36.69)
+    goal_lonlat: ClassVar[tuple[float, float]] = (-84.22, 36.50)
 
     @staticmethod
     def path() -> Path:
@@ -65,7 +68,11 @@ def load_terrain(
 
     An ESRI ASCII grid's ``.prj`` sidecar (same stem) is read when it exists.
     """
-    path = DemoDEM.path() if str(path) == "demo" else Path(path)
+    if str(path) == "demo":
+        path = DemoDEM.path()
+        # The file does not say; USGS DEMs are orthometric heights (NGVD29 or NAVD88).
+        vertical_datum = vertical_datum or DemoDEM.vertical_datum
+    path = Path(path)
     data = read_bytes(path)
     prj = None
     if path.suffix.lower() == ".asc":

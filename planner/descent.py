@@ -1,0 +1,282 @@
+"""Steepest descent of a potential over a terrain surface (paper III-E, eq. 8-9).
+
+``q(k) = q(k-1) + omega F / |F|``: the walk moves freely inside faces and across them,
+not from vertex to vertex. The force inside a face is the gradient of a quadratic fitted
+to the potential at the face's three corners and the far corners of its (up to) three
+edge neighbours (paper eq. 9; six values, six coefficients), so it varies smoothly and
+the path is smooth, where a per-face constant gradient would zigzag.
+
+The walk runs in plan view (x, y) on the surface's metric: on a face with height
+gradient ``h``, the first fundamental form is ``G = I + h h^T``; the steepest descent
+direction of ``U`` on the surface is ``-G^-1 grad U`` and a step of surface length
+``omega`` is a plan step ``d`` with ``d^T G d = omega^2``. Because a terrain is a height
+field, crossing an edge needs no unfolding: the plan point simply enters the next face.
+
+One iteration is a handful of float operations on per-face data cached on first
+visit, so the loop over steps (not over vertices) costs microseconds per step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from planner.errors import PlanningTimeout
+from planner.locate import SurfaceLocator
+from planner.types import FloatArray, IndexArray
+
+Status = Literal["reached", "trapped", "oscillating", "left_terrain", "too_long"]
+
+
+@dataclass(frozen=True, eq=False)
+class DescentResult:
+    """Outcome of one descent.
+
+    Attributes
+    ----------
+    xy_m : ndarray of shape (P, 2), float64
+        Plan positions of the walk, local ENU metres, from the start (and, when
+        ``status == "reached"``, ending exactly at the goal).
+    faces : ndarray of shape (P,), int64
+        Face holding each point.
+    status : str
+        ``reached``; ``trapped`` (no new low of the potential for ``patience`` steps:
+        a local minimum); ``oscillating`` (the walk keeps reversing); ``left_terrain``
+        (the force points off the mesh); ``too_long`` (step budget spent).
+    reason : str
+        One line for humans; ``xy_m[-1]`` says where it happened.
+    """
+
+    xy_m: FloatArray
+    faces: IndexArray
+    status: Status
+    reason: str
+
+
+class _FaceData:
+    """Per-face quadratic fit of the potential and the face plane, cached per visit."""
+
+    def __init__(self, locator: SurfaceLocator, potential: FloatArray, scale_m: float) -> None:
+        mesh = locator.mesh
+        self._xy = mesh.vertices[:, :2]
+        self._z = mesh.vertices[:, 2]
+        self._faces = mesh.faces
+        self._nbr = locator.face_neighbours
+        self._u = potential
+        self._scale = scale_m
+        self._cache: dict[int, tuple[float, ...]] = {}
+
+    def get(self, f: int) -> tuple[float, ...]:
+        """Return (cx, cy, s, A, B, C, D, E, hx, hy, x0, y0, x1, y1, x2, y2, F) of face `f`."""
+        data = self._cache.get(f)
+        if data is None:
+            data = self._fit(f)
+            self._cache[f] = data
+        return data
+
+    def _fit(self, f: int) -> tuple[float, ...]:
+        corners = self._faces[f]
+        ids = [int(v) for v in corners]
+        for j in range(3):
+            g = int(self._nbr[f, j])
+            if g >= 0:
+                far = [int(v) for v in self._faces[g] if v not in corners]
+                if far and far[0] not in ids:
+                    ids.append(far[0])
+        pts = self._xy[ids]
+        centre = self._xy[corners].mean(axis=0)
+        s = self._scale
+        x, y = (pts[:, 0] - centre[0]) / s, (pts[:, 1] - centre[1]) / s
+        u = self._u[ids]
+        if len(ids) >= 6:
+            design = np.column_stack([0.5 * x * x, x * y, 0.5 * y * y, x, y, np.ones_like(x)])
+            coef, *_ = np.linalg.lstsq(design, u, rcond=1e-10)
+            a, b, c, d, e, f0 = (float(v) for v in coef)
+        else:  # boundary face with too few neighbours: the plane through its corners
+            design = np.column_stack([x[:3], y[:3], np.ones(3)])
+            coef = np.linalg.solve(design, u[:3])
+            a = b = c = 0.0
+            d, e, f0 = float(coef[0]), float(coef[1]), float(coef[2])
+        # height gradient of the face plane (metres per metre)
+        p = self._xy[corners]
+        z = self._z[corners]
+        plane = np.linalg.solve(np.column_stack([p, np.ones(3)]), z)
+        return (
+            float(centre[0]),
+            float(centre[1]),
+            s,
+            a,
+            b,
+            c,
+            d,
+            e,
+            float(plane[0]),
+            float(plane[1]),
+            float(p[0, 0]),
+            float(p[0, 1]),
+            float(p[1, 0]),
+            float(p[1, 1]),
+            float(p[2, 0]),
+            float(p[2, 1]),
+            f0,
+        )
+
+
+def _inside(data: tuple[float, ...], x: float, y: float) -> bool:
+    x0, y0, x1, y1, x2, y2 = data[10:16]
+    eps = -1e-9 * ((x1 - x0) ** 2 + (y1 - y0) ** 2)
+    return (
+        (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) >= eps
+        and (x2 - x1) * (y - y1) - (y2 - y1) * (x - x1) >= eps
+        and (x0 - x2) * (y - y2) - (y0 - y2) * (x - x2) >= eps
+    )
+
+
+def descend(
+    locator: SurfaceLocator,
+    potential: FloatArray,
+    start_xy_m: tuple[float, float],
+    goal_xy_m: tuple[float, float],
+    goal_faces: IndexArray,
+    *,
+    step_m: float,
+    max_steps: int,
+    patience: int,
+    should_stop: Callable[[], bool],
+    check_every: int = 4096,
+) -> DescentResult:
+    """Walk down `potential` from start until a face of `goal_faces` is entered.
+
+    Parameters
+    ----------
+    locator : SurfaceLocator
+        Of the mesh the potential lives on.
+    potential : ndarray of shape (V,), float64
+        Per-vertex potential, finite.
+    start_xy_m, goal_xy_m : (float, float)
+        Plan positions, local ENU metres (both on the mesh).
+    goal_faces : ndarray of shape (G,), int64
+        Faces whose entry ends the walk (the goal vertex's one-ring).
+    step_m : float
+        ``omega``: surface length of one step, metres.
+    max_steps : int
+        Step budget.
+    patience : int
+        Steps without a new minimum of the potential before the walk counts as trapped.
+    should_stop : callable
+        Checked every `check_every` steps; True raises PlanningTimeout.
+
+    Returns
+    -------
+    DescentResult
+    """
+    faces_data = _FaceData(locator, potential, scale_m=step_m * 10.0)
+    neighbours = locator.face_neighbours
+    goal_set = {int(f) for f in goal_faces}
+    start_face = int(locator.locate(np.array([start_xy_m]))[0][0])
+    x, y = float(start_xy_m[0]), float(start_xy_m[1])
+    f = start_face
+    xs, ys, fs = [x], [y], [f]
+    # first step: along the start-to-goal direction (paper: projected onto the start's ring)
+    dx0, dy0 = goal_xy_m[0] - x, goal_xy_m[1] - y
+    norm0 = math.hypot(dx0, dy0) or 1.0
+    direction: tuple[float, float] | None = (dx0 / norm0, dy0 / norm0)
+    best_u = _potential_at(faces_data.get(f), x, y)
+    best_k = 0
+    window = 100  # steps over which the walk must get somewhere
+    for k in range(1, max_steps + 1):
+        if k % check_every == 0 and should_stop():
+            raise PlanningTimeout("planning stopped during the potential descent")
+        data = faces_data.get(f)
+        cx, cy, s, a, b, c, d, e, hx, hy = data[:10]
+        if direction is None:
+            lx, ly = (x - cx) / s, (y - cy) / s
+            gx, gy = a * lx + b * ly + d, b * lx + c * ly + e
+            # -G^-1 grad U with G = I + h h^T  (Sherman-Morrison)
+            hg = hx * gx + hy * gy
+            denom = 1.0 + hx * hx + hy * hy
+            dx, dy = -(gx - hx * hg / denom), -(gy - hy * hg / denom)
+        else:
+            dx, dy = direction
+            direction = None
+        # scale to a surface step of step_m: d^T G d = |d|^2 + (h . d)^2
+        length = math.sqrt(dx * dx + dy * dy + (hx * dx + hy * dy) ** 2)
+        if length == 0.0:
+            return _result(xs, ys, fs, "trapped", "the force vanishes")
+        dx, dy = dx * step_m / length, dy * step_m / length
+        # A walk that chatters along the edge of the repulsion still slides forward; one
+        # whose position stops moving (net displacement over a window) has settled.
+        if k % window == 0:
+            if k >= window and math.hypot(x - xs[-window], y - ys[-window]) < 3.0 * step_m:
+                return _result(
+                    xs, ys, fs, "oscillating",
+                    "the descent oscillates: a local minimum of the potential",
+                )  # fmt: skip
+        nx, ny = x + dx, y + dy
+        nf = _find_face(faces_data, neighbours, locator, f, nx, ny)
+        if nf < 0:
+            return _result(
+                xs, ys, fs, "left_terrain",
+                "the descent is pushed off the terrain",
+            )  # fmt: skip
+        x, y, f = nx, ny, nf
+        xs.append(x)
+        ys.append(y)
+        fs.append(f)
+        if f in goal_set:
+            xs.append(float(goal_xy_m[0]))
+            ys.append(float(goal_xy_m[1]))
+            fs.append(int(locator.locate(np.array([goal_xy_m]))[0][0]))
+            return _result(xs, ys, fs, "reached", "reached the goal")
+        u_here = _potential_at(faces_data.get(f), x, y)
+        if u_here < best_u - 1e-12 * max(1.0, abs(best_u)):
+            best_u, best_k = u_here, k
+        elif k - best_k > patience:
+            return _result(
+                xs, ys, fs, "trapped",
+                f"no descent for {patience} steps: a local minimum of the potential",
+            )  # fmt: skip
+    return _result(xs, ys, fs, "too_long", f"no arrival within {max_steps} steps")
+
+
+def _potential_at(data: tuple[float, ...], x: float, y: float) -> float:
+    cx, cy, s, a, b, c, d, e = data[:8]
+    lx, ly = (x - cx) / s, (y - cy) / s
+    return 0.5 * a * lx * lx + b * lx * ly + 0.5 * c * ly * ly + d * lx + e * ly + data[16]
+
+
+def _find_face(
+    faces_data: _FaceData,
+    neighbours: IndexArray,
+    locator: SurfaceLocator,
+    f: int,
+    x: float,
+    y: float,
+) -> int:
+    """Face holding (x, y): this one, a neighbour, a neighbour's neighbour, else a search."""
+    if _inside(faces_data.get(f), x, y):
+        return f
+    ring = [int(g) for g in neighbours[f] if g >= 0]
+    for g in ring:
+        if _inside(faces_data.get(g), x, y):
+            return g
+    for g in ring:
+        for h in neighbours[g]:
+            if h >= 0 and h != f and _inside(faces_data.get(int(h)), x, y):
+                return int(h)
+    return int(locator.locate(np.array([[x, y]]))[0][0])
+
+
+def _result(
+    xs: list[float], ys: list[float], fs: list[int], status: Status, reason: str
+) -> DescentResult:
+    return DescentResult(
+        xy_m=np.column_stack([xs, ys]).astype(np.float64),
+        faces=np.asarray(fs, dtype=np.int64),
+        status=status,
+        reason=reason,
+    )

@@ -1,0 +1,121 @@
+"""Where plan-view points lie on a terrain mesh, and what the surface holds there.
+
+A terrain mesh is a height field: every point (x, y) of its footprint lies in exactly
+one face seen from above. :class:`SurfaceLocator` finds that face for many points at
+once (a k-d tree of face centroids, then exact barycentric tests on the nearest
+candidates) and interpolates vertex fields there. Build one per mesh and reuse it.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.types import FloatArray, IndexArray, Mesh
+
+
+class SurfaceLocator:
+    """Point location and interpolation on one mesh, in plan view.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Faces counter-clockwise seen from +z (as every planner mesh is).
+    candidates : int, default 32
+        Most face centroids tested per point. Points are first tested against their 4
+        nearest centroids (enough on grids), the rest against `candidates`. A point that
+        no candidate holds is reported as off the mesh (outside, or in a hole); on TINs
+        with long slivers raise it.
+    """
+
+    def __init__(self, mesh: Mesh, *, candidates: int = 32) -> None:
+        self.mesh = mesh
+        self._k = max(1, min(candidates, len(mesh.faces)))
+        corners = mesh.vertices[mesh.faces][:, :, :2]  # (F, 3, 2)
+        self._tree = cKDTree(corners.mean(axis=1))
+        # Edge functions of each face: point p is inside when all three are >= 0.
+        self._a = corners
+        self._edge = np.roll(corners, -1, axis=1) - corners  # (F, 3, 2)
+        twice_area = self._edge[:, 0, 0] * (-self._edge[:, 2, 1]) - self._edge[:, 0, 1] * (
+            -self._edge[:, 2, 0]
+        )
+        self._twice_area = np.where(np.abs(twice_area) > 0, twice_area, np.inf)
+
+    def locate(self, xy_m: FloatArray) -> tuple[IndexArray, FloatArray]:
+        """Return the face holding each point and its barycentric coordinates.
+
+        Parameters
+        ----------
+        xy_m : ndarray of shape (N, 2), float64
+            Plan positions, local ENU metres.
+
+        Returns
+        -------
+        faces : ndarray of shape (N,), int64
+            Face index, or -1 where the point is off the mesh.
+        barycentric : ndarray of shape (N, 3), float64
+            Weights of the face's corners (NaN where off the mesh).
+        """
+        xy = np.atleast_2d(np.asarray(xy_m, dtype=np.float64))
+        faces, weights = self._locate(xy, min(4, self._k))
+        miss = np.flatnonzero(faces < 0)
+        if len(miss) and self._k > 4:
+            faces[miss], weights[miss] = self._locate(xy[miss], self._k)
+        return faces, weights
+
+    def _locate(self, xy: FloatArray, k: int) -> tuple[IndexArray, FloatArray]:
+        _, cand = self._tree.query(xy, k=k)
+        cand = np.asarray(cand, dtype=np.int64).reshape(len(xy), k)
+        # (N, k, 3) signed edge functions; the barycentric weight of corner j is the
+        # edge function of the edge opposite j, divided by twice the face area.
+        a = self._a[cand]  # (N, k, 3, 2)
+        e = self._edge[cand]
+        rel = xy[:, None, None, :] - a
+        cross = e[..., 0] * rel[..., 1] - e[..., 1] * rel[..., 0]  # (N, k, 3)
+        bary = np.roll(cross, -1, axis=2) / self._twice_area[cand][..., None]
+        tolerance = -1e-9
+        inside = (bary >= tolerance).all(axis=2)
+        hit = inside.any(axis=1)
+        first = np.argmax(inside, axis=1)
+        rows = np.arange(len(xy))
+        faces = np.where(hit, cand[rows, first], -1)
+        weights = np.clip(bary[rows, first], 0.0, None)
+        weights /= weights.sum(axis=1, keepdims=True)
+        weights[~hit] = np.nan
+        return faces.astype(np.int64), weights
+
+    def interpolate(self, values: FloatArray, xy_m: FloatArray) -> FloatArray:
+        """Return a vertex field (V,) interpolated linearly at plan points (N, 2); NaN off the mesh."""
+        faces, bary = self.locate(xy_m)
+        out = np.full(len(faces), np.nan)
+        on = faces >= 0
+        out[on] = np.einsum("ij,ij->i", bary[on], values[self.mesh.faces[faces[on]]])
+        return out
+
+    @cached_property
+    def face_neighbours(self) -> IndexArray:
+        """ndarray of shape (F, 3), int64: the face across edge j (corner j to j+1), or -1."""
+        return face_neighbours(self.mesh.faces, self.mesh.n_vertices)
+
+
+def face_neighbours(faces: IndexArray, n_vertices: int) -> IndexArray:
+    """Return the face across each face edge, ndarray of shape (F, 3), int64 (-1: none).
+
+    Edge j of face f runs from corner j to corner j + 1. Faces sharing an edge in
+    opposite directions (a consistently oriented manifold) are neighbours; an edge with
+    more than two faces pairs the first two found.
+    """
+    n_faces = len(faces)
+    a = faces.ravel()
+    b = faces[:, [1, 2, 0]].ravel()
+    key = np.minimum(a, b) * np.int64(n_vertices) + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    same = sorted_key[1:] == sorted_key[:-1]
+    left, right = order[:-1][same], order[1:][same]
+    out = np.full(3 * n_faces, -1, dtype=np.int64)
+    out[left] = right // 3
+    out[right] = left // 3
+    return out.reshape(n_faces, 3)

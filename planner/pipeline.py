@@ -1,0 +1,430 @@
+"""The planner's stages, in order, and the data that passes between them.
+
+``prepare_terrain`` does everything that does not depend on the endpoints (mesh, ridge
+and valley lines, their distance fields) once per tile; ``plan_path`` answers one
+start/goal/tactic request on it. The service caches the products of each stage
+(:func:`build_mesh`, :func:`extract_features`, :func:`obstacle_fields`) between runs, so
+a second plan on a tile starts at ``plan_path``.
+
+Termination follows OMPL: every stage takes ``should_stop`` and raises
+:class:`planner.errors.PlanningTimeout` naming the stage when it returns True.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+import numpy as np
+
+from planner.errors import PlanningTimeout
+from planner.features import extract_features
+from planner.geodesic import GeodesicSolver
+from planner.mesh import build_mesh
+from planner.params import FeatureParams, MeshParams
+from planner.descent import descend
+from planner.errors import InvalidInputError, NoPathError, PointInNoGoError, PointOffTerrainError
+from planner.locate import SurfaceLocator
+from planner.objectives import cost_per_metre, total_potential
+from planner.params import SearchParams
+from planner.pipeline_types import (
+    Method,
+    ObstacleFields,
+    PathReport,
+    PlannedPath,
+    PlanRequest,
+    Tactic,
+)
+from planner.report import RELIEF_RADIUS_RHO_E, SLOPE_WINDOW_RHO_E, local_relief_m, path_report, path_slopes_deg
+from planner.search import (
+    SurfaceGraph,
+    arc_allowed,
+    blocked_vertices,
+    densify,
+    least_cost_path,
+    relax_path,
+    surface_graph,
+)
+from planner.types import BoolArray, FeatureLines, FloatArray, IndexArray, Mesh, Terrain
+
+Progress = Callable[[str, float], None]
+StopCheck = Callable[[], bool]
+
+
+def never() -> bool:
+    """Never ask to stop (the default ``should_stop``)."""
+    return False
+
+
+def _silent(stage: str, fraction: float) -> None:
+    """Ignore progress reports."""
+
+
+def check_stop(should_stop: StopCheck, stage: str) -> None:
+    """Raise PlanningTimeout naming `stage` if `should_stop()` says so."""
+    if should_stop():
+        raise PlanningTimeout(f"planning stopped during {stage}")
+
+
+@dataclass(frozen=True, eq=False)
+class TerrainModel:
+    """Everything on one tile that does not depend on the endpoints.
+
+    Attributes
+    ----------
+    mesh : Mesh
+    features : FeatureLines
+    fields : ObstacleFields
+    """
+
+    mesh: Mesh
+    features: FeatureLines
+    fields: ObstacleFields
+
+    @cached_property
+    def solver(self) -> GeodesicSolver:
+        """The geodesic solver of the mesh, built on first use and kept (in memory only)."""
+        return GeodesicSolver(self.mesh)
+
+    @cached_property
+    def locator(self) -> SurfaceLocator:
+        """Point location on the mesh, built on first use and kept."""
+        return SurfaceLocator(self.mesh)
+
+    @cached_property
+    def graph(self) -> SurfaceGraph:
+        """The chord graph of the global planner, built on first use and kept."""
+        return surface_graph(self.mesh)
+
+    @cached_property
+    def relief_m(self) -> FloatArray:
+        """(V,) metres: source height minus the mean around it (reports' relative height)."""
+        return local_relief_m(self.mesh, RELIEF_RADIUS_RHO_E * self.mesh.mean_edge_length_m)
+
+
+def obstacle_fields(
+    mesh: Mesh,
+    features: FeatureLines,
+    *,
+    solver: GeodesicSolver | None = None,
+    should_stop: StopCheck = never,
+) -> ObstacleFields:
+    """Return the geodesic distance fields of the ridge and of the valley lines.
+
+    The distance is measured to the polylines themselves (points on edges), not only to
+    their nearest vertices, so it is accurate to a small fraction of an edge in the band
+    where the repulsion acts (``spec/algorithm.md`` section 4).
+    """
+    solver = solver or GeodesicSolver(mesh)
+    out = []
+    for kind in ("ridge", "valley"):
+        check_stop(should_stop, f"{kind} distance field")
+        lines = [
+            line for line, k in zip(features.polylines, features.kind, strict=True) if k == kind
+        ]
+        if not lines:
+            out.append(np.full(mesh.n_vertices, np.inf))
+            continue
+        out.append(solver.distance_to_polylines_m(lines, should_stop=should_stop))
+    return ObstacleFields(ridge_distance_m=out[0], valley_distance_m=out[1])
+
+
+def prepare_terrain(
+    terrain: Terrain | Mesh,
+    *,
+    mesh_params: MeshParams | None = None,
+    feature_params: FeatureParams | None = None,
+    progress: Progress = _silent,
+    should_stop: StopCheck = never,
+) -> TerrainModel:
+    """Run the endpoint-independent stages: mesh, ridge/valley lines, distance fields."""
+    mesh_params = mesh_params or MeshParams()
+    progress("mesh", 0.0)
+    check_stop(should_stop, "mesh")
+    mesh = build_mesh(terrain, mesh_params)
+    if feature_params is None:
+        feature_params = FeatureParams(feature_scale_m=mesh_params.smooth_m or None)
+    progress("features", 0.0)
+    check_stop(should_stop, "features")
+    features = extract_features(mesh, feature_params, progress=lambda s, f: progress("features", f))
+    progress("distance fields", 0.0)
+    solver = GeodesicSolver(mesh)
+    fields = obstacle_fields(mesh, features, solver=solver, should_stop=should_stop)
+    model = TerrainModel(mesh=mesh, features=features, fields=fields)
+    model.__dict__["solver"] = solver  # keep the solver already built
+    progress("distance fields", 1.0)
+    return model
+
+
+@dataclass(frozen=True)
+class _Endpoint:
+    xy_m: tuple[float, float]
+    face: int
+    barycentric: FloatArray
+    corners: IndexArray
+
+    def corner_distances_m(self, mesh: Mesh) -> FloatArray:
+        return np.asarray(
+            np.hypot(*(mesh.vertices[self.corners, :2] - self.xy_m).T), dtype=np.float64
+        )
+
+
+def plan_path(
+    model: TerrainModel,
+    request: PlanRequest,
+    *,
+    progress: Progress = _silent,
+    should_stop: StopCheck = never,
+) -> PlannedPath:
+    """Plan one path on a prepared tile (``spec/algorithm.md`` sections 5-7).
+
+    ``method="potential"`` is the paper's steepest descent on ``U = U_att + U_rep``;
+    ``"global"`` the least-cost path for a cost per metre that grows near the obstacle
+    lines, straightened on the surface; ``"auto"`` runs the descent and falls back to
+    the global planner when it is trapped or breaks a vehicle limit, and says why.
+
+    Raises
+    ------
+    PointOffTerrainError
+        An endpoint lies off the terrain, in a hole, or in a no-go area.
+    NoPathError
+        The goal cannot be reached within the vehicle's limits (or, for
+        ``method="potential"``, the descent fails).
+    PlanningTimeout
+        `should_stop` returned True.
+    """
+    mesh, params, tactic = model.mesh, request.params, request.tactic
+    rho_e = mesh.mean_edge_length_m
+    locator = model.locator
+    start, goal = _endpoints(model, request)
+    blocked = blocked_vertices(mesh, request.no_go_xy_m) if request.no_go_xy_m else None
+    for which, end in (("start", start), ("goal", goal)):
+        if blocked is not None and blocked[end.corners].any():
+            raise PointInNoGoError(which, *end.xy_m)
+    obstacle = model.fields.obstacle_m(tactic)
+    check_stop(should_stop, "goal distance field")
+    progress("goal distance field", 0.0)
+    straight_m = float(np.hypot(goal.xy_m[0] - start.xy_m[0], goal.xy_m[1] - start.xy_m[1]))
+    rho_goal = model.solver.distance_to_points_m(
+        [goal.face],
+        [goal.barycentric],
+        until_reached=start.corners,
+        beyond_m=straight_m + 20.0 * rho_e,
+        should_stop=should_stop,
+    )
+    fallback: str | None = None
+    xy: FloatArray | None = None
+    used = Method.POTENTIAL
+    if request.method in (Method.AUTO, Method.POTENTIAL):
+        progress("potential descent", 0.0)
+        result = _descend(model, rho_goal, obstacle, start, goal, params, straight_m, should_stop)
+        problem = result[1] or _limit_violation(model, result[0], params, request, blocked)
+        if problem is None:
+            xy = result[0]
+        elif request.method is Method.POTENTIAL:
+            raise NoPathError(f"the potential descent failed: {problem}")
+        else:
+            fallback = problem
+    if xy is None:
+        used = Method.GLOBAL
+        progress("global least-cost path", 0.0)
+        check_stop(should_stop, "global least-cost path")
+        xy = _global_path(model, obstacle, start, goal, params, request, blocked)
+    progress("report", 0.0)
+    check_stop(should_stop, "report")
+    baselines = _baselines(model, rho_goal, start, goal, params, should_stop)
+    xyz = _drape(model, xy)
+    report = _report(model, xyz, tactic, params)
+    georef = mesh.georef
+    if georef is not None:
+        lon, lat = georef.frame.to_lonlat(xyz[:, 0], xyz[:, 1])
+    else:
+        lon = lat = np.zeros(0)
+    progress("done", 1.0)
+    return PlannedPath(
+        xyz_m=xyz,
+        lon_deg=lon,
+        lat_deg=lat,
+        vertical_datum=georef.vertical_datum if georef else "unknown",
+        method=used,
+        fallback_reason=fallback,
+        report=report,
+        baselines={
+            name: _report(model, _drape(model, b), tactic, params) for name, b in baselines.items()
+        },
+    )
+
+
+def _endpoints(model: TerrainModel, request: PlanRequest) -> tuple[_Endpoint, _Endpoint]:
+    mesh = model.mesh
+    points = np.array([request.start_xy_m, request.goal_xy_m])
+    faces, bary = model.locator.locate(points)
+    out = []
+    for which, xy, f, b in zip(("start", "goal"), points, faces, bary, strict=True):
+        if f < 0:
+            raise PointOffTerrainError(which, float(xy[0]), float(xy[1]))  # type: ignore[arg-type]
+        out.append(_Endpoint((float(xy[0]), float(xy[1])), int(f), b, mesh.faces[f].copy()))
+    if np.hypot(*(points[1] - points[0])) < 1e-6:
+        raise InvalidInputError("start and goal are the same point")
+    return out[0], out[1]
+
+
+def _descend(
+    model: TerrainModel,
+    rho_goal: FloatArray,
+    obstacle: FloatArray,
+    start: _Endpoint,
+    goal: _Endpoint,
+    params: SearchParams,
+    straight_m: float,
+    should_stop: StopCheck,
+) -> tuple[FloatArray, str | None]:
+    """Run the paper's descent; returns the path and None, or the partial walk and why it failed."""
+    mesh = model.mesh
+    rho_e = mesh.mean_edge_length_m
+    potential = total_potential(rho_goal, obstacle, rho_e, params)
+    return _walk(model, potential, start, goal, params.step_rho_e * rho_e,
+                 straight_m, params.max_steps_factor, should_stop)  # fmt: skip
+
+
+def _walk(
+    model: TerrainModel,
+    potential: FloatArray,
+    start: _Endpoint,
+    goal: _Endpoint,
+    step_m: float,
+    straight_m: float,
+    steps_factor: float,
+    should_stop: StopCheck,
+) -> tuple[FloatArray, str | None]:
+    mesh = model.mesh
+    finite = np.isfinite(potential)
+    ceiling = float(potential[finite].max()) if finite.any() else 1.0
+    # unreached vertices are far: make them the highest ground of the potential
+    potential = np.where(finite, potential, 2.0 * abs(ceiling) + 1.0)
+    goal_vertex = int(goal.corners[np.argmin(goal.corner_distances_m(mesh))])
+    row = mesh.vertex_faces.getrow(goal_vertex)
+    goal_faces = np.asarray(row.indices, dtype=np.int64)
+    max_steps = int(steps_factor * straight_m / step_m) + 2000
+    result = descend(
+        model.locator,
+        potential,
+        start.xy_m,
+        goal.xy_m,
+        goal_faces,
+        step_m=step_m,
+        max_steps=max_steps,
+        patience=int(20 * mesh.mean_edge_length_m / step_m),
+        should_stop=should_stop,
+    )
+    if result.status == "reached":
+        return result.xy_m, None
+    return result.xy_m, f"{result.reason} (near {_where(mesh, result.xy_m[-1])})"
+
+
+def _where(mesh: Mesh, xy: FloatArray) -> str:
+    """A point for humans: lon/lat when the terrain has them, else local metres."""
+    if mesh.georef is None:
+        return f"x {xy[0]:.0f} m, y {xy[1]:.0f} m"
+    lon, lat = mesh.georef.frame.to_lonlat([xy[0]], [xy[1]])
+    return f"lon {lon[0]:.5f}, lat {lat[0]:.5f}"
+
+
+def _limit_violation(
+    model: TerrainModel,
+    xy: FloatArray,
+    params: SearchParams,
+    request: PlanRequest,
+    blocked: BoolArray | None,
+) -> str | None:
+    """Return why a path breaks a vehicle limit, or None when it keeps them all."""
+    xyz = _drape(model, xy)
+    slopes = path_slopes_deg(xyz, SLOPE_WINDOW_RHO_E * model.mesh.mean_edge_length_m)
+    if slopes.size and slopes.max() > params.max_slope_deg:
+        return (
+            f"the descent climbs {slopes.max():.1f} degrees, steeper than the vehicle's "
+            f"limit of {params.max_slope_deg:g}"
+        )
+    if blocked is not None:
+        faces, _ = model.locator.locate(xy)
+        if blocked[model.mesh.faces[np.maximum(faces, 0)]].all(axis=1).any():
+            return "the descent enters a no-go area"
+    del request
+    return None
+
+
+def _global_path(
+    model: TerrainModel,
+    obstacle: FloatArray,
+    start: _Endpoint,
+    goal: _Endpoint,
+    params: SearchParams,
+    request: PlanRequest,
+    blocked: BoolArray | None,
+) -> FloatArray:
+    mesh = model.mesh
+    rho_e = mesh.mean_edge_length_m
+    allowed = arc_allowed(
+        mesh, model.graph, max_slope_deg=params.max_slope_deg, polygons=request.no_go_xy_m
+    )
+    cost = cost_per_metre(obstacle, params.keep_off_m(rho_e), params.feature_weight)
+    vertices = least_cost_path(
+        mesh,
+        model.graph,
+        allowed,
+        cost,
+        (start.corners, start.corner_distances_m(mesh)),
+        (goal.corners, goal.corner_distances_m(mesh)),
+    )
+    raw = np.vstack([start.xy_m, mesh.vertices[vertices, :2], goal.xy_m])
+    dense = densify(raw, 0.5 * rho_e)
+    ok_at = None if blocked is None else ~blocked
+    relaxed = relax_path(dense, model.locator, ok_at, max_shift_m=0.5 * rho_e)
+    slopes = path_slopes_deg(_drape(model, relaxed), SLOPE_WINDOW_RHO_E * rho_e)
+    if slopes.size and slopes.max() > params.max_slope_deg:
+        return dense  # straightening would break the slope limit: keep the graph's path
+    return relaxed
+
+
+def _baselines(
+    model: TerrainModel,
+    rho_goal: FloatArray,
+    start: _Endpoint,
+    goal: _Endpoint,
+    params: SearchParams,
+    should_stop: StopCheck,
+) -> dict[str, FloatArray]:
+    """The straight line and the shortest path over the surface (descent of rho_goal)."""
+    rho_e = model.mesh.mean_edge_length_m
+    line = densify(np.array([start.xy_m, goal.xy_m]), 0.5 * rho_e)
+    faces, _ = model.locator.locate(line)
+    out = {"straight": line[faces >= 0]}
+    straight_m = float(np.hypot(*(np.subtract(goal.xy_m, start.xy_m))))
+    shortest, problem = _walk(model, rho_goal, start, goal, params.step_rho_e * rho_e,
+                              straight_m, params.max_steps_factor, should_stop)  # fmt: skip
+    if problem is None:
+        out["shortest"] = shortest
+    return out
+
+
+def _drape(model: TerrainModel, xy: FloatArray) -> FloatArray:
+    """(P, 3): plan points with the source terrain height under them."""
+    z = model.locator.interpolate(model.mesh.raw_z_m, xy)
+    keep = np.isfinite(z)
+    return np.column_stack([xy[keep], z[keep]])
+
+
+def _report(
+    model: TerrainModel, xyz: FloatArray, tactic: Tactic, params: SearchParams
+) -> PathReport:
+    rho_e = model.mesh.mean_edge_length_m
+    return path_report(
+        xyz,
+        model.locator,
+        obstacle_m=model.fields.obstacle_m(tactic),
+        preferred_m=model.fields.preferred_m(tactic),
+        relief_m=model.relief_m,
+        near_m=params.keep_off_m(rho_e),
+        slope_window_m=SLOPE_WINDOW_RHO_E * rho_e,
+    )

@@ -1,0 +1,180 @@
+"""The data that passes between the planning stages: requests, fields, results."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from planner.errors import InvalidInputError
+from planner.params import SearchParams
+from planner.types import FloatArray, frozen_copy
+
+
+class Tactic(StrEnum):
+    """Which terrain lines a route should follow."""
+
+    COVERT = "covert"  # keep to the valleys: ridges repel
+    SURVEIL = "surveil"  # keep to the ridges: valleys repel
+
+
+class Method(StrEnum):
+    """How the path is found."""
+
+    AUTO = "auto"  # the paper's descent, falling back to the global planner if trapped
+    POTENTIAL = "potential"  # the paper's steepest descent on the potential field
+    GLOBAL = "global"  # least-cost path for the tactic's cost, cannot be trapped
+
+
+@dataclass(frozen=True, eq=False)
+class ObstacleFields:
+    """Geodesic distance from every vertex to the ridge and to the valley lines.
+
+    Attributes
+    ----------
+    ridge_distance_m, valley_distance_m : ndarray of shape (V,), float64
+        Distance over the surface in metres; ``np.inf`` where no line is reachable
+        (or there are no lines of that kind).
+    """
+
+    ridge_distance_m: FloatArray
+    valley_distance_m: FloatArray
+
+    def __post_init__(self) -> None:
+        ridge = frozen_copy(self.ridge_distance_m, np.float64, (None,), "ridge_distance_m")
+        valley = frozen_copy(self.valley_distance_m, np.float64, (len(ridge),), "valley_distance_m")
+        object.__setattr__(self, "ridge_distance_m", ridge)
+        object.__setattr__(self, "valley_distance_m", valley)
+
+    def obstacle_m(self, tactic: Tactic) -> FloatArray:
+        """Distance to the lines that repel under `tactic` (ridges for covert)."""
+        return self.ridge_distance_m if tactic is Tactic.COVERT else self.valley_distance_m
+
+    def preferred_m(self, tactic: Tactic) -> FloatArray:
+        """Distance to the lines `tactic` seeks (valleys for covert)."""
+        return self.valley_distance_m if tactic is Tactic.COVERT else self.ridge_distance_m
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanRequest:
+    """One planning question on a prepared tile.
+
+    Attributes
+    ----------
+    start_xy_m, goal_xy_m : (float, float)
+        Local ENU (x, y) metres of the endpoints (see :meth:`planner.geo.LocalFrame.from_lonlat`).
+    tactic : Tactic
+    method : Method
+    params : SearchParams
+    no_go_xy_m : tuple of ndarray of shape (N, 2), float64
+        Polygons (local ENU metres, closed or not) the path must not enter.
+    """
+
+    start_xy_m: tuple[float, float]
+    goal_xy_m: tuple[float, float]
+    tactic: Tactic = Tactic.COVERT
+    method: Method = Method.AUTO
+    params: SearchParams = field(default_factory=SearchParams)
+    no_go_xy_m: tuple[FloatArray, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tactic", Tactic(self.tactic))
+        object.__setattr__(self, "method", Method(self.method))
+        for name in ("start_xy_m", "goal_xy_m"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 2 or not all(np.isfinite(value)):
+                raise InvalidInputError(f"{name} must be two finite numbers, got {value}")
+            object.__setattr__(self, name, value)
+        polygons = tuple(
+            frozen_copy(p, np.float64, (None, 2), "no_go_xy_m") for p in self.no_go_xy_m
+        )
+        for polygon in polygons:
+            if len(polygon) < 3 or not np.isfinite(polygon).all():
+                raise InvalidInputError("a no-go polygon needs at least 3 finite corners")
+        object.__setattr__(self, "no_go_xy_m", polygons)
+
+
+@dataclass(frozen=True)
+class PathReport:
+    """Tactical figures of one path (all lengths in metres, along the surface).
+
+    Attributes
+    ----------
+    length_m : float
+    elevation_gain_m, elevation_loss_m : float
+        Sums of the climbs and descents of the source terrain under the path.
+    max_slope_deg : float
+        Steepest stretch of the path (over one mesh edge length or more).
+    min_obstacle_distance_m, mean_obstacle_distance_m : float
+        Geodesic distance to the lines the tactic avoids (ridges for covert).
+    mean_preferred_distance_m : float
+        Geodesic distance to the lines the tactic seeks (valleys for covert).
+    mean_relative_height_m : float
+        Path height minus the mean terrain height around it (negative: low ground).
+    share_near_preferred, share_near_obstacle : float
+        Fraction of the path length within ``near_m`` of the sought / avoided lines.
+    near_m : float
+        The distance those shares use (``rho_o``).
+    """
+
+    length_m: float
+    elevation_gain_m: float
+    elevation_loss_m: float
+    max_slope_deg: float
+    min_obstacle_distance_m: float
+    mean_obstacle_distance_m: float
+    mean_preferred_distance_m: float
+    mean_relative_height_m: float
+    share_near_preferred: float
+    share_near_obstacle: float
+    near_m: float
+
+    def as_dict(self) -> dict[str, float]:
+        """Return the figures as a JSON-ready dict, rounded to useful precision."""
+        return {k: round(float(v), 4) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class PlannedPath:
+    """A planned path and what it bought.
+
+    Attributes
+    ----------
+    xyz_m : ndarray of shape (P, 3), float64
+        Local ENU metres; ``z`` is the source terrain elevation under each point
+        (metres above ``vertical_datum``). Starts at the start, ends at the goal.
+    lon_deg, lat_deg : ndarray of shape (P,), float64
+        WGS84; empty when the terrain has no georeference.
+    vertical_datum : str
+    method : Method
+        POTENTIAL or GLOBAL: the method that produced this path.
+    fallback_reason : str or None
+        Why ``auto`` fell back to the global planner (None when it did not).
+    report : PathReport
+    baselines : dict of str to PathReport
+        The same figures for ``"straight"`` (the straight line draped on the terrain)
+        and ``"shortest"`` (the shortest path over the surface within the vehicle's
+        limits), so a user sees what the tactic bought.
+    """
+
+    xyz_m: FloatArray
+    lon_deg: FloatArray
+    lat_deg: FloatArray
+    vertical_datum: str
+    method: Method
+    fallback_reason: str | None
+    report: PathReport
+    baselines: dict[str, PathReport]
+
+    def summary(self) -> dict[str, Any]:
+        """Return the method, fallback reason and reports as JSON-ready data."""
+        return {
+            "method": self.method.value,
+            "fallback_reason": self.fallback_reason,
+            "points": len(self.xyz_m),
+            "vertical_datum": self.vertical_datum,
+            "report": self.report.as_dict(),
+            "baselines": {name: r.as_dict() for name, r in self.baselines.items()},
+        }

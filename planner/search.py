@@ -1,0 +1,298 @@
+"""Least-cost paths over the surface that cannot be trapped (``spec/algorithm.md`` 7).
+
+The surface becomes a graph whose arcs are short straight chords on the terrain: for a
+raster mesh the 16-neighbour stencil (8 neighbours plus knight moves), whose shortest
+paths are within about 1 % of surface geodesics (spec section 9, against 17 % for the
+mesh's own edges); for a TIN its edges plus the diagonal across every convex pair of
+faces. Vehicle limits are hard: arcs steeper than the slope limit, or touching a no-go
+area, are not in the graph. Dijkstra's algorithm (scipy.sparse.csgraph, compiled) then
+finds the least-cost path for any cost per metre, and :func:`relax_path` straightens
+the graph's zigzag into a smooth curve without breaking the limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib.path import Path as PolygonPath
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from planner.errors import NoPathError
+from planner.locate import SurfaceLocator, face_neighbours
+from planner.types import BoolArray, FloatArray, IndexArray, Mesh
+
+# Half of the 16-neighbour stencil (row, col offsets); the other half is the reverse arcs.
+_STENCIL = ((0, 1), (1, 0), (1, 1), (1, -1), (1, 2), (2, 1), (2, -1), (1, -2))
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceGraph:
+    """Undirected chords over the surface, each listed once.
+
+    Attributes
+    ----------
+    tails, heads : ndarray of shape (A,), int64
+        Vertex indices of each chord's ends.
+    length_m : ndarray of shape (A,), float64
+        3-D chord length on the source terrain (``Mesh.raw_z_m``), metres.
+    slope_deg : ndarray of shape (A,), float64
+        Grade of the chord on the source terrain, degrees from horizontal.
+    """
+
+    tails: IndexArray
+    heads: IndexArray
+    length_m: FloatArray
+    slope_deg: FloatArray
+
+
+def surface_graph(mesh: Mesh) -> SurfaceGraph:
+    """Return the chord graph of `mesh` (16-neighbour stencil on full raster grids)."""
+    pairs = _grid_pairs(mesh) if _is_full_grid(mesh) else _tin_pairs(mesh)
+    tails, heads = pairs
+    # the vehicle drives the real terrain: lengths and grades from the source heights
+    real = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])
+    step = real[heads] - real[tails]
+    plan = np.hypot(step[:, 0], step[:, 1])
+    slope = np.arctan2(np.abs(step[:, 2]), plan)
+    if mesh.vertex_cell is not None and _is_full_grid(mesh):
+        # grade of each half-chord too: the chord is draped over the faces it crosses
+        mid = _grid_midpoint_heights(mesh, tails, heads)
+        half = 0.5 * plan
+        for m in (mid[:, 0], mid[:, 1]):
+            slope = np.maximum(slope, np.arctan2(np.abs(m - mesh.raw_z_m[tails]), half))
+            slope = np.maximum(slope, np.arctan2(np.abs(mesh.raw_z_m[heads] - m), half))
+    return SurfaceGraph(
+        tails=tails,
+        heads=heads,
+        length_m=np.linalg.norm(step, axis=1),
+        slope_deg=np.degrees(slope),
+    )
+
+
+def _is_full_grid(mesh: Mesh) -> bool:
+    """True when every face joins raster-adjacent cells (a grid mesh, not a TIN)."""
+    if mesh.vertex_cell is None or mesh.grid_shape is None:
+        return False
+    w = mesh.grid_shape[1]
+    cells = mesh.vertex_cell[mesh.faces]
+    rows, cols = cells // w, cells % w
+    return bool((np.ptp(rows, axis=1) <= 1).all() and (np.ptp(cols, axis=1) <= 1).all())
+
+
+def _grid_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:
+    assert mesh.vertex_cell is not None and mesh.grid_shape is not None
+    h, w = mesh.grid_shape
+    vertex_of = np.full((h + 2, w + 4), -1, dtype=np.int64)  # padded: no bounds checks
+    rows, cols = mesh.vertex_cell // w, mesh.vertex_cell % w
+    vertex_of[rows, cols + 2] = np.arange(mesh.n_vertices)
+    tails, heads = [], []
+    for dr, dc in _STENCIL:  # eight offsets: vectorised over all vertices
+        target = vertex_of[rows + dr, cols + 2 + dc]
+        ok = target >= 0
+        # a chord longer than one cell must not jump over a hole: the cells it passes
+        # through (the bounding box of the move) must all be on the mesh
+        for rr in range(0, dr + 1):
+            for cc in range(min(0, dc), max(0, dc) + 1):
+                ok &= vertex_of[rows + rr, cols + 2 + cc] >= 0
+        tails.append(np.flatnonzero(ok))
+        heads.append(target[ok])
+    return np.concatenate(tails), np.concatenate(heads)
+
+
+def _grid_midpoint_heights(mesh: Mesh, tails: IndexArray, heads: IndexArray) -> FloatArray:
+    """Highest and lowest surface height a grid chord can have at its midpoint, (A, 2).
+
+    A chord between raster neighbours crosses faces: its midpoint lies on the quad's
+    other diagonal (a diagonal move) or on the edge between the two cells it passes
+    (a knight move). Both candidate heights are returned, so a grade test of the two
+    half-chords is conservative whichever way the quad was split.
+    """
+    assert mesh.vertex_cell is not None and mesh.grid_shape is not None
+    h, w = mesh.grid_shape
+    vertex_of = np.full(h * w, -1, dtype=np.int64)
+    vertex_of[mesh.vertex_cell] = np.arange(mesh.n_vertices)
+    z = mesh.raw_z_m
+    ct, ch = mesh.vertex_cell[tails], mesh.vertex_cell[heads]
+    r, c = ct // w, ct % w
+    dr, dc = ch // w - r, ch % w - c  # stencil moves: dr >= 0
+    # diagonal (1, +-1): the quad's other diagonal, cells (r, c+dc) and (r+1, c);
+    # knight (1, +-2): the edge (r, c+dc/2)-(r+1, c+dc/2); knight (2, +-1): the edge
+    # (r+1, c)-(r+1, c+dc); axis moves: the chord itself.
+    ar = np.where(dr == 2, r + 1, r)
+    ac = np.where(np.abs(dc) == 2, c + dc // 2, np.where(dr == 2, c, c + dc))
+    br = np.where(dr == 0, r, r + 1)
+    bc = np.where(np.abs(dc) == 2, c + dc // 2, np.where(dr == 2, c + dc, c))
+    axis = (dr == 0) | (dc == 0)
+    a = np.where(axis, ct, ar * w + ac)
+    b = np.where(axis, ch, br * w + bc)
+    mid_other = 0.5 * (z[vertex_of[a]] + z[vertex_of[b]])
+    mid_chord = 0.5 * (z[tails] + z[heads])
+    return np.column_stack([np.maximum(mid_other, mid_chord), np.minimum(mid_other, mid_chord)])
+
+
+def _tin_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:
+    edges = mesh.edges
+    nbr = face_neighbours(mesh.faces, mesh.n_vertices)
+    f, j = np.nonzero(nbr > np.arange(len(mesh.faces))[:, None])  # each shared edge once
+    g = nbr[f, j]
+    a, b = mesh.faces[f, j], mesh.faces[f, (j + 1) % 3]
+    p = mesh.faces[f, (j + 2) % 3]  # far corner of f
+    # far corner of g: the one that is neither a nor b
+    gf = mesh.faces[g]
+    q = np.where((gf[:, 0] != a) & (gf[:, 0] != b), gf[:, 0], np.where((gf[:, 1] != a) & (gf[:, 1] != b), gf[:, 1], gf[:, 2]))
+    xy = mesh.vertices[:, :2]
+
+    def side(o: IndexArray, u: IndexArray, v: IndexArray) -> FloatArray:
+        d1, d2 = xy[u] - xy[o], xy[v] - xy[o]
+        return np.asarray(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0], dtype=np.float64)
+
+    # the diagonal p-q stays inside the two faces when the quad a-q-b-p is convex
+    convex = (side(p, q, a) * side(p, q, b) < 0) & (side(a, b, p) * side(a, b, q) < 0)
+    tails = np.concatenate([edges[:, 0], p[convex]])
+    heads = np.concatenate([edges[:, 1], q[convex]])
+    return tails, heads
+
+
+def blocked_vertices(mesh: Mesh, polygons: tuple[FloatArray, ...]) -> BoolArray:
+    """Return (V,) bool: vertices inside any no-go polygon (plan view)."""
+    blocked = np.zeros(mesh.n_vertices, dtype=bool)
+    for polygon in polygons:
+        blocked |= PolygonPath(polygon).contains_points(mesh.vertices[:, :2])
+    return blocked
+
+
+def arc_allowed(
+    mesh: Mesh, graph: SurfaceGraph, *, max_slope_deg: float, polygons: tuple[FloatArray, ...]
+) -> BoolArray:
+    """Return (A,) bool: chords within the slope limit that touch no no-go polygon."""
+    ok = graph.slope_deg <= max_slope_deg
+    if polygons:
+        blocked = blocked_vertices(mesh, polygons)
+        ok &= ~blocked[graph.tails] & ~blocked[graph.heads]
+        middle = 0.5 * (mesh.vertices[graph.tails, :2] + mesh.vertices[graph.heads, :2])
+        for polygon in polygons:
+            ok &= ~PolygonPath(polygon).contains_points(middle)
+    return ok
+
+
+def least_cost_path(
+    mesh: Mesh,
+    graph: SurfaceGraph,
+    allowed: BoolArray,
+    cost_per_m: FloatArray,
+    start: tuple[IndexArray, FloatArray],
+    goal: tuple[IndexArray, FloatArray],
+) -> IndexArray:
+    """Return the vertex sequence of the least-cost path from start to goal.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    graph : SurfaceGraph
+    allowed : ndarray of shape (A,), bool
+        Chords the vehicle may use.
+    cost_per_m : ndarray of shape (V,), float64
+        Cost per metre of travel at each vertex (>= 1); a chord costs its length times
+        the mean of its ends.
+    start, goal : (ndarray of shape (3,), int64, ndarray of shape (3,), float64)
+        The corners of the face holding each endpoint and their plan distances to it,
+        metres: a virtual node joins each endpoint to its face's corners.
+
+    Returns
+    -------
+    ndarray of shape (K,), int64
+        Vertices from the start face to the goal face.
+
+    Raises
+    ------
+    NoPathError
+        If the goal cannot be reached within the limits.
+    """
+    n = mesh.n_vertices
+    s_node, g_node = n, n + 1
+    t, h = graph.tails[allowed], graph.heads[allowed]
+    w = graph.length_m[allowed] * 0.5 * (cost_per_m[t] + cost_per_m[h])
+    (s_corners, s_dist), (g_corners, g_dist) = start, goal
+    rows = np.concatenate([t, h, np.full(3, s_node), g_corners])
+    cols = np.concatenate([h, t, s_corners, np.full(3, g_node)])
+    # a tiny floor keeps zero-length links (an endpoint on a vertex) in the sparse graph
+    link = np.concatenate([s_dist * cost_per_m[s_corners], g_dist * cost_per_m[g_corners]])
+    weights = np.concatenate([w, w, np.maximum(link, 1e-9)])
+    matrix = coo_matrix((weights, (rows, cols)), shape=(n + 2, n + 2)).tocsr()
+    dist, pred = dijkstra(matrix, directed=True, indices=s_node, return_predecessors=True)
+    if not np.isfinite(dist[g_node]):
+        raise NoPathError(
+            "the goal cannot be reached from the start within the vehicle's limits "
+            "(slope limit, no-go areas or the terrain's holes wall it in)"
+        )
+    path = []
+    node = int(pred[g_node])
+    while node != s_node:
+        path.append(node)
+        node = int(pred[node])
+    return np.asarray(path[::-1], dtype=np.int64)
+
+
+def relax_path(
+    xy_m: FloatArray,
+    locator: SurfaceLocator,
+    ok_at: BoolArray | None,
+    *,
+    max_shift_m: float,
+    iterations: int = 30,
+) -> FloatArray:
+    """Straighten a graph path's zigzag into a smooth curve, keeping it admissible.
+
+    Jacobi smoothing of the interior points in plan view (each moves halfway towards
+    the midpoint of its neighbours per iteration), each point held within `max_shift_m`
+    of where the graph put it, so the tactic's choice of route stays; a point whose new
+    place is off the terrain or in a blocked area (`ok_at` on the mesh vertices of its
+    face) goes back.
+
+    Parameters
+    ----------
+    xy_m : ndarray of shape (P, 2), float64
+        The path, endpoints first and last (they never move).
+    locator : SurfaceLocator
+    ok_at : ndarray of shape (V,), bool, optional
+        Vertices a point's face may use (None: all).
+    max_shift_m : float
+        Largest distance a point may move from its graph position.
+
+    Returns
+    -------
+    ndarray of shape (P, 2), float64
+    """
+    original = np.asarray(xy_m, dtype=np.float64)
+    if len(original) < 3:
+        return original.copy()
+    path = original.copy()
+    for _ in range(iterations):  # a few sweeps over the path, each vectorised
+        target = path.copy()
+        target[1:-1] = 0.5 * path[1:-1] + 0.25 * (path[:-2] + path[2:])
+        offset = target - original
+        far = np.linalg.norm(offset, axis=1)
+        scale = np.where(far > max_shift_m, max_shift_m / np.maximum(far, 1e-12), 1.0)
+        target = original + offset * scale[:, None]
+        faces, _ = locator.locate(target)
+        good = faces >= 0
+        if ok_at is not None:
+            corners = locator.mesh.faces[np.maximum(faces, 0)]
+            good &= ok_at[corners].all(axis=1)
+        path = np.where(good[:, None], target, path)
+    return path
+
+
+def densify(xy_m: FloatArray, spacing_m: float) -> FloatArray:
+    """Return the polyline with extra points so that no plan segment exceeds `spacing_m`."""
+    xy = np.asarray(xy_m, dtype=np.float64)
+    if len(xy) < 2:
+        return xy.copy()
+    seg = np.diff(xy, axis=0)
+    n = np.maximum(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / spacing_m).astype(np.int64), 1)
+    idx = np.repeat(np.arange(len(seg)), n)
+    first = np.repeat(np.cumsum(n) - n, n)
+    t = (np.arange(len(idx)) - first) / n[idx]
+    return np.vstack([xy[idx] + t[:, None] * seg[idx], xy[-1:]])

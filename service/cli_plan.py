@@ -1,0 +1,269 @@
+"""``ridgevalley plan``: terrain + endpoints + tactic -> path, report and mission files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+import mavlink
+from mavlink import PROFILES, MissionOptions, get_profile
+from planner import Mesh, Terrain
+from planner.export import plan_geojson
+from planner.geo import parse_crs
+from planner.params import FeatureParams, MeshParams, SearchParams
+from planner.pipeline import TerrainModel, plan_path, prepare_terrain
+from planner.pipeline_types import Method, PlannedPath, PlanRequest, Tactic
+from service.cli_mission import write_mission_files
+from service.files import atomic_write, load_terrain, read_bytes
+from service.progress import TerminalProgress
+
+
+class PlanInputError(Exception):
+    """A bad command-line value (coordinates, no-go file)."""
+
+    code: ClassVar[str] = "invalid_input"
+
+
+def parse_point(text: str) -> tuple[float, float]:
+    """Parse ``"X,Y"`` (lon,lat or easting,northing) into two finite floats."""
+    parts = text.replace(" ", "").split(",")
+    try:
+        x, y = (float(p) for p in parts)
+    except ValueError:
+        raise PlanInputError(f"expected two numbers X,Y (e.g. -84.3,36.6), got {text!r}") from None
+    if not (np.isfinite(x) and np.isfinite(y)):
+        raise PlanInputError(f"coordinates must be finite, got {text!r}")
+    return x, y
+
+
+def to_local(
+    terrain: Terrain | Mesh, point: tuple[float, float], points_crs: str
+) -> tuple[float, float]:
+    """Convert a point given in `points_crs` ("lonlat", "terrain" or any CRS) to local metres."""
+    georef = terrain.georef
+    if georef is None:
+        return point
+    if points_crs == "lonlat":
+        lon, lat = point
+        if not (-180 <= lon <= 180 and -90 <= lat <= 90):
+            raise PlanInputError(
+                f"({lon}, {lat}) is not a longitude,latitude; for the terrain's own CRS "
+                "pass --points-crs terrain"
+            )
+        x, y = georef.frame.from_lonlat([lon], [lat])
+    else:
+        crs = parse_crs(georef.source_crs if points_crs == "terrain" else points_crs)
+        x, y = georef.frame.from_crs(crs, [point[0]], [point[1]])
+    return float(x[0]), float(y[0])
+
+
+def read_no_go(path: Path, terrain: Terrain | Mesh) -> tuple[np.ndarray, ...]:
+    """Read GeoJSON (Multi)Polygons in lon/lat into local plan polygons (outer rings)."""
+    try:
+        document = json.loads(read_bytes(path))
+    except json.JSONDecodeError as exc:
+        raise PlanInputError(f"{path} is not JSON: {exc.msg} at line {exc.lineno}") from None
+    if terrain.georef is None:
+        raise PlanInputError("no-go areas need a georeferenced terrain")
+    features = document.get("features", [document]) if isinstance(document, dict) else []
+    polygons = []
+    for feature in features:
+        geometry = feature.get("geometry", feature) if isinstance(feature, dict) else {}
+        kind = geometry.get("type") if isinstance(geometry, dict) else None
+        rings = []
+        if kind == "Polygon":
+            rings = [geometry["coordinates"][0]]
+        elif kind == "MultiPolygon":
+            rings = [poly[0] for poly in geometry["coordinates"]]
+        for ring in rings:
+            lonlat = np.asarray(ring, dtype=np.float64)[:, :2]
+            x, y = terrain.georef.frame.from_lonlat(lonlat[:, 0], lonlat[:, 1])
+            polygons.append(np.column_stack([x, y]))
+    if not polygons:
+        raise PlanInputError(f"{path} holds no Polygon or MultiPolygon")
+    return tuple(polygons)
+
+
+@dataclass(frozen=True)
+class PlanOutputs:
+    """What ``plan`` wrote."""
+
+    path_geojson: Path
+    report_json: Path
+    mission_files: list[Path]
+
+
+def run_plan(
+    model: TerrainModel,
+    request: PlanRequest,
+    out_dir: Path,
+    *,
+    vehicle: str | None,
+    clearance_m: float | None,
+    progress: TerminalProgress,
+) -> tuple[PlannedPath, PlanOutputs]:
+    """Plan on a prepared tile and write path.geojson, report.json and mission files."""
+    path = plan_path(model, request, progress=progress)
+    document = plan_geojson(path, model, request)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path_file, report_file = out_dir / "path.geojson", out_dir / "report.json"
+    atomic_write(path_file, json.dumps(document).encode())
+    report = {
+        "tactic": request.tactic.value,
+        "requested_method": request.method.value,
+        **path.summary(),
+        "keep_off_m": round(request.params.keep_off_m(model.mesh.mean_edge_length_m), 2),
+        "mean_edge_length_m": round(model.mesh.mean_edge_length_m, 3),
+        "feature_lines": {
+            "ridges": int(np.sum(model.features.kind == "ridge")),
+            "valleys": int(np.sum(model.features.kind == "valley")),
+        },
+    }
+    mission_files: list[Path] = []
+    if vehicle is not None:
+        progress("mission", 0.0)
+        mission = build_vehicle_mission(path, model, vehicle, clearance_m)
+        mission_files = write_mission_files(out_dir, mission)
+        report["mission"] = {
+            "vehicle": vehicle,
+            "items": len(mission.items),
+            "files": [p.name for p in mission_files],
+        }
+    atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
+    progress.close()
+    return path, PlanOutputs(path_file, report_file, mission_files)
+
+
+def build_vehicle_mission(
+    path: PlannedPath, model: TerrainModel, vehicle: str, clearance_m: float | None
+) -> Any:
+    """The path as a mission for `vehicle`, legs checked against the tile's terrain."""
+    georef = model.mesh.georef
+    assert georef is not None
+    locator = model.locator
+    raw = model.mesh.raw_z_m
+
+    def terrain_height_m(lon_deg: np.ndarray, lat_deg: np.ndarray) -> np.ndarray:
+        x, y = georef.frame.from_lonlat(lon_deg, lat_deg)
+        z = locator.interpolate(raw, np.column_stack([x, y]))
+        # off the tile the mission's own heights are all there is: treat as no obstacle
+        return np.where(np.isfinite(z), z, -np.inf)
+
+    options = MissionOptions(vertical_datum=path.vertical_datum, clearance_m=clearance_m)
+    return mavlink.build_mission(
+        path.lon_deg,
+        path.lat_deg,
+        path.xyz_m[:, 2],
+        profile=get_profile(vehicle),
+        options=options,
+        terrain_height_m=terrain_height_m,
+    )
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    """Plan a tactical path and write its files."""
+    progress = TerminalProgress(quiet=args.quiet)
+    progress("reading terrain", 0.0)
+    terrain = load_terrain(
+        args.terrain, crs=args.crs, vertical_datum=args.vertical_datum, max_cells=args.max_cells
+    )
+    start = to_local(terrain, parse_point(args.start), args.points_crs)
+    goal = to_local(terrain, parse_point(args.goal), args.points_crs)
+    no_go = read_no_go(Path(args.no_go), terrain) if args.no_go else ()
+    params = SearchParams(
+        zeta=args.zeta,
+        eta=args.eta,
+        max_slope_deg=args.max_slope_deg,
+        influence_rho_e=args.keep_off_rho_e,
+    )
+    request = PlanRequest(
+        start_xy_m=start,
+        goal_xy_m=goal,
+        tactic=Tactic(args.tactic),
+        method=Method(args.method),
+        params=params,
+        no_go_xy_m=no_go,
+    )
+    mesh_params = MeshParams(smooth_m=args.smooth_m, simplify_m=args.simplify_m)
+    feature_params = FeatureParams(min_height_m=args.min_feature_m, feature_scale_m=args.smooth_m or None)
+    model = prepare_terrain(
+        terrain, mesh_params=mesh_params, feature_params=feature_params, progress=progress
+    )
+    out = Path(args.output)
+    path, outputs = run_plan(
+        model, request, out, vehicle=args.vehicle, clearance_m=args.clearance_m, progress=progress
+    )
+    print_summary(path, outputs, out)
+    return 0
+
+
+def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
+    """Tell the user what was planned and where the files are."""
+    r = path.report
+    how = path.method.value + (f" (fell back: {path.fallback_reason})" if path.fallback_reason else "")
+    print(f"path: {r.length_m / 1000:.2f} km by the {how} method, {len(path.xyz_m):,} points")
+    print(
+        f"  climbs {r.elevation_gain_m:.0f} m, descends {r.elevation_loss_m:.0f} m, "
+        f"steepest {r.max_slope_deg:.1f} deg; relative height {r.mean_relative_height_m:+.1f} m"
+    )
+    print(
+        f"  distance to avoided lines: min {r.min_obstacle_distance_m:.0f} m, "
+        f"mean {r.mean_obstacle_distance_m:.0f} m"
+    )
+    for name, b in path.baselines.items():
+        print(
+            f"  {name:8s}: {b.length_m / 1000:.2f} km, relative height "
+            f"{b.mean_relative_height_m:+.1f} m, mean distance to avoided lines "
+            f"{b.mean_obstacle_distance_m:.0f} m"
+        )
+    files = [outputs.path_geojson, outputs.report_json, *outputs.mission_files]
+    print(f"results in {out.resolve()}/: " + ", ".join(p.name for p in files))
+
+
+def add_plan_options(parser: argparse.ArgumentParser) -> None:
+    """Options shared by ``plan`` and ``demo``."""
+    parser.add_argument("--tactic", choices=[t.value for t in Tactic], default="covert",
+                        help="covert: keep to valleys; surveil: keep to ridges (default covert)")  # fmt: skip
+    parser.add_argument("--method", choices=[m.value for m in Method], default="auto",
+                        help="auto (default): the paper's descent, global planner if trapped")  # fmt: skip
+    parser.add_argument("--zeta", type=float, default=0.65, help="attraction weight (0..1)")
+    parser.add_argument("--eta", type=float, default=None, help="repulsion weight (default 1-zeta)")
+    parser.add_argument("--keep-off-rho-e", type=float, default=4.0,
+                        help="reach of the repulsion in mean edge lengths (paper: 4)")  # fmt: skip
+    parser.add_argument("--max-slope-deg", type=float, default=25.0,
+                        help="steepest grade the vehicle may drive (default 25; 90 for aircraft)")  # fmt: skip
+    parser.add_argument("--no-go", metavar="FILE", help="GeoJSON polygons (lon/lat) to avoid")
+    parser.add_argument("--smooth-m", type=float, default=None,
+                        help="feature scale: Gaussian smoothing in metres (default one cell)")  # fmt: skip
+    parser.add_argument("--simplify-m", type=float, default=None,
+                        help="plan on an error-bounded TIN with this vertical error, metres")  # fmt: skip
+    parser.add_argument("--min-feature-m", type=float, default=5.0,
+                        help="height of the smallest ridge/valley that counts, metres")  # fmt: skip
+    parser.add_argument("--vehicle", choices=sorted(PROFILES), default=None,
+                        help="also write mission files for this autopilot profile")  # fmt: skip
+    parser.add_argument("--clearance-m", type=float, default=None,
+                        help="aircraft height above terrain (default: the profile's)")  # fmt: skip
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+
+
+def register(subparsers: Any, add_terrain_options: Any) -> None:
+    """Add the ``plan`` subcommand."""
+    plan = subparsers.add_parser(
+        "plan",
+        help="plan a covert or surveillance path (path.geojson, report.json, missions)",
+        description="Plan a tactical path over a terrain. Coordinates are LON,LAT unless "
+        "--points-crs says otherwise; negative values work as typed (--start -84.3,36.6).",
+    )
+    add_terrain_options(plan)
+    plan.add_argument("--start", required=True, help="start as LON,LAT")
+    plan.add_argument("--goal", required=True, help="goal as LON,LAT")
+    plan.add_argument("--points-crs", default="lonlat",
+                      help="CRS of --start/--goal: lonlat (default), terrain, or EPSG:...")  # fmt: skip
+    add_plan_options(plan)
+    plan.add_argument("-o", "--output", required=True, help="output folder")
+    plan.set_defaults(handler=cmd_plan)
