@@ -58,76 +58,78 @@ class DescentResult:
 
 
 class _FaceData:
-    """Per-face quadratic fit of the potential and the face plane, cached per visit."""
+    """Per-face data of the walk, cached on first visit.
+
+    The force is C0 across faces: each vertex gets the gradient of a quadratic fitted
+    by least squares to the potential over its one-ring (the paper's local quadratic,
+    centred on vertices), and inside a face the three corner gradients are blended by
+    barycentric weights. A per-face fit (paper eq. 9 read literally) jumps at every
+    edge, and the walk's heading with it: up to 30 degrees per cell on the gap terrain.
+    """
 
     def __init__(self, locator: SurfaceLocator, potential: FloatArray, scale_m: float) -> None:
         mesh = locator.mesh
         self._xy = mesh.vertices[:, :2]
         self._z = mesh.vertices[:, 2]
         self._faces = mesh.faces
-        self._nbr = locator.face_neighbours
+        self._ring_ptr = mesh.adjacency.indptr
+        self._ring = mesh.adjacency.indices
         self._u = potential
         self._scale = scale_m
         self._cache: dict[int, tuple[float, ...]] = {}
+        self._vertex_grad: dict[int, tuple[float, float]] = {}
 
     def get(self, f: int) -> tuple[float, ...]:
-        """Return (cx, cy, s, A, B, C, D, E, hx, hy, x0, y0, x1, y1, x2, y2, F) of face `f`."""
+        """Return (x0, y0, x1, y1, x2, y2, hx, hy, gx0, gy0, gx1, gy1, gx2, gy2, u0, u1, u2)."""
         data = self._cache.get(f)
         if data is None:
-            data = self._fit(f)
+            data = self._build(f)
             self._cache[f] = data
         return data
 
-    def _fit(self, f: int) -> tuple[float, ...]:
-        corners = self._faces[f]
-        ids = [int(v) for v in corners]
-        for j in range(3):
-            g = int(self._nbr[f, j])
-            if g >= 0:
-                far = [int(v) for v in self._faces[g] if v not in corners]
-                if far and far[0] not in ids:
-                    ids.append(far[0])
-        pts = self._xy[ids]
-        centre = self._xy[corners].mean(axis=0)
-        s = self._scale
-        x, y = (pts[:, 0] - centre[0]) / s, (pts[:, 1] - centre[1]) / s
-        u = self._u[ids]
-        if len(ids) >= 6:
-            design = np.column_stack([0.5 * x * x, x * y, 0.5 * y * y, x, y, np.ones_like(x)])
-            coef, *_ = np.linalg.lstsq(design, u, rcond=1e-10)
-            a, b, c, d, e, f0 = (float(v) for v in coef)
-        else:  # boundary face with too few neighbours: the plane through its corners
-            design = np.column_stack([x[:3], y[:3], np.ones(3)])
-            coef = np.linalg.solve(design, u[:3])
-            a = b = c = 0.0
-            d, e, f0 = float(coef[0]), float(coef[1]), float(coef[2])
-        # height gradient of the face plane (metres per metre)
+    def _build(self, f: int) -> tuple[float, ...]:
+        corners = [int(v) for v in self._faces[f]]
         p = self._xy[corners]
         z = self._z[corners]
-        plane = np.linalg.solve(np.column_stack([p, np.ones(3)]), z)
+        plane = np.linalg.solve(np.column_stack([p, np.ones(3)]), z)  # height gradient, m/m
+        grads = [self._gradient(v) for v in corners]
         return (
-            float(centre[0]),
-            float(centre[1]),
-            s,
-            a,
-            b,
-            c,
-            d,
-            e,
+            *(float(c) for c in p.ravel()),
             float(plane[0]),
             float(plane[1]),
-            float(p[0, 0]),
-            float(p[0, 1]),
-            float(p[1, 0]),
-            float(p[1, 1]),
-            float(p[2, 0]),
-            float(p[2, 1]),
-            f0,
+            *(g for grad in grads for g in grad),
+            *(float(self._u[v]) for v in corners),
         )
+
+    def _gradient(self, v: int) -> tuple[float, float]:
+        grad = self._vertex_grad.get(v)
+        if grad is None:
+            ids = np.r_[v, self._ring[self._ring_ptr[v] : self._ring_ptr[v + 1]]]
+            s = self._scale
+            x = (self._xy[ids, 0] - self._xy[v, 0]) / s
+            y = (self._xy[ids, 1] - self._xy[v, 1]) / s
+            u = self._u[ids]
+            if len(ids) >= 7:  # a full quadratic needs six values; keep one to spare
+                design = np.column_stack([0.5 * x * x, x * y, 0.5 * y * y, x, y, np.ones_like(x)])
+                coef = np.linalg.lstsq(design, u, rcond=1e-10)[0][3:5]
+            else:  # boundary vertex with a short ring: the best plane
+                design = np.column_stack([x, y, np.ones_like(x)])
+                coef = np.linalg.lstsq(design, u, rcond=1e-10)[0][:2]
+            grad = (float(coef[0]) / s, float(coef[1]) / s)
+            self._vertex_grad[v] = grad
+        return grad
+
+
+def _barycentric(data: tuple[float, ...], x: float, y: float) -> tuple[float, float, float]:
+    x0, y0, x1, y1, x2, y2 = data[:6]
+    det = (y1 - y2) * (x0 - x2) + (x2 - x1) * (y0 - y2)
+    w0 = ((y1 - y2) * (x - x2) + (x2 - x1) * (y - y2)) / det
+    w1 = ((y2 - y0) * (x - x2) + (x0 - x2) * (y - y2)) / det
+    return w0, w1, 1.0 - w0 - w1
 
 
 def _inside(data: tuple[float, ...], x: float, y: float) -> bool:
-    x0, y0, x1, y1, x2, y2 = data[10:16]
+    x0, y0, x1, y1, x2, y2 = data[:6]
     eps = -1e-9 * ((x1 - x0) ** 2 + (y1 - y0) ** 2)
     return (
         (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) >= eps
@@ -192,10 +194,11 @@ def descend(
         if k % check_every == 0 and should_stop():
             raise PlanningTimeout("planning stopped during the potential descent")
         data = faces_data.get(f)
-        cx, cy, s, a, b, c, d, e, hx, hy = data[:10]
+        hx, hy = data[6], data[7]
         if direction is None:
-            lx, ly = (x - cx) / s, (y - cy) / s
-            gx, gy = a * lx + b * ly + d, b * lx + c * ly + e
+            w0, w1, w2 = _barycentric(data, x, y)
+            gx = w0 * data[8] + w1 * data[10] + w2 * data[12]
+            gy = w0 * data[9] + w1 * data[11] + w2 * data[13]
             # -G^-1 grad U with G = I + h h^T  (Sherman-Morrison)
             hg = hx * gx + hy * gy
             denom = 1.0 + hx * hx + hy * hy
@@ -244,9 +247,8 @@ def descend(
 
 
 def _potential_at(data: tuple[float, ...], x: float, y: float) -> float:
-    cx, cy, s, a, b, c, d, e = data[:8]
-    lx, ly = (x - cx) / s, (y - cy) / s
-    return 0.5 * a * lx * lx + b * lx * ly + 0.5 * c * ly * ly + d * lx + e * ly + data[16]
+    w0, w1, w2 = _barycentric(data, x, y)
+    return w0 * data[14] + w1 * data[15] + w2 * data[16]
 
 
 def _find_face(

@@ -36,12 +36,14 @@ from planner.pipeline_types import (
     PlanRequest,
     Tactic,
 )
-from planner.report import RELIEF_RADIUS_RHO_E, SLOPE_WINDOW_RHO_E, local_relief_m, path_report, path_slopes_deg
+from planner.report import RELIEF_RADIUS_RHO_E, SLOPE_WINDOW_RHO_E, local_relief_m, path_report
 from planner.search import (
+    GraphMatrix,
     SurfaceGraph,
     arc_allowed,
     blocked_vertices,
     densify,
+    face_slopes_deg,
     least_cost_path,
     relax_path,
     surface_graph,
@@ -96,6 +98,16 @@ class TerrainModel:
     def graph(self) -> SurfaceGraph:
         """The chord graph of the global planner, built on first use and kept."""
         return surface_graph(self.mesh)
+
+    @cached_property
+    def graph_matrix(self) -> GraphMatrix:
+        """The chord graph's sparse structure, built on first use and kept."""
+        return GraphMatrix.of(self.graph, self.mesh.n_vertices)
+
+    @cached_property
+    def face_slope_deg(self) -> FloatArray:
+        """(F,) degrees: slope of each face of the source terrain (what slope limits bound)."""
+        return face_slopes_deg(self.mesh)
 
     @cached_property
     def relief_m(self) -> FloatArray:
@@ -233,7 +245,10 @@ def plan_path(
         xy = _global_path(model, obstacle, start, goal, params, request, blocked)
     progress("report", 0.0)
     check_stop(should_stop, "report")
-    baselines = _baselines(model, rho_goal, start, goal, params, should_stop)
+    baselines = {
+        name: _drape(model, b)
+        for name, b in _baselines(model, rho_goal, start, goal, params, should_stop).items()
+    }
     xyz = _drape(model, xy)
     report = _report(model, xyz, tactic, params)
     georef = mesh.georef
@@ -250,9 +265,8 @@ def plan_path(
         method=used,
         fallback_reason=fallback,
         report=report,
-        baselines={
-            name: _report(model, _drape(model, b), tactic, params) for name, b in baselines.items()
-        },
+        baselines={name: _report(model, b, tactic, params) for name, b in baselines.items()},
+        baseline_xyz_m=baselines,
     )
 
 
@@ -339,18 +353,17 @@ def _limit_violation(
     blocked: BoolArray | None,
 ) -> str | None:
     """Return why a path breaks a vehicle limit, or None when it keeps them all."""
-    xyz = _drape(model, xy)
-    slopes = path_slopes_deg(xyz, SLOPE_WINDOW_RHO_E * model.mesh.mean_edge_length_m)
-    if slopes.size and slopes.max() > params.max_slope_deg:
+    del request
+    faces, _ = model.locator.locate(xy)
+    faces = faces[faces >= 0]
+    steepest = float(model.face_slope_deg[faces].max()) if faces.size else 0.0
+    if steepest > params.max_slope_deg:
         return (
-            f"the descent climbs {slopes.max():.1f} degrees, steeper than the vehicle's "
+            f"the descent crosses {steepest:.1f} degree ground, steeper than the vehicle's "
             f"limit of {params.max_slope_deg:g}"
         )
-    if blocked is not None:
-        faces, _ = model.locator.locate(xy)
-        if blocked[model.mesh.faces[np.maximum(faces, 0)]].all(axis=1).any():
-            return "the descent enters a no-go area"
-    del request
+    if blocked is not None and blocked[model.mesh.faces[faces]].all(axis=1).any():
+        return "the descent enters a no-go area"
     return None
 
 
@@ -372,6 +385,7 @@ def _global_path(
     vertices = least_cost_path(
         mesh,
         model.graph,
+        model.graph_matrix,
         allowed,
         cost,
         (start.corners, start.corner_distances_m(mesh)),
@@ -381,9 +395,10 @@ def _global_path(
     dense = densify(raw, 0.5 * rho_e)
     ok_at = None if blocked is None else ~blocked
     relaxed = relax_path(dense, model.locator, ok_at, max_shift_m=0.5 * rho_e)
-    slopes = path_slopes_deg(_drape(model, relaxed), SLOPE_WINDOW_RHO_E * rho_e)
-    if slopes.size and slopes.max() > params.max_slope_deg:
-        return dense  # straightening would break the slope limit: keep the graph's path
+    if _limit_violation(model, relaxed, params, request, blocked) is not None:
+        # Straightening would leave admissible ground: keep the graph's own chords, each
+        # on admissible ground by construction, driven straight vertex to vertex.
+        return raw
     return relaxed
 
 
@@ -411,6 +426,7 @@ def _baselines(
 def _drape(model: TerrainModel, xy: FloatArray) -> FloatArray:
     """(P, 3): plan points with the source terrain height under them."""
     z = model.locator.interpolate(model.mesh.raw_z_m, xy)
+    # graph vertices lie exactly on mesh vertices: their heights are the vertices' own
     keep = np.isfinite(z)
     return np.column_stack([xy[keep], z[keep]])
 
@@ -425,6 +441,7 @@ def _report(
         obstacle_m=model.fields.obstacle_m(tactic),
         preferred_m=model.fields.preferred_m(tactic),
         relief_m=model.relief_m,
+        face_slope_deg=model.face_slope_deg,
         near_m=params.keep_off_m(rho_e),
         slope_window_m=SLOPE_WINDOW_RHO_E * rho_e,
     )

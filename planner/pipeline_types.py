@@ -106,7 +106,11 @@ class PathReport:
     elevation_gain_m, elevation_loss_m : float
         Sums of the climbs and descents of the source terrain under the path.
     max_slope_deg : float
-        Steepest stretch of the path (over one mesh edge length or more).
+        Steepest terrain under the path: the largest slope of the source-terrain faces
+        it crosses, degrees (what a slope limit bounds).
+    max_grade_deg : float
+        Steepest climb or descent along the path over any stretch of one mean edge
+        length, degrees (at most ``max_slope_deg``: a path may cross a slope obliquely).
     min_obstacle_distance_m, mean_obstacle_distance_m : float
         Geodesic distance to the lines the tactic avoids (ridges for covert).
     mean_preferred_distance_m : float
@@ -123,6 +127,7 @@ class PathReport:
     elevation_gain_m: float
     elevation_loss_m: float
     max_slope_deg: float
+    max_grade_deg: float
     min_obstacle_distance_m: float
     mean_obstacle_distance_m: float
     mean_preferred_distance_m: float
@@ -157,6 +162,9 @@ class PlannedPath:
         The same figures for ``"straight"`` (the straight line draped on the terrain)
         and ``"shortest"`` (the shortest path over the surface within the vehicle's
         limits), so a user sees what the tactic bought.
+    baseline_xyz_m : dict of str to ndarray of shape (P_b, 3), float64
+        The baselines' own paths, local ENU metres with the source terrain elevation
+        (as ``xyz_m``), under the same keys as ``baselines`` (for profiles and pictures).
     """
 
     xyz_m: FloatArray
@@ -167,6 +175,7 @@ class PlannedPath:
     fallback_reason: str | None
     report: PathReport
     baselines: dict[str, PathReport]
+    baseline_xyz_m: dict[str, FloatArray] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         """Return the method, fallback reason and reports as JSON-ready data."""

@@ -15,9 +15,9 @@ from planner.mesh import _smooth_tin
 from planner.pipeline_types import PathReport
 from planner.types import FloatArray, Mesh
 
-SLOPE_WINDOW_RHO_E = 2.0
-"""A path's grade is measured over stretches of this many ``rho_e`` (about a vehicle's
-length on a 30 m DEM): shorter stretches measure the triangulation, not the terrain."""
+SLOPE_WINDOW_RHO_E = 1.0
+"""A path's grade is measured over every stretch of this many ``rho_e``: shorter
+stretches measure the triangulation, not the terrain."""
 
 RELIEF_RADIUS_RHO_E = 10.0
 """The "surrounding terrain" of the relative height: a Gaussian of this many ``rho_e``."""
@@ -63,20 +63,24 @@ def _dense(mesh: Mesh) -> bool:
 
 
 def path_slopes_deg(xyz_m: FloatArray, window_m: float) -> FloatArray:
-    """Return the grade of the path over successive stretches of `window_m` plan length.
+    """Return the path's grade over every stretch of `window_m` plan length (sliding).
+
+    Heights between path points are linear, as the vehicle drives straight between
+    them. Windows start every eighth of `window_m`, so a short steep stretch (a wall
+    crossed and left within one window) cannot hide between two window ends.
 
     Parameters
     ----------
     xyz_m : ndarray of shape (P, 3), float64
         The path with the terrain height at each point, metres.
     window_m : float
-        Plan length of one stretch (a mesh edge: shorter stretches measure the
+        Plan length of one stretch (about a mesh edge: shorter stretches measure the
         triangulation, not the terrain).
 
     Returns
     -------
     ndarray of shape (K,), float64
-        Degrees from horizontal, one per stretch (empty for a path shorter than one).
+        Degrees from horizontal (empty for a path shorter than one window).
     """
     if len(xyz_m) < 2:
         return np.zeros(0)
@@ -84,10 +88,14 @@ def path_slopes_deg(xyz_m: FloatArray, window_m: float) -> FloatArray:
     total = plan[-1]
     if total <= 0:
         return np.zeros(0)
-    n = max(int(total // window_m), 1)
+    sub = 8
+    n = max(int(np.ceil(total / window_m * sub)), sub)
     s = np.linspace(0.0, total, n + 1)
     z = np.interp(s, plan, xyz_m[:, 2])
-    return np.asarray(np.degrees(np.arctan2(np.abs(np.diff(z)), np.diff(s))), dtype=np.float64)
+    step = total / n
+    k = min(sub, n)
+    rise = np.abs(z[k:] - z[:-k])
+    return np.asarray(np.degrees(np.arctan2(rise, k * step)), dtype=np.float64)
 
 
 def path_report(
@@ -97,6 +105,7 @@ def path_report(
     obstacle_m: FloatArray,
     preferred_m: FloatArray,
     relief_m: FloatArray,
+    face_slope_deg: FloatArray,
     near_m: float,
     slope_window_m: float,
 ) -> PathReport:
@@ -111,6 +120,8 @@ def path_report(
         Geodesic distance to the avoided and to the sought lines, metres.
     relief_m : ndarray of shape (V,), float64
         :func:`local_relief_m` of the mesh.
+    face_slope_deg : ndarray of shape (F,), float64
+        Slope of each face of the source terrain, degrees.
     near_m : float
         Distance under which a stretch counts as near a line.
     slope_window_m : float
@@ -139,12 +150,13 @@ def path_report(
     def mean(values: FloatArray) -> float:
         return float(np.nansum(values * w) / wsum)
 
-    slopes = path_slopes_deg(xyz_m, slope_window_m)
+    grades = path_slopes_deg(xyz_m, slope_window_m)
     return PathReport(
         length_m=total,
         elevation_gain_m=float(dz[dz > 0].sum()),
         elevation_loss_m=float(-dz[dz < 0].sum()),
-        max_slope_deg=float(slopes.max()) if slopes.size else 0.0,
+        max_slope_deg=float(face_slope_deg[faces[on]].max()) if on.any() else 0.0,
+        max_grade_deg=float(grades.max()) if grades.size else 0.0,
         min_obstacle_distance_m=float(np.nanmin(obstacle)) if on.any() else float("nan"),
         mean_obstacle_distance_m=mean(np.minimum(obstacle, 1e12)),
         mean_preferred_distance_m=mean(np.minimum(preferred, 1e12)),

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.path import Path as PolygonPath
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.errors import NoPathError
@@ -39,12 +39,32 @@ class SurfaceGraph:
         3-D chord length on the source terrain (``Mesh.raw_z_m``), metres.
     slope_deg : ndarray of shape (A,), float64
         Grade of the chord on the source terrain, degrees from horizontal.
+    ground_slope_deg : ndarray of shape (A,), float64
+        Steepest terrain the chord crosses: the largest slope of the source-terrain
+        faces around its ends (and, for chords longer than one cell, around the
+        vertices it passes), degrees. Every face a chord crosses is among them.
     """
 
     tails: IndexArray
     heads: IndexArray
     length_m: FloatArray
     slope_deg: FloatArray
+    ground_slope_deg: FloatArray
+
+
+def face_slopes_deg(mesh: Mesh) -> FloatArray:
+    """Return the slope of each face of the source terrain (``raw_z_m``), (F,) degrees."""
+    p = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])[mesh.faces]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    return np.asarray(np.degrees(np.arctan2(np.hypot(n[:, 0], n[:, 1]), np.abs(n[:, 2]))), dtype=np.float64)
+
+
+def vertex_slopes_deg(mesh: Mesh, face_slope_deg: FloatArray) -> FloatArray:
+    """Return the steepest face slope around each vertex, (V,) degrees."""
+    out = np.zeros(mesh.n_vertices)
+    for k in range(3):  # three corners, vectorised over faces
+        np.maximum.at(out, mesh.faces[:, k], face_slope_deg)
+    return out
 
 
 def surface_graph(mesh: Mesh) -> SurfaceGraph:
@@ -56,9 +76,12 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
     step = real[heads] - real[tails]
     plan = np.hypot(step[:, 0], step[:, 1])
     slope = np.arctan2(np.abs(step[:, 2]), plan)
+    around = vertex_slopes_deg(mesh, face_slopes_deg(mesh))
+    ground = np.maximum(around[tails], around[heads])
     if mesh.vertex_cell is not None and _is_full_grid(mesh):
         # grade of each half-chord too: the chord is draped over the faces it crosses
-        mid = _grid_midpoint_heights(mesh, tails, heads)
+        mid, via = _grid_midpoint_heights(mesh, tails, heads)
+        ground = np.maximum(ground, np.maximum(around[via[:, 0]], around[via[:, 1]]))
         half = 0.5 * plan
         for m in (mid[:, 0], mid[:, 1]):
             slope = np.maximum(slope, np.arctan2(np.abs(m - mesh.raw_z_m[tails]), half))
@@ -68,6 +91,7 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
         heads=heads,
         length_m=np.linalg.norm(step, axis=1),
         slope_deg=np.degrees(slope),
+        ground_slope_deg=ground,
     )
 
 
@@ -101,8 +125,13 @@ def _grid_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:
     return np.concatenate(tails), np.concatenate(heads)
 
 
-def _grid_midpoint_heights(mesh: Mesh, tails: IndexArray, heads: IndexArray) -> FloatArray:
+def _grid_midpoint_heights(
+    mesh: Mesh, tails: IndexArray, heads: IndexArray
+) -> tuple[FloatArray, IndexArray]:
     """Highest and lowest surface height a grid chord can have at its midpoint, (A, 2).
+
+    Also returns, (A, 2) int64, the two vertices whose edge (or diagonal) holds the
+    midpoint: with the chord's ends they are corners of every face the chord crosses.
 
     A chord between raster neighbours crosses faces: its midpoint lies on the quad's
     other diagonal (a diagonal move) or on the edge between the two cells it passes
@@ -127,9 +156,11 @@ def _grid_midpoint_heights(mesh: Mesh, tails: IndexArray, heads: IndexArray) -> 
     axis = (dr == 0) | (dc == 0)
     a = np.where(axis, ct, ar * w + ac)
     b = np.where(axis, ch, br * w + bc)
-    mid_other = 0.5 * (z[vertex_of[a]] + z[vertex_of[b]])
+    va, vb = vertex_of[a], vertex_of[b]
+    mid_other = 0.5 * (z[va] + z[vb])
     mid_chord = 0.5 * (z[tails] + z[heads])
-    return np.column_stack([np.maximum(mid_other, mid_chord), np.minimum(mid_other, mid_chord)])
+    bounds = np.column_stack([np.maximum(mid_other, mid_chord), np.minimum(mid_other, mid_chord)])
+    return bounds, np.column_stack([va, vb])
 
 
 def _tin_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:
@@ -166,8 +197,8 @@ def blocked_vertices(mesh: Mesh, polygons: tuple[FloatArray, ...]) -> BoolArray:
 def arc_allowed(
     mesh: Mesh, graph: SurfaceGraph, *, max_slope_deg: float, polygons: tuple[FloatArray, ...]
 ) -> BoolArray:
-    """Return (A,) bool: chords within the slope limit that touch no no-go polygon."""
-    ok = graph.slope_deg <= max_slope_deg
+    """Return (A,) bool: chords on ground within the slope limit that touch no no-go polygon."""
+    ok = (graph.ground_slope_deg <= max_slope_deg) & (graph.slope_deg <= max_slope_deg)
     if polygons:
         blocked = blocked_vertices(mesh, polygons)
         ok &= ~blocked[graph.tails] & ~blocked[graph.heads]
@@ -177,9 +208,39 @@ def arc_allowed(
     return ok
 
 
+@dataclass(frozen=True, eq=False)
+class GraphMatrix:
+    """The chord graph's sparse structure, both directions, built once per mesh.
+
+    Attributes
+    ----------
+    indptr, indices : ndarray, int32
+        CSR structure of the (V, V) arc matrix.
+    arc : ndarray of shape (2A,), int64
+        The chord behind each stored entry, so per-request weights of the A chords
+        fill the matrix without rebuilding it.
+    """
+
+    indptr: IndexArray
+    indices: IndexArray
+    arc: IndexArray
+
+    @classmethod
+    def of(cls, graph: SurfaceGraph, n_vertices: int) -> GraphMatrix:
+        """Build the structure of `graph` on `n_vertices` vertices."""
+        rows = np.concatenate([graph.tails, graph.heads])
+        cols = np.concatenate([graph.heads, graph.tails])
+        arc = np.tile(np.arange(len(graph.tails), dtype=np.int64), 2)
+        order = np.lexsort((cols, rows))
+        counts = np.bincount(rows, minlength=n_vertices)
+        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        return cls(indptr=indptr, indices=cols[order].astype(np.int32), arc=arc[order])
+
+
 def least_cost_path(
     mesh: Mesh,
     graph: SurfaceGraph,
+    matrix: GraphMatrix,
     allowed: BoolArray,
     cost_per_m: FloatArray,
     start: tuple[IndexArray, FloatArray],
@@ -191,6 +252,8 @@ def least_cost_path(
     ----------
     mesh : Mesh
     graph : SurfaceGraph
+    matrix : GraphMatrix
+        ``GraphMatrix.of(graph, V)``, kept between requests.
     allowed : ndarray of shape (A,), bool
         Chords the vehicle may use.
     cost_per_m : ndarray of shape (V,), float64
@@ -198,40 +261,40 @@ def least_cost_path(
         the mean of its ends.
     start, goal : (ndarray of shape (3,), int64, ndarray of shape (3,), float64)
         The corners of the face holding each endpoint and their plan distances to it,
-        metres: a virtual node joins each endpoint to its face's corners.
+        metres. The search starts from all three start corners at once; the goal
+        corner with the least total cost (search cost plus its last metres) ends it.
+        Starting at a corner rather than the exact point costs at most one edge of
+        optimality, and the endpoints themselves are joined to the path straight.
 
     Returns
     -------
     ndarray of shape (K,), int64
-        Vertices from the start face to the goal face.
+        Vertices from a start corner to a goal corner.
 
     Raises
     ------
     NoPathError
         If the goal cannot be reached within the limits.
     """
+    weight = graph.length_m * 0.5 * (cost_per_m[graph.tails] + cost_per_m[graph.heads])
+    weight = np.where(allowed, weight, np.inf)
     n = mesh.n_vertices
-    s_node, g_node = n, n + 1
-    t, h = graph.tails[allowed], graph.heads[allowed]
-    w = graph.length_m[allowed] * 0.5 * (cost_per_m[t] + cost_per_m[h])
-    (s_corners, s_dist), (g_corners, g_dist) = start, goal
-    rows = np.concatenate([t, h, np.full(3, s_node), g_corners])
-    cols = np.concatenate([h, t, s_corners, np.full(3, g_node)])
-    # a tiny floor keeps zero-length links (an endpoint on a vertex) in the sparse graph
-    link = np.concatenate([s_dist * cost_per_m[s_corners], g_dist * cost_per_m[g_corners]])
-    weights = np.concatenate([w, w, np.maximum(link, 1e-9)])
-    matrix = coo_matrix((weights, (rows, cols)), shape=(n + 2, n + 2)).tocsr()
-    dist, pred = dijkstra(matrix, directed=True, indices=s_node, return_predecessors=True)
-    if not np.isfinite(dist[g_node]):
+    csr = csr_matrix((weight[matrix.arc], matrix.indices, matrix.indptr), shape=(n, n))
+    (s_corners, _), (g_corners, g_dist) = start, goal
+    dist, pred, _ = dijkstra(
+        csr, directed=True, indices=s_corners, return_predecessors=True, min_only=True
+    )
+    total = dist[g_corners] + g_dist * cost_per_m[g_corners]
+    if not np.isfinite(total).any():
         raise NoPathError(
             "the goal cannot be reached from the start within the vehicle's limits "
             "(slope limit, no-go areas or the terrain's holes wall it in)"
         )
-    path = []
-    node = int(pred[g_node])
-    while node != s_node:
-        path.append(node)
+    node = int(g_corners[np.argmin(total)])
+    path = [node]
+    while pred[node] >= 0:
         node = int(pred[node])
+        path.append(node)
     return np.asarray(path[::-1], dtype=np.int64)
 
 

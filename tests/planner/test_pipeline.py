@@ -1,0 +1,186 @@
+"""The planner end to end: the paper's experiments, the trap, vehicle limits, bad endpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.errors import NoPathError, PlanningTimeout, PointInNoGoError, PointOffTerrainError
+from planner.params import SearchParams
+from planner.pipeline import plan_path
+from planner.pipeline_types import Method, PlanRequest, Tactic
+from tests.planner.planning_terrains import (
+    GAP,
+    GAP_GOAL,
+    GAP_START,
+    RIDGE_Y,
+    U_GOAL,
+    U_START,
+    gap_model,
+    u_model,
+    wall_model,
+)
+
+
+@pytest.fixture(scope="module")
+def gap():
+    return gap_model()
+
+
+@pytest.fixture(scope="module")
+def trap():
+    return u_model()
+
+
+def plan_gap(model, *, zeta=0.8, eta=None, clamp=1e-3, method=Method.POTENTIAL):
+    params = SearchParams(zeta=zeta, eta=1 - zeta if eta is None else eta, clamp=clamp, max_slope_deg=90)
+    request = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, tactic=Tactic.COVERT,
+                          method=method, params=params)  # fmt: skip
+    return plan_path(model, request)
+
+
+def ridge_crossing_x(path) -> float:
+    """x where the path crosses the ridge axis (linear interpolation)."""
+    xy = path.xyz_m[:, :2]
+    k = int(np.flatnonzero(np.diff(np.sign(xy[:, 1] - RIDGE_Y)) != 0)[0])
+    (x0, y0), (x1, y1) = xy[k], xy[k + 1]
+    return float(x0 + (RIDGE_Y - y0) * (x1 - x0) / (y1 - y0))
+
+
+def clearance_rho_o(model, path) -> float:
+    return path.report.min_obstacle_distance_m / (4 * model.mesh.mean_edge_length_m)
+
+
+def test_layout_is_the_specs(gap):
+    """~4,800 triangles; the straight line crosses the solid ridge far from the gap."""
+    assert len(gap.mesh.faces) == 4800
+    t = (RIDGE_Y - GAP_START[1]) / (GAP_GOAL[1] - GAP_START[1])
+    straight_x = GAP_START[0] + t * (GAP_GOAL[0] - GAP_START[0])
+    assert GAP[0] - 20 - straight_x >= 2 * 80.0  # two ridge widths (2 sigma each) from the end
+
+
+def test_zeta_08_goes_through_the_gap_keeping_its_clearance(gap):
+    path = plan_gap(gap, zeta=0.8)
+    assert path.method is Method.POTENTIAL
+    np.testing.assert_allclose(path.xyz_m[0, :2], GAP_START)
+    np.testing.assert_allclose(path.xyz_m[-1, :2], GAP_GOAL)
+    assert GAP[0] < ridge_crossing_x(path) < GAP[1]
+    assert clearance_rho_o(gap, path) >= 0.5
+
+
+def test_the_result_does_not_depend_on_the_clamp(gap):
+    fine, coarse = plan_gap(gap, clamp=1e-3), plan_gap(gap, clamp=0.1)
+    rho_e = gap.mesh.mean_edge_length_m
+    diff = abs(fine.report.min_obstacle_distance_m - coarse.report.min_obstacle_distance_m)
+    assert diff <= 0.1 * rho_e
+
+
+def test_more_repulsion_keeps_more_clearance(gap):
+    rho_e = gap.mesh.mean_edge_length_m
+    weak, strong = plan_gap(gap, zeta=0.8), plan_gap(gap, zeta=0.65)
+    gain = strong.report.min_obstacle_distance_m - weak.report.min_obstacle_distance_m
+    assert gain >= 0.2 * rho_e
+
+
+def test_without_repulsion_the_path_goes_straight_across(gap):
+    path = plan_gap(gap, zeta=1.0, eta=0.0)
+    t = (RIDGE_Y - GAP_START[1]) / (GAP_GOAL[1] - GAP_START[1])
+    straight_x = GAP_START[0] + t * (GAP_GOAL[0] - GAP_START[0])
+    assert abs(ridge_crossing_x(path) - straight_x) <= gap.mesh.mean_edge_length_m
+
+
+def test_tiny_attraction_is_held_off_at_rho_o(gap):
+    path = plan_gap(gap, zeta=0.01)  # not 0: without attraction nothing moves beyond rho_o
+    assert path.method is Method.POTENTIAL
+    assert clearance_rho_o(gap, path) >= 0.9
+
+
+def test_global_method_goes_through_the_gap_too(gap):
+    path = plan_gap(gap, method=Method.GLOBAL)
+    assert path.method is Method.GLOBAL
+    assert GAP[0] < ridge_crossing_x(path) < GAP[1]
+    np.testing.assert_allclose(path.xyz_m[-1, :2], GAP_GOAL)
+
+
+def test_descent_steps_are_small_and_smooth(gap):
+    path = plan_gap(gap, zeta=0.8)
+    steps = np.linalg.norm(np.diff(path.xyz_m, axis=0), axis=1)[:-1]  # the last hop joins the goal
+    rho_e = gap.mesh.mean_edge_length_m
+    assert steps.max() <= 0.1 * rho_e * 1.01  # omega on the surface (3-D, across face kinks)
+    heading = np.unwrap(np.arctan2(*np.diff(path.xyz_m[:-1, 1::-1], axis=0).T))
+    assert np.degrees(np.abs(np.diff(heading))).max() < 15.0  # no zigzag
+
+
+def test_u_trap_is_detected_and_the_global_method_reaches_the_goal(trap):
+    params = SearchParams(zeta=0.8, max_slope_deg=90)
+    potential = PlanRequest(start_xy_m=U_START, goal_xy_m=U_GOAL, method=Method.POTENTIAL, params=params)
+    with pytest.raises(NoPathError, match="local minimum"):
+        plan_path(trap, potential)
+    auto = plan_path(trap, PlanRequest(start_xy_m=U_START, goal_xy_m=U_GOAL, params=params))
+    assert auto.method is Method.GLOBAL
+    assert auto.fallback_reason is not None and "local minimum" in auto.fallback_reason
+    np.testing.assert_allclose(auto.xyz_m[-1, :2], U_GOAL)
+
+
+def test_endpoints_off_the_terrain_or_in_no_go_areas(gap):
+    with pytest.raises(PointOffTerrainError) as caught:
+        plan_path(gap, PlanRequest(start_xy_m=(-50.0, 60.0), goal_xy_m=GAP_GOAL))
+    assert caught.value.code == "point_off_terrain" and caught.value.which == "start"
+    box = np.array([[1000.0, 650.0], [1200.0, 650.0], [1200.0, 800.0], [1000.0, 800.0]])
+    with pytest.raises(PointInNoGoError) as in_no_go:
+        plan_path(gap, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, no_go_xy_m=(box,)))
+    assert in_no_go.value.code == "point_in_no_go" and in_no_go.value.which == "goal"
+
+
+def test_no_go_area_is_avoided(gap):
+    # a wall across the gap: the path must go another way (here: over the ridge)
+    wall = np.array([[780.0, 300.0], [980.0, 300.0], [980.0, 500.0], [780.0, 500.0]])
+    request = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
+                          params=SearchParams(max_slope_deg=90), no_go_xy_m=(wall,))  # fmt: skip
+    path = plan_path(gap, request)
+    from matplotlib.path import Path
+
+    assert not Path(wall).contains_points(path.xyz_m[:, :2]).any()
+
+
+def test_slope_limit_is_a_hard_constraint():
+    wall = wall_model()  # crossing the wall anywhere but the gap needs > 50 degrees
+    free = plan_path(wall, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
+                                       params=SearchParams(max_slope_deg=90, feature_weight=0.0)))  # fmt: skip
+    assert free.report.max_slope_deg > 50.0  # unconstrained, the shortest way climbs the wall
+    limited = plan_path(wall, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
+                                          params=SearchParams(max_slope_deg=30.0, feature_weight=0.0)))  # fmt: skip
+    assert limited.report.max_slope_deg <= 30.0
+    assert GAP[0] <= ridge_crossing_x(limited) <= GAP[1]
+    plug = np.array([[780.0, 300.0], [980.0, 300.0], [980.0, 500.0], [780.0, 500.0]])
+    blocked = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
+                          params=SearchParams(max_slope_deg=30.0), no_go_xy_m=(plug,))  # fmt: skip
+    with pytest.raises(NoPathError, match="cannot be reached"):
+        plan_path(wall, blocked)
+
+
+def test_auto_falls_back_when_the_descent_breaks_the_slope_limit(gap):
+    # without repulsion the descent runs straight over the ridge, whose flanks reach 20 degrees;
+    # the global planner may still cross it obliquely, on ground within the limit
+    request = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL,
+                          params=SearchParams(zeta=1.0, eta=0.0, max_slope_deg=10.0))  # fmt: skip
+    path = plan_path(gap, request)
+    assert path.report.max_slope_deg <= 10.0
+    assert path.method is Method.GLOBAL
+    assert "steeper than the vehicle's limit" in (path.fallback_reason or "")
+
+
+def test_should_stop_raises_a_timeout_naming_the_stage(gap):
+    with pytest.raises(PlanningTimeout, match="goal distance field"):
+        plan_path(gap, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL), should_stop=lambda: True)
+
+
+def test_report_has_baselines(gap):
+    path = plan_gap(gap, zeta=0.8)
+    assert set(path.baselines) == {"straight", "shortest"}
+    straight = path.baselines["straight"]
+    assert straight.length_m == pytest.approx(np.hypot(1000, 680), rel=0.01)  # draped: a bit longer
+    assert path.baselines["shortest"].length_m <= path.report.length_m
+    # the straight line crosses the ridge line itself; the tactical path keeps off it
+    assert straight.min_obstacle_distance_m < 0.25 * gap.mesh.mean_edge_length_m  # sampled every rho_e/2
+    assert path.report.min_obstacle_distance_m > straight.min_obstacle_distance_m
