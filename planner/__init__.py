@@ -19,36 +19,67 @@ from planner.errors import (
     TerrainTooLargeError,
     UnknownFormatError,
 )
+from planner.export import plan_geojson
+from planner.features import extract_features, features_geojson
 from planner.geo import LocalFrame
+from planner.geodesic import GeodesicSolver, geodesic_distance_m
 from planner.mesh import build_mesh
-from planner.params import MeshParams
+from planner.params import FeatureParams, MeshParams, SearchParams
+from planner.pipeline import TerrainModel, obstacle_fields, plan_path, prepare_terrain
+from planner.pipeline_types import (
+    Method,
+    ObstacleFields,
+    PathReport,
+    PlannedPath,
+    PlanRequest,
+    Tactic,
+)
 from planner.terrain import describe, read_terrain
-from planner.types import GeoReference, Mesh, Terrain
+from planner.types import Curvature, FeatureLines, GeoReference, Mesh, Terrain
 
-ALGORITHM_VERSION = "1"
+ALGORITHM_VERSION = "2"
 """Bump whenever meshing or feature extraction changes its output (cache keys use it)."""
 
 __all__ = [
     "ALGORITHM_VERSION",
     "CRSMismatchError",
     "CorruptFileError",
+    "Curvature",
+    "FeatureLines",
+    "FeatureParams",
     "GeoReference",
+    "GeodesicSolver",
     "InvalidInputError",
     "InvalidTerrainError",
     "LocalFrame",
     "Mesh",
     "MeshParams",
+    "Method",
     "MissingCRSError",
     "NoDataError",
     "NoPathError",
     "NonFiniteError",
+    "ObstacleFields",
+    "PathReport",
+    "PlanRequest",
+    "PlannedPath",
     "PlannerError",
     "PlanningTimeout",
     "PointOffTerrainError",
+    "SearchParams",
+    "Tactic",
     "Terrain",
+    "TerrainModel",
     "TerrainTooLargeError",
     "UnknownFormatError",
     "build_mesh",
     "describe",
+    "extract_features",
+    "features_geojson",
+    "geodesic_distance_m",
+    "obstacle_fields",
+    "plan_geojson",
+    "plan_path",
+    "prepare_terrain",
     "read_terrain",
 ]

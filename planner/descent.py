@@ -213,19 +213,25 @@ def descend(
         dx, dy = dx * step_m / length, dy * step_m / length
         # A walk that chatters along the edge of the repulsion still slides forward; one
         # whose position stops moving (net displacement over a window) has settled.
-        if k % window == 0:
-            if k >= window and math.hypot(x - xs[-window], y - ys[-window]) < 3.0 * step_m:
-                return _result(
-                    xs, ys, fs, "oscillating",
-                    "the descent oscillates: a local minimum of the potential",
-                )  # fmt: skip
+        settled = k % window == 0 and k >= window
+        if settled and math.hypot(x - xs[-window], y - ys[-window]) < 3.0 * step_m:
+            return _result(
+                xs,
+                ys,
+                fs,
+                "oscillating",
+                "the descent oscillates: a local minimum of the potential",
+            )
         nx, ny = x + dx, y + dy
         nf = _find_face(faces_data, neighbours, locator, f, nx, ny)
         if nf < 0:
             return _result(
-                xs, ys, fs, "left_terrain",
+                xs,
+                ys,
+                fs,
+                "left_terrain",
                 "the descent is pushed off the terrain",
-            )  # fmt: skip
+            )
         x, y, f = nx, ny, nf
         xs.append(x)
         ys.append(y)
@@ -240,9 +246,12 @@ def descend(
             best_u, best_k = u_here, k
         elif k - best_k > patience:
             return _result(
-                xs, ys, fs, "trapped",
+                xs,
+                ys,
+                fs,
+                "trapped",
                 f"no descent for {patience} steps: a local minimum of the potential",
-            )  # fmt: skip
+            )
     return _result(xs, ys, fs, "too_long", f"no arrival within {max_steps} steps")
 
 

@@ -30,7 +30,11 @@ def plan_geojson(
     if georef is None or len(path.lon_deg) == 0:
         raise ValueError("GeoJSON needs a georeferenced terrain")
     coords = np.column_stack(
-        [np.round(path.lon_deg, decimals), np.round(path.lat_deg, decimals), np.round(path.xyz_m[:, 2], 2)]
+        [
+            np.round(path.lon_deg, decimals),
+            np.round(path.lat_deg, decimals),
+            np.round(path.xyz_m[:, 2], 2),
+        ]
     ).tolist()
     lines = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
     for feature in lines["features"]:

@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.types import FloatArray, IndexArray, Mesh
+from planner.types import BoolArray, FloatArray, IndexArray, Mesh
 
 
 class SurfaceLocator:
@@ -76,8 +76,8 @@ class SurfaceLocator:
         cross = e[..., 0] * rel[..., 1] - e[..., 1] * rel[..., 0]  # (N, k, 3)
         bary = np.roll(cross, -1, axis=2) / self._twice_area[cand][..., None]
         tolerance = -1e-9
-        inside = (bary >= tolerance).all(axis=2)
-        hit = inside.any(axis=1)
+        inside: BoolArray = np.asarray((bary >= tolerance).all(axis=2))
+        hit = np.any(inside, axis=1)
         first = np.argmax(inside, axis=1)
         rows = np.arange(len(xy))
         faces = np.where(hit, cand[rows, first], -1)
@@ -87,7 +87,7 @@ class SurfaceLocator:
         return faces.astype(np.int64), weights
 
     def interpolate(self, values: FloatArray, xy_m: FloatArray) -> FloatArray:
-        """Return a vertex field (V,) interpolated linearly at plan points (N, 2); NaN off the mesh."""
+        """Return `values` (V,) interpolated at plan points `xy_m` (N, 2); NaN off the mesh."""
         faces, bary = self.locate(xy_m)
         out = np.full(len(faces), np.nan)
         on = faces >= 0
@@ -96,7 +96,7 @@ class SurfaceLocator:
 
     @cached_property
     def face_neighbours(self) -> IndexArray:
-        """ndarray of shape (F, 3), int64: the face across edge j (corner j to j+1), or -1."""
+        """Faces across each face edge j (corner j to j+1), (F, 3) int64, -1 for none."""
         return face_neighbours(self.mesh.faces, self.mesh.n_vertices)
 
 

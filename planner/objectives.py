@@ -51,7 +51,7 @@ def repulsive_potential(
 def total_potential(
     rho_goal_m: FloatArray, rho_m: FloatArray, rho_e_m: float, params: SearchParams
 ) -> FloatArray:
-    """Return ``U = U_att + U_rep`` per vertex, dimensionless, with the paper's lengths in ``rho_e``."""
+    """Return ``U = U_att + U_rep`` per vertex, dimensionless (the paper's lengths in ``rho_e``)."""
     d_m = params.transition_rho_e * rho_e_m
     rho_o_m = params.influence_rho_e * rho_e_m
     return attractive_potential(rho_goal_m, d_m, params.zeta) + repulsive_potential(
@@ -59,14 +59,40 @@ def total_potential(
     )
 
 
-def cost_per_metre(rho_m: FloatArray, rho_o_m: float, weight: float) -> FloatArray:
+def cost_per_metre(
+    rho_m: FloatArray,
+    rho_o_m: float,
+    weight: float,
+    *,
+    preferred_m: FloatArray | None = None,
+    preference: float = 0.0,
+) -> FloatArray:
     """Return the global planner's cost per metre of travel, >= 1, per vertex.
 
-    ``1 + weight * (1 - r)^2`` for ``r = rho / rho_o < 1``, 1 beyond: the shape of
-    ``U_rep`` near ``rho_o`` (both vanish there with zero slope) but bounded at the
-    line, so crossing a line is expensive rather than impossible. The least-cost path
-    then crosses an obstacle line only where going round costs more: through a gap,
-    or where the line blocks the way.
+    ``1 + weight * (1 - r)^2`` for ``r = rho / rho_o < 1``: the shape of ``U_rep`` near
+    ``rho_o`` (both vanish there with zero slope) but bounded at the line, so crossing
+    an obstacle line is expensive rather than impossible; the least-cost path crosses
+    one only where going round costs more (through a gap, or where it blocks the way).
+    Plus ``preference * min(rho_pref / rho_o, 1)``: being away from the lines the
+    tactic seeks (valleys for covert, ridges for surveillance) costs up to
+    ``preference`` more per metre, so the path keeps to them where it can, not only
+    away from the others.
+
+    Parameters
+    ----------
+    rho_m : ndarray of shape (V,), float64
+        Geodesic distance to the obstacle lines, metres.
+    rho_o_m : float
+        Reach of both terms, metres.
+    weight : float
+        Extra cost per metre at an obstacle line.
+    preferred_m : ndarray of shape (V,), float64, optional
+        Geodesic distance to the sought lines, metres.
+    preference : float
+        Extra cost per metre at ``rho_o`` or more from the sought lines.
     """
     r = np.minimum(rho_m / rho_o_m, 1.0)
-    return 1.0 + weight * (1.0 - r) ** 2
+    cost = 1.0 + weight * (1.0 - r) ** 2
+    if preferred_m is not None and preference > 0:
+        cost = cost + preference * np.minimum(preferred_m / rho_o_m, 1.0)
+    return np.asarray(cost, dtype=np.float64)

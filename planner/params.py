@@ -140,6 +140,10 @@ class SearchParams:
     feature_weight : float
         The global planner's penalty at an obstacle line: the cost per metre there is
         ``1 + feature_weight`` times the cost far from it, falling to 1 at ``rho_o``.
+    preference : float
+        The global planner's pull towards the lines the tactic seeks: at ``rho_o`` or
+        more from them a metre costs ``1 + preference`` times more (0: only repulsion,
+        as in the paper).
     max_steps_factor : float
         The descent gives up after this many times the steps a straight walk would
         need (a trap that neither oscillates nor stalls still ends).
@@ -153,6 +157,7 @@ class SearchParams:
     clamp: float = 1e-3
     max_slope_deg: float = 25.0
     feature_weight: float = 4.0
+    preference: float = 0.5
     max_steps_factor: float = 8.0
 
     def __post_init__(self) -> None:
@@ -169,6 +174,8 @@ class SearchParams:
             raise InvalidInputError(f"max_slope_deg must be in (0, 90], got {self.max_slope_deg}")
         if not self.feature_weight >= 0:
             raise InvalidInputError(f"feature_weight must be >= 0, got {self.feature_weight}")
+        if not self.preference >= 0:
+            raise InvalidInputError(f"preference must be >= 0, got {self.preference}")
 
     @property
     def repulsion(self) -> float:

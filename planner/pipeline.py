@@ -15,19 +15,23 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+
 import numpy as np
 
-from planner.errors import PlanningTimeout
+from planner.descent import descend
+from planner.errors import (
+    InvalidInputError,
+    NoPathError,
+    PlanningTimeout,
+    PointInNoGoError,
+    PointOffTerrainError,
+)
 from planner.features import extract_features
 from planner.geodesic import GeodesicSolver
-from planner.mesh import build_mesh
-from planner.params import FeatureParams, MeshParams
-from planner.descent import descend
-from planner.errors import InvalidInputError, NoPathError, PointInNoGoError, PointOffTerrainError
 from planner.locate import SurfaceLocator
+from planner.mesh import build_mesh
 from planner.objectives import cost_per_metre, total_potential
-from planner.params import SearchParams
+from planner.params import FeatureParams, MeshParams, SearchParams
 from planner.pipeline_types import (
     Method,
     ObstacleFields,
@@ -159,7 +163,9 @@ def prepare_terrain(
         feature_params = FeatureParams(feature_scale_m=mesh_params.smooth_m or None)
     progress("features", 0.0)
     check_stop(should_stop, "features")
-    features = extract_features(mesh, feature_params, progress=lambda s, f: progress("features", f))
+    features = extract_features(
+        mesh, feature_params, progress=lambda _stage, f: progress("features", f)
+    )
     progress("distance fields", 0.0)
     solver = GeodesicSolver(mesh)
     fields = obstacle_fields(mesh, features, solver=solver, should_stop=should_stop)
@@ -208,12 +214,13 @@ def plan_path(
     """
     mesh, params, tactic = model.mesh, request.params, request.tactic
     rho_e = mesh.mean_edge_length_m
-    locator = model.locator
     start, goal = _endpoints(model, request)
     blocked = blocked_vertices(mesh, request.no_go_xy_m) if request.no_go_xy_m else None
-    for which, end in (("start", start), ("goal", goal)):
-        if blocked is not None and blocked[end.corners].any():
-            raise PointInNoGoError(which, *end.xy_m)
+    if blocked is not None:
+        if blocked[start.corners].any():
+            raise PointInNoGoError("start", *start.xy_m)
+        if blocked[goal.corners].any():
+            raise PointInNoGoError("goal", *goal.xy_m)
     obstacle = model.fields.obstacle_m(tactic)
     check_stop(should_stop, "goal distance field")
     progress("goal distance field", 0.0)
@@ -227,6 +234,21 @@ def plan_path(
     )
     fallback: str | None = None
     xy: FloatArray | None = None
+    allowed_arcs: list[BoolArray] = []
+
+    def allowed() -> BoolArray:
+        """Return the chords within the vehicle's limits (computed once per plan, if needed)."""
+        if not allowed_arcs:
+            allowed_arcs.append(
+                arc_allowed(
+                    mesh,
+                    model.graph,
+                    max_slope_deg=params.max_slope_deg,
+                    polygons=request.no_go_xy_m,
+                )
+            )
+        return allowed_arcs[0]
+
     used = Method.POTENTIAL
     if request.method in (Method.AUTO, Method.POTENTIAL):
         progress("potential descent", 0.0)
@@ -242,13 +264,22 @@ def plan_path(
         used = Method.GLOBAL
         progress("global least-cost path", 0.0)
         check_stop(should_stop, "global least-cost path")
-        xy = _global_path(model, obstacle, start, goal, params, request, blocked)
+        cost = _tactical_cost(model, request)
+        xy = _global_path(model, cost, allowed(), start, goal, params, request, blocked)
     progress("report", 0.0)
     check_stop(should_stop, "report")
     baselines = {
         name: _drape(model, b)
         for name, b in _baselines(model, rho_goal, start, goal, params, should_stop).items()
     }
+    if params.max_slope_deg < 90 or request.no_go_xy_m:
+        # the fair yardstick of a limited vehicle: the shortest path it could drive
+        try:
+            ones = np.ones(mesh.n_vertices)
+            fair = _global_path(model, ones, allowed(), start, goal, params, request, blocked)
+            baselines["shortest_within_limits"] = _drape(model, fair)
+        except NoPathError:
+            pass
     xyz = _drape(model, xy)
     report = _report(model, xyz, tactic, params)
     georef = mesh.georef
@@ -298,8 +329,16 @@ def _descend(
     mesh = model.mesh
     rho_e = mesh.mean_edge_length_m
     potential = total_potential(rho_goal, obstacle, rho_e, params)
-    return _walk(model, potential, start, goal, params.step_rho_e * rho_e,
-                 straight_m, params.max_steps_factor, should_stop)  # fmt: skip
+    return _walk(
+        model,
+        potential,
+        start,
+        goal,
+        params.step_rho_e * rho_e,
+        straight_m,
+        params.max_steps_factor,
+        should_stop,
+    )
 
 
 def _walk(
@@ -338,7 +377,7 @@ def _walk(
 
 
 def _where(mesh: Mesh, xy: FloatArray) -> str:
-    """A point for humans: lon/lat when the terrain has them, else local metres."""
+    """Describe a point for humans: lon/lat when the terrain has them, else local metres."""
     if mesh.georef is None:
         return f"x {xy[0]:.0f} m, y {xy[1]:.0f} m"
     lon, lat = mesh.georef.frame.to_lonlat([xy[0]], [xy[1]])
@@ -369,19 +408,17 @@ def _limit_violation(
 
 def _global_path(
     model: TerrainModel,
-    obstacle: FloatArray,
+    cost: FloatArray,
+    allowed: BoolArray,
     start: _Endpoint,
     goal: _Endpoint,
     params: SearchParams,
     request: PlanRequest,
     blocked: BoolArray | None,
 ) -> FloatArray:
+    """Least-cost path for `cost` per metre (V,) on the `allowed` chords, straightened."""
     mesh = model.mesh
     rho_e = mesh.mean_edge_length_m
-    allowed = arc_allowed(
-        mesh, model.graph, max_slope_deg=params.max_slope_deg, polygons=request.no_go_xy_m
-    )
-    cost = cost_per_metre(obstacle, params.keep_off_m(rho_e), params.feature_weight)
     vertices = least_cost_path(
         mesh,
         model.graph,
@@ -402,6 +439,17 @@ def _global_path(
     return relaxed
 
 
+def _tactical_cost(model: TerrainModel, request: PlanRequest) -> FloatArray:
+    params = request.params
+    return cost_per_metre(
+        model.fields.obstacle_m(request.tactic),
+        params.keep_off_m(model.mesh.mean_edge_length_m),
+        params.feature_weight,
+        preferred_m=model.fields.preferred_m(request.tactic),
+        preference=params.preference,
+    )
+
+
 def _baselines(
     model: TerrainModel,
     rho_goal: FloatArray,
@@ -410,14 +458,22 @@ def _baselines(
     params: SearchParams,
     should_stop: StopCheck,
 ) -> dict[str, FloatArray]:
-    """The straight line and the shortest path over the surface (descent of rho_goal)."""
+    """Return the straight line and the shortest path over the surface (descent of rho_goal)."""
     rho_e = model.mesh.mean_edge_length_m
     line = densify(np.array([start.xy_m, goal.xy_m]), 0.5 * rho_e)
     faces, _ = model.locator.locate(line)
     out = {"straight": line[faces >= 0]}
     straight_m = float(np.hypot(*(np.subtract(goal.xy_m, start.xy_m))))
-    shortest, problem = _walk(model, rho_goal, start, goal, params.step_rho_e * rho_e,
-                              straight_m, params.max_steps_factor, should_stop)  # fmt: skip
+    shortest, problem = _walk(
+        model,
+        rho_goal,
+        start,
+        goal,
+        params.step_rho_e * rho_e,
+        straight_m,
+        params.max_steps_factor,
+        should_stop,
+    )
     if problem is None:
         out["shortest"] = shortest
     return out

@@ -159,9 +159,10 @@ class PlannedPath:
         Why ``auto`` fell back to the global planner (None when it did not).
     report : PathReport
     baselines : dict of str to PathReport
-        The same figures for ``"straight"`` (the straight line draped on the terrain)
-        and ``"shortest"`` (the shortest path over the surface within the vehicle's
-        limits), so a user sees what the tactic bought.
+        The same figures for ``"straight"`` (the straight line draped on the terrain),
+        ``"shortest"`` (the plain shortest geodesic path over the surface) and, when the
+        vehicle has limits, ``"shortest_within_limits"`` (the shortest path it may drive:
+        the fair yardstick of what the tactic bought).
     baseline_xyz_m : dict of str to ndarray of shape (P_b, 3), float64
         The baselines' own paths, local ENU metres with the source terrain elevation
         (as ``xyz_m``), under the same keys as ``baselines`` (for profiles and pictures).

@@ -56,7 +56,7 @@ def _plan_areas(mesh: Mesh) -> FloatArray:
 
 
 def _dense(mesh: Mesh) -> bool:
-    """True for a full grid mesh (two faces per cell), False for a simplified TIN."""
+    """Tell a full grid mesh (two faces per cell, True) from a simplified TIN (False)."""
     assert mesh.grid_shape is not None
     h, w = mesh.grid_shape
     return len(mesh.faces) >= 1.5 * mesh.n_vertices * (h - 1) * (w - 1) / (h * w)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.path import Path as PolygonPath
+from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -56,7 +57,9 @@ def face_slopes_deg(mesh: Mesh) -> FloatArray:
     """Return the slope of each face of the source terrain (``raw_z_m``), (F,) degrees."""
     p = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])[mesh.faces]
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    return np.asarray(np.degrees(np.arctan2(np.hypot(n[:, 0], n[:, 1]), np.abs(n[:, 2]))), dtype=np.float64)
+    return np.asarray(
+        np.degrees(np.arctan2(np.hypot(n[:, 0], n[:, 1]), np.abs(n[:, 2]))), dtype=np.float64
+    )
 
 
 def vertex_slopes_deg(mesh: Mesh, face_slope_deg: FloatArray) -> FloatArray:
@@ -96,7 +99,7 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
 
 
 def _is_full_grid(mesh: Mesh) -> bool:
-    """True when every face joins raster-adjacent cells (a grid mesh, not a TIN)."""
+    """Tell whether every face joins raster-adjacent cells (a grid mesh, not a TIN)."""
     if mesh.vertex_cell is None or mesh.grid_shape is None:
         return False
     w = mesh.grid_shape[1]
@@ -106,7 +109,8 @@ def _is_full_grid(mesh: Mesh) -> bool:
 
 
 def _grid_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:
-    assert mesh.vertex_cell is not None and mesh.grid_shape is not None
+    assert mesh.vertex_cell is not None
+    assert mesh.grid_shape is not None
     h, w = mesh.grid_shape
     vertex_of = np.full((h + 2, w + 4), -1, dtype=np.int64)  # padded: no bounds checks
     rows, cols = mesh.vertex_cell // w, mesh.vertex_cell % w
@@ -138,7 +142,8 @@ def _grid_midpoint_heights(
     (a knight move). Both candidate heights are returned, so a grade test of the two
     half-chords is conservative whichever way the quad was split.
     """
-    assert mesh.vertex_cell is not None and mesh.grid_shape is not None
+    assert mesh.vertex_cell is not None
+    assert mesh.grid_shape is not None
     h, w = mesh.grid_shape
     vertex_of = np.full(h * w, -1, dtype=np.int64)
     vertex_of[mesh.vertex_cell] = np.arange(mesh.n_vertices)
@@ -172,7 +177,11 @@ def _tin_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:
     p = mesh.faces[f, (j + 2) % 3]  # far corner of f
     # far corner of g: the one that is neither a nor b
     gf = mesh.faces[g]
-    q = np.where((gf[:, 0] != a) & (gf[:, 0] != b), gf[:, 0], np.where((gf[:, 1] != a) & (gf[:, 1] != b), gf[:, 1], gf[:, 2]))
+    q = np.where(
+        (gf[:, 0] != a) & (gf[:, 0] != b),
+        gf[:, 0],
+        np.where((gf[:, 1] != a) & (gf[:, 1] != b), gf[:, 1], gf[:, 2]),
+    )
     xy = mesh.vertices[:, :2]
 
     def side(o: IndexArray, u: IndexArray, v: IndexArray) -> FloatArray:
@@ -221,8 +230,8 @@ class GraphMatrix:
         fill the matrix without rebuilding it.
     """
 
-    indptr: IndexArray
-    indices: IndexArray
+    indptr: NDArray[np.int32]
+    indices: NDArray[np.int32]
     arc: IndexArray
 
     @classmethod

@@ -142,7 +142,7 @@ def run_plan(
 def build_vehicle_mission(
     path: PlannedPath, model: TerrainModel, vehicle: str, clearance_m: float | None
 ) -> Any:
-    """The path as a mission for `vehicle`, legs checked against the tile's terrain."""
+    """Build the path's mission for `vehicle`, legs checked against the tile's terrain."""
     georef = model.mesh.georef
     assert georef is not None
     locator = model.locator
@@ -190,7 +190,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         no_go_xy_m=no_go,
     )
     mesh_params = MeshParams(smooth_m=args.smooth_m, simplify_m=args.simplify_m)
-    feature_params = FeatureParams(min_height_m=args.min_feature_m, feature_scale_m=args.smooth_m or None)
+    feature_params = FeatureParams(
+        min_height_m=args.min_feature_m, feature_scale_m=args.smooth_m or None
+    )
     model = prepare_terrain(
         terrain, mesh_params=mesh_params, feature_params=feature_params, progress=progress
     )
@@ -205,7 +207,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
     """Tell the user what was planned and where the files are."""
     r = path.report
-    how = path.method.value + (f" (fell back: {path.fallback_reason})" if path.fallback_reason else "")
+    how = path.method.value + (
+        f" (fell back: {path.fallback_reason})" if path.fallback_reason else ""
+    )
     print(f"path: {r.length_m / 1000:.2f} km by the {how} method, {len(path.xyz_m):,} points")
     print(
         f"  climbs {r.elevation_gain_m:.0f} m, descends {r.elevation_loss_m:.0f} m, "
@@ -227,27 +231,63 @@ def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
 
 def add_plan_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``plan`` and ``demo``."""
-    parser.add_argument("--tactic", choices=[t.value for t in Tactic], default="covert",
-                        help="covert: keep to valleys; surveil: keep to ridges (default covert)")  # fmt: skip
-    parser.add_argument("--method", choices=[m.value for m in Method], default="auto",
-                        help="auto (default): the paper's descent, global planner if trapped")  # fmt: skip
+    parser.add_argument(
+        "--tactic",
+        choices=[t.value for t in Tactic],
+        default="covert",
+        help="covert: keep to valleys; surveil: keep to ridges (default covert)",
+    )
+    parser.add_argument(
+        "--method",
+        choices=[m.value for m in Method],
+        default="auto",
+        help="auto (default): the paper's descent, global planner if trapped",
+    )
     parser.add_argument("--zeta", type=float, default=0.65, help="attraction weight (0..1)")
     parser.add_argument("--eta", type=float, default=None, help="repulsion weight (default 1-zeta)")
-    parser.add_argument("--keep-off-rho-e", type=float, default=4.0,
-                        help="reach of the repulsion in mean edge lengths (paper: 4)")  # fmt: skip
-    parser.add_argument("--max-slope-deg", type=float, default=25.0,
-                        help="steepest grade the vehicle may drive (default 25; 90 for aircraft)")  # fmt: skip
+    parser.add_argument(
+        "--keep-off-rho-e",
+        type=float,
+        default=4.0,
+        help="reach of the repulsion in mean edge lengths (paper: 4)",
+    )
+    parser.add_argument(
+        "--max-slope-deg",
+        type=float,
+        default=25.0,
+        help="steepest grade the vehicle may drive (default 25; 90 for aircraft)",
+    )
     parser.add_argument("--no-go", metavar="FILE", help="GeoJSON polygons (lon/lat) to avoid")
-    parser.add_argument("--smooth-m", type=float, default=None,
-                        help="feature scale: Gaussian smoothing in metres (default one cell)")  # fmt: skip
-    parser.add_argument("--simplify-m", type=float, default=None,
-                        help="plan on an error-bounded TIN with this vertical error, metres")  # fmt: skip
-    parser.add_argument("--min-feature-m", type=float, default=5.0,
-                        help="height of the smallest ridge/valley that counts, metres")  # fmt: skip
-    parser.add_argument("--vehicle", choices=sorted(PROFILES), default=None,
-                        help="also write mission files for this autopilot profile")  # fmt: skip
-    parser.add_argument("--clearance-m", type=float, default=None,
-                        help="aircraft height above terrain (default: the profile's)")  # fmt: skip
+    parser.add_argument(
+        "--smooth-m",
+        type=float,
+        default=None,
+        help="feature scale: Gaussian smoothing in metres (default one cell)",
+    )
+    parser.add_argument(
+        "--simplify-m",
+        type=float,
+        default=None,
+        help="plan on an error-bounded TIN with this vertical error, metres",
+    )
+    parser.add_argument(
+        "--min-feature-m",
+        type=float,
+        default=5.0,
+        help="height of the smallest ridge/valley that counts, metres",
+    )
+    parser.add_argument(
+        "--vehicle",
+        choices=sorted(PROFILES),
+        default=None,
+        help="also write mission files for this autopilot profile",
+    )
+    parser.add_argument(
+        "--clearance-m",
+        type=float,
+        default=None,
+        help="aircraft height above terrain (default: the profile's)",
+    )
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
 
 
@@ -262,8 +302,11 @@ def register(subparsers: Any, add_terrain_options: Any) -> None:
     add_terrain_options(plan)
     plan.add_argument("--start", required=True, help="start as LON,LAT")
     plan.add_argument("--goal", required=True, help="goal as LON,LAT")
-    plan.add_argument("--points-crs", default="lonlat",
-                      help="CRS of --start/--goal: lonlat (default), terrain, or EPSG:...")  # fmt: skip
+    plan.add_argument(
+        "--points-crs",
+        default="lonlat",
+        help="CRS of --start/--goal: lonlat (default), terrain, or EPSG:...",
+    )
     add_plan_options(plan)
     plan.add_argument("-o", "--output", required=True, help="output folder")
     plan.set_defaults(handler=cmd_plan)

@@ -19,7 +19,9 @@ GAP = (800.0, 960.0)
 RIDGE_Y = 400.0
 
 
-def _lines(*segments: tuple[tuple[float, float], tuple[float, float]], z: float = 25.0) -> FeatureLines:
+def _lines(
+    *segments: tuple[tuple[float, float], tuple[float, float]], z: float = 25.0
+) -> FeatureLines:
     """FeatureLines of straight ridge polylines sampled every 10 m."""
     polylines = []
     for (x0, y0), (x1, y1) in segments:
@@ -51,7 +53,9 @@ def gap_model() -> TerrainModel:
     outside = np.where(x < GAP[0], GAP[0] - x, np.where(x > GAP[1], x - GAP[1], 0.0))
     solid = np.where(outside > 0, 1.0 - np.exp(-0.5 * (outside / 30.0) ** 2), 0.0)
     z = 25.0 * np.exp(-0.5 * ((y - RIDGE_Y) / 40.0) ** 2) * solid
-    lines = _lines(((0.0, RIDGE_Y), (GAP[0] - 20, RIDGE_Y)), ((GAP[1] + 20, RIDGE_Y), (1200.0, RIDGE_Y)))
+    lines = _lines(
+        ((0.0, RIDGE_Y), (GAP[0] - 20, RIDGE_Y)), ((GAP[1] + 20, RIDGE_Y), (1200.0, RIDGE_Y))
+    )
     return _model(z, s, lines)
 
 
@@ -66,7 +70,11 @@ def u_model() -> TerrainModel:
     ny, nx, s = 46, 61, 20.0
     rows, cols = np.indices((ny, nx))
     x, y = cols * s, (ny - 1 - rows) * s
-    segments = (((300.0, 200.0), (300.0, 500.0)), ((300.0, 500.0), (900.0, 500.0)), ((900.0, 500.0), (900.0, 200.0)))
+    segments = (
+        ((300.0, 200.0), (300.0, 500.0)),
+        ((300.0, 500.0), (900.0, 500.0)),
+        ((900.0, 500.0), (900.0, 200.0)),
+    )
     dist = np.full(x.shape, np.inf)
     for (x0, y0), (x1, y1) in segments:
         dx, dy = x1 - x0, y1 - y0
@@ -86,5 +94,7 @@ def wall_model() -> TerrainModel:
     rows, cols = np.indices((ny, nx))
     x, y = cols * s, (ny - 1 - rows) * s
     z = np.where((np.abs(y - RIDGE_Y) < 1.0) & ((x < GAP[0]) | (x > GAP[1])), 25.0, 0.0)
-    lines = _lines(((0.0, RIDGE_Y), (GAP[0] - 20, RIDGE_Y)), ((GAP[1] + 20, RIDGE_Y), (1200.0, RIDGE_Y)))
+    lines = _lines(
+        ((0.0, RIDGE_Y), (GAP[0] - 20, RIDGE_Y)), ((GAP[1] + 20, RIDGE_Y), (1200.0, RIDGE_Y))
+    )
     return _model(z, s, lines)

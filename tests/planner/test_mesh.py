@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from matplotlib.tri import LinearTriInterpolator, Triangulation
@@ -45,13 +47,13 @@ def test_diagonal_follows_a_diagonal_crest():
     edges = {tuple(e) for e in mesh.edges.tolist()}
     crest = [(n - 1 - k) * n + k for k in range(n)]  # cells with x == y, SW to NE
     # interior quads (the corner quads' stencils reach past two borders)
-    assert all(tuple(sorted(pair)) in edges for pair in zip(crest[1:-1], crest[2:-1]))
+    assert all(tuple(sorted(pair)) in edges for pair in itertools.pairwise(crest[1:-1]))
     # and the same for a crest along the other diagonal
     mesh = build_mesh(Terrain.from_grid(-np.abs(x + y - (n - 1) * s), s), RAW)
     edges = {tuple(e) for e in mesh.edges.tolist()}
     crest = [k * n + k for k in range(n)]  # NW to SE
     # interior quads (the corner quads' stencils reach past two borders)
-    assert all(tuple(sorted(pair)) in edges for pair in zip(crest[1:-1], crest[2:-1]))
+    assert all(tuple(sorted(pair)) in edges for pair in itertools.pairwise(crest[1:-1]))
 
 
 def test_nodata_leaves_holes_not_spikes():

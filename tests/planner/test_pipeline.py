@@ -33,9 +33,12 @@ def trap():
 
 
 def plan_gap(model, *, zeta=0.8, eta=None, clamp=1e-3, method=Method.POTENTIAL):
-    params = SearchParams(zeta=zeta, eta=1 - zeta if eta is None else eta, clamp=clamp, max_slope_deg=90)
-    request = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, tactic=Tactic.COVERT,
-                          method=method, params=params)  # fmt: skip
+    params = SearchParams(
+        zeta=zeta, eta=1 - zeta if eta is None else eta, clamp=clamp, max_slope_deg=90
+    )
+    request = PlanRequest(
+        start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, tactic=Tactic.COVERT, method=method, params=params
+    )
     return plan_path(model, request)
 
 
@@ -113,7 +116,9 @@ def test_descent_steps_are_small_and_smooth(gap):
 
 def test_u_trap_is_detected_and_the_global_method_reaches_the_goal(trap):
     params = SearchParams(zeta=0.8, max_slope_deg=90)
-    potential = PlanRequest(start_xy_m=U_START, goal_xy_m=U_GOAL, method=Method.POTENTIAL, params=params)
+    potential = PlanRequest(
+        start_xy_m=U_START, goal_xy_m=U_GOAL, method=Method.POTENTIAL, params=params
+    )
     with pytest.raises(NoPathError, match="local minimum"):
         plan_path(trap, potential)
     auto = plan_path(trap, PlanRequest(start_xy_m=U_START, goal_xy_m=U_GOAL, params=params))
@@ -135,8 +140,13 @@ def test_endpoints_off_the_terrain_or_in_no_go_areas(gap):
 def test_no_go_area_is_avoided(gap):
     # a wall across the gap: the path must go another way (here: over the ridge)
     wall = np.array([[780.0, 300.0], [980.0, 300.0], [980.0, 500.0], [780.0, 500.0]])
-    request = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
-                          params=SearchParams(max_slope_deg=90), no_go_xy_m=(wall,))  # fmt: skip
+    request = PlanRequest(
+        start_xy_m=GAP_START,
+        goal_xy_m=GAP_GOAL,
+        method=Method.GLOBAL,
+        params=SearchParams(max_slope_deg=90),
+        no_go_xy_m=(wall,),
+    )
     path = plan_path(gap, request)
     from matplotlib.path import Path
 
@@ -145,16 +155,35 @@ def test_no_go_area_is_avoided(gap):
 
 def test_slope_limit_is_a_hard_constraint():
     wall = wall_model()  # crossing the wall anywhere but the gap needs > 50 degrees
-    free = plan_path(wall, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
-                                       params=SearchParams(max_slope_deg=90, feature_weight=0.0)))  # fmt: skip
+    free = plan_path(
+        wall,
+        PlanRequest(
+            start_xy_m=GAP_START,
+            goal_xy_m=GAP_GOAL,
+            method=Method.GLOBAL,
+            params=SearchParams(max_slope_deg=90, feature_weight=0.0),
+        ),
+    )
     assert free.report.max_slope_deg > 50.0  # unconstrained, the shortest way climbs the wall
-    limited = plan_path(wall, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
-                                          params=SearchParams(max_slope_deg=30.0, feature_weight=0.0)))  # fmt: skip
+    limited = plan_path(
+        wall,
+        PlanRequest(
+            start_xy_m=GAP_START,
+            goal_xy_m=GAP_GOAL,
+            method=Method.GLOBAL,
+            params=SearchParams(max_slope_deg=30.0, feature_weight=0.0),
+        ),
+    )
     assert limited.report.max_slope_deg <= 30.0
     assert GAP[0] <= ridge_crossing_x(limited) <= GAP[1]
     plug = np.array([[780.0, 300.0], [980.0, 300.0], [980.0, 500.0], [780.0, 500.0]])
-    blocked = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
-                          params=SearchParams(max_slope_deg=30.0), no_go_xy_m=(plug,))  # fmt: skip
+    blocked = PlanRequest(
+        start_xy_m=GAP_START,
+        goal_xy_m=GAP_GOAL,
+        method=Method.GLOBAL,
+        params=SearchParams(max_slope_deg=30.0),
+        no_go_xy_m=(plug,),
+    )
     with pytest.raises(NoPathError, match="cannot be reached"):
         plan_path(wall, blocked)
 
@@ -162,8 +191,11 @@ def test_slope_limit_is_a_hard_constraint():
 def test_auto_falls_back_when_the_descent_breaks_the_slope_limit(gap):
     # without repulsion the descent runs straight over the ridge, whose flanks reach 20 degrees;
     # the global planner may still cross it obliquely, on ground within the limit
-    request = PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL,
-                          params=SearchParams(zeta=1.0, eta=0.0, max_slope_deg=10.0))  # fmt: skip
+    request = PlanRequest(
+        start_xy_m=GAP_START,
+        goal_xy_m=GAP_GOAL,
+        params=SearchParams(zeta=1.0, eta=0.0, max_slope_deg=10.0),
+    )
     path = plan_path(gap, request)
     assert path.report.max_slope_deg <= 10.0
     assert path.method is Method.GLOBAL
@@ -172,7 +204,9 @@ def test_auto_falls_back_when_the_descent_breaks_the_slope_limit(gap):
 
 def test_should_stop_raises_a_timeout_naming_the_stage(gap):
     with pytest.raises(PlanningTimeout, match="goal distance field"):
-        plan_path(gap, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL), should_stop=lambda: True)
+        plan_path(
+            gap, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL), should_stop=lambda: True
+        )
 
 
 def test_report_has_baselines(gap):
@@ -182,5 +216,7 @@ def test_report_has_baselines(gap):
     assert straight.length_m == pytest.approx(np.hypot(1000, 680), rel=0.01)  # draped: a bit longer
     assert path.baselines["shortest"].length_m <= path.report.length_m
     # the straight line crosses the ridge line itself; the tactical path keeps off it
-    assert straight.min_obstacle_distance_m < 0.25 * gap.mesh.mean_edge_length_m  # sampled every rho_e/2
+    assert (
+        straight.min_obstacle_distance_m < 0.25 * gap.mesh.mean_edge_length_m
+    )  # sampled every rho_e/2
     assert path.report.min_obstacle_distance_m > straight.min_obstacle_distance_m

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from service.cli import join_negative_values
 
@@ -101,10 +102,44 @@ def test_mesh_writes_ply_in_the_local_frame_that_reads_back(shared_dem, tmp_path
     np.testing.assert_array_equal(again.faces, written.faces)  # type: ignore[union-attr]
 
 
-def test_demo_runs_on_the_embedded_dem(tmp_path):
-    result = run("demo", "-o", str(tmp_path / "demo"), "-q")
+def test_demo_plans_on_the_embedded_dem(tmp_path):
+    out = tmp_path / "demo"
+    result = run("demo", "-o", str(out), "-q")
     assert result.returncode == 0, result.stderr
-    assert str((tmp_path / "demo").resolve()) in result.stdout
-    info = json.loads((tmp_path / "demo" / "info.json").read_text())
+    assert str(out.resolve()) in result.stdout
+    info = json.loads((out / "info.json").read_text())
     assert info["size"] == {"rows": 344, "cols": 403}
-    assert (tmp_path / "demo" / "mesh.ply").stat().st_size > 1_000_000
+    report = json.loads((out / "report.json").read_text())
+    assert report["tactic"] == "covert"
+    assert report["method"] in {"potential", "global"}
+    assert report["report"]["max_slope_deg"] <= 25.0
+    # a covert path runs lower than the shortest path the vehicle could drive
+    fair = report["baselines"]["shortest_within_limits"]
+    assert report["report"]["mean_relative_height_m"] < fair["mean_relative_height_m"]
+    document = json.loads((out / "path.geojson").read_text())
+    roles = [f["properties"]["role"] for f in document["features"]]
+    assert roles[:3] == ["path", "start", "goal"] and "feature_line" in roles
+    start = document["features"][1]["geometry"]["coordinates"]
+    assert start[:2] == pytest.approx([-84.36, 36.69], abs=1e-6)
+    waypoints = (out / "mission.waypoints").read_text().splitlines()
+    assert waypoints[0] == "QGC WPL 110" and len(waypoints) > 4
+    assert (out / "mission.plan").is_file()
+
+
+def test_plan_takes_western_coordinates_as_typed(tmp_path):
+    out = tmp_path / "plan"
+    result = run(
+        "plan", "demo", "--start", "-84.30,36.60", "--goal", "-84.20,36.55",
+        "--tactic", "surveil", "--vehicle", "px4-rover", "-o", str(out), "-q",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["tactic"] == "surveil"
+    assert report["mission"]["vehicle"] == "px4-rover"
+    bad = run("plan", "demo", "--start", "-184.3,36.6", "--goal", "-84.2,36.5", "-o", str(out))
+    assert bad.returncode == 2
+    assert bad.stderr.splitlines()[-1].startswith("error [invalid_input]")  # after progress lines
+    off = run("plan", "demo", "--start", "-80.0,36.6", "--goal", "-84.2,36.5", "-o", str(out))
+    assert off.returncode == 2
+    assert off.stderr.splitlines()[-1].startswith("error [point_off_terrain]: start")
+    assert "Traceback" not in bad.stderr + off.stderr
