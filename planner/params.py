@@ -17,6 +17,15 @@ def _fingerprint(params: object) -> str:
     return hashlib.sha256(f"{type(params).__name__}{items!r}".encode()).hexdigest()[:16]
 
 
+AUTO_SIMPLIFY_CELLS = 1_000_000
+"""Rasters with more cells than this are planned on an error-bounded TIN by default."""
+
+AUTO_SIMPLIFY_M = 5.0
+"""The default TIN's vertical error bound, metres: within the DEMs' own accuracy (SRTM's
+relative vertical error is several metres), and it makes a 1201 x 1201 tile plannable
+in 15 s cold and 1 s warm (tests/benchmarks/bench_plan.py) instead of 74 s and 5 s."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class MeshParams:
     """How a terrain becomes the analysis mesh.
@@ -46,6 +55,12 @@ class MeshParams:
     def fingerprint(self) -> str:
         """Return a short stable hash of the values (part of cache keys)."""
         return _fingerprint(self)
+
+    @classmethod
+    def for_cells(cls, cells: int, *, smooth_m: float | None = None) -> MeshParams:
+        """Return the default parameters for a raster of `cells` cells (a TIN when large)."""
+        simplify = AUTO_SIMPLIFY_M if cells > AUTO_SIMPLIFY_CELLS else None
+        return cls(smooth_m=smooth_m, simplify_m=simplify)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -136,9 +136,7 @@ def obstacle_fields(
     out = []
     for kind in ("ridge", "valley"):
         check_stop(should_stop, f"{kind} distance field")
-        lines = [
-            line for line, k in zip(features.polylines, features.kind, strict=True) if k == kind
-        ]
+        lines = features.of_kind(kind).polylines
         if not lines:
             out.append(np.full(mesh.n_vertices, np.inf))
             continue
@@ -154,8 +152,14 @@ def prepare_terrain(
     progress: Progress = _silent,
     should_stop: StopCheck = never,
 ) -> TerrainModel:
-    """Run the endpoint-independent stages: mesh, ridge/valley lines, distance fields."""
-    mesh_params = mesh_params or MeshParams()
+    """Run the endpoint-independent stages: mesh, ridge/valley lines, distance fields.
+
+    Without `mesh_params`, rasters over a million cells are planned on an error-bounded
+    TIN (:meth:`MeshParams.for_cells`).
+    """
+    if mesh_params is None:
+        cells = terrain.elevation_m.size if isinstance(terrain, Terrain) else 0
+        mesh_params = MeshParams.for_cells(cells)
     progress("mesh", 0.0)
     check_stop(should_stop, "mesh")
     mesh = build_mesh(terrain, mesh_params)

@@ -525,6 +525,8 @@ class FeatureLines:
     @property
     def polylines(self) -> tuple[FloatArray, ...]:
         """One read-only (P_i, 3) float64 view of ``points_m`` per line, local ENU metres."""
+        if self.n_lines == 0:  # np.split would give one empty piece
+            return ()
         return tuple(np.split(self.points_m, self.offsets[1:-1]))
 
     def of_kind(self, kind: str) -> FeatureLines:

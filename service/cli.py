@@ -139,7 +139,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"vehicle {args.vehicle}"
     )
     path, outputs = run_plan(
-        model, request, out, vehicle=args.vehicle, clearance_m=None, progress=progress
+        model,
+        request,
+        out,
+        vehicle=args.vehicle,
+        clearance_m=None,
+        progress=progress,
+        title=f"{args.tactic} path on the Jacksboro fault DEM (USGS)",
     )
     print_summary(path, outputs, out)
     return 0

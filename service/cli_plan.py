@@ -20,6 +20,7 @@ from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlannedPath, PlanRequest, Tactic
 from service.cli_mission import write_mission_files
 from service.files import atomic_write, load_terrain, read_bytes
+from service.preview import write_preview
 from service.progress import TerminalProgress
 
 
@@ -95,6 +96,7 @@ class PlanOutputs:
 
     path_geojson: Path
     report_json: Path
+    preview_png: Path
     mission_files: list[Path]
 
 
@@ -106,8 +108,10 @@ def run_plan(
     vehicle: str | None,
     clearance_m: float | None,
     progress: TerminalProgress,
+    preview: Path | None = None,
+    title: str | None = None,
 ) -> tuple[PlannedPath, PlanOutputs]:
-    """Plan on a prepared tile and write path.geojson, report.json and mission files."""
+    """Plan on a prepared tile; write path.geojson, report.json, preview.png, missions."""
     path = plan_path(model, request, progress=progress)
     document = plan_geojson(path, model, request)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -135,8 +139,10 @@ def run_plan(
             "files": [p.name for p in mission_files],
         }
     atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
+    progress("picture", 0.0)
+    picture = write_preview(preview or out_dir / "preview.png", model, path, request, title=title)
     progress.close()
-    return path, PlanOutputs(path_file, report_file, mission_files)
+    return path, PlanOutputs(path_file, report_file, picture, mission_files)
 
 
 def build_vehicle_mission(
@@ -189,7 +195,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         params=params,
         no_go_xy_m=no_go,
     )
-    mesh_params = MeshParams(smooth_m=args.smooth_m, simplify_m=args.simplify_m)
+    if args.simplify_m is None:  # not given: a TIN for large rasters
+        cells = terrain.elevation_m.size if isinstance(terrain, Terrain) else 0
+        mesh_params = MeshParams.for_cells(cells, smooth_m=args.smooth_m)
+    else:  # 0 keeps the full grid
+        mesh_params = MeshParams(smooth_m=args.smooth_m, simplify_m=args.simplify_m or None)
     feature_params = FeatureParams(
         min_height_m=args.min_feature_m, feature_scale_m=args.smooth_m or None
     )
@@ -198,7 +208,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     )
     out = Path(args.output)
     path, outputs = run_plan(
-        model, request, out, vehicle=args.vehicle, clearance_m=args.clearance_m, progress=progress
+        model,
+        request,
+        out,
+        vehicle=args.vehicle,
+        clearance_m=args.clearance_m,
+        progress=progress,
+        preview=Path(args.preview) if args.preview else None,
+        title=f"{request.tactic.value} path on {Path(args.terrain).name}",
     )
     print_summary(path, outputs, out)
     return 0
@@ -225,7 +242,7 @@ def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
             f"{b.mean_relative_height_m:+.1f} m, mean distance to avoided lines "
             f"{b.mean_obstacle_distance_m:.0f} m"
         )
-    files = [outputs.path_geojson, outputs.report_json, *outputs.mission_files]
+    files = [outputs.path_geojson, outputs.report_json, outputs.preview_png, *outputs.mission_files]
     print(f"results in {out.resolve()}/: " + ", ".join(p.name for p in files))
 
 
@@ -268,7 +285,8 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         "--simplify-m",
         type=float,
         default=None,
-        help="plan on an error-bounded TIN with this vertical error, metres",
+        help="plan on an error-bounded TIN with this vertical error, metres "
+        "(default: 5 for rasters over a million cells; 0: the full grid)",
     )
     parser.add_argument(
         "--min-feature-m",
@@ -309,4 +327,7 @@ def register(subparsers: Any, add_terrain_options: Any) -> None:
     )
     add_plan_options(plan)
     plan.add_argument("-o", "--output", required=True, help="output folder")
+    plan.add_argument(
+        "--preview", metavar="PNG", help="where to draw the map (default OUT/preview.png)"
+    )
     plan.set_defaults(handler=cmd_plan)

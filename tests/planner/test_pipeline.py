@@ -220,3 +220,16 @@ def test_report_has_baselines(gap):
         straight.min_obstacle_distance_m < 0.25 * gap.mesh.mean_edge_length_m
     )  # sampled every rho_e/2
     assert path.report.min_obstacle_distance_m > straight.min_obstacle_distance_m
+
+
+def test_flat_plain_without_lines_plans_straight():
+    """No ridge or valley lines: no repulsion, the path is the straight line."""
+    from planner.pipeline import prepare_terrain
+    from planner.types import Terrain
+
+    model = prepare_terrain(Terrain.from_grid(np.zeros((30, 30)), 10.0))
+    assert model.features.n_lines == 0
+    assert np.isinf(model.fields.ridge_distance_m).all()
+    path = plan_path(model, PlanRequest(start_xy_m=(10.0, 10.0), goal_xy_m=(250.0, 250.0)))
+    assert path.method is Method.POTENTIAL
+    assert path.report.length_m == pytest.approx(240 * np.sqrt(2), rel=1e-3)

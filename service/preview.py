@@ -1,0 +1,753 @@
+"""Pictures of a plan: hillshaded terrain, ridge and valley lines, the path, its profile.
+
+:func:`render_preview` draws one PNG with matplotlib's object API (``Figure`` and the Agg
+canvas, never ``pyplot``: no global figure state, safe in threads and worker processes):
+
+- a map in the tile's local ENU frame (axes in km from the tile centre, so the scale bar
+  and every distance are true; the longitude/latitude of the corners are printed in the
+  corners, since a transverse Mercator grid has no straight lon/lat graticule worth
+  drawing at this scale). The frame is a transverse Mercator projection tangent at the
+  tile centre (:mod:`planner.geo`), so grid north is true north to within
+  ``dlon * sin(lat)`` (< 0.1 degree anywhere on a 30 km tile) and the north arrow points up;
+- a side panel with the legend, the elevation colour ramp and the report's key figures;
+- the elevation profile of the path under the map, with the straight line's and the
+  shortest path's for comparison.
+
+:func:`terrain_image` renders the same hillshade alone on a regular longitude/latitude
+grid, for the operator web page (which draws GeoJSON in lon/lat over it).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colorbar import ColorbarBase
+from matplotlib.colors import LightSource, LinearSegmentedColormap, Normalize
+from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
+from matplotlib.lines import Line2D
+from matplotlib.patches import FancyArrow
+from matplotlib.patheffects import Normal, Stroke, withStroke
+from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # type: ignore[import-untyped]
+from scipy.ndimage import gaussian_filter, map_coordinates
+
+from planner.pipeline import TerrainModel
+from planner.pipeline_types import PlannedPath, PlanRequest, Tactic
+from planner.types import FloatArray, Mesh, Terrain, fill_nodata
+from service.files import atomic_write
+
+# Colours: ridges red and valleys blue as in the paper's figures; the path yellow with a
+# black casing, the one colour that reads on every part of the elevation ramp and on white.
+RIDGE_COLOUR = "#d7191c"
+VALLEY_COLOUR = "#1f5fd6"
+PATH_COLOUR = "#ffd60a"
+PATH_CASING = "#111111"
+START_COLOUR = "#00c853"
+GOAL_COLOUR = "#ffffff"
+STRAIGHT_COLOUR = "#222222"
+SHORTEST_COLOUR = "#7b3294"
+NODATA_COLOUR = "#d9d9d9"
+
+# Hypsometric ramp for land (no sea blue: every tile here is land): low greens, tan, brown, snow.
+ELEVATION_CMAP = LinearSegmentedColormap.from_list(
+    "ridgevalley_land",
+    ["#3f7d3a", "#8fb56a", "#e3d9a0", "#c79a63", "#9b6a43", "#f2eee8"],
+)
+
+MAP_MAX_PX = 900
+"""Longest side of the rendered hillshade, pixels: big tiles are downsampled to this."""
+
+TACTIC_TEXT = {
+    Tactic.COVERT: "covert: keep to the valleys, off the ridges",
+    Tactic.SURVEIL: "surveillance: keep to the ridges",
+}
+
+
+@dataclass(frozen=True)
+class ElevationGrid:
+    """Terrain heights resampled on a regular north-up grid of the local frame.
+
+    Attributes
+    ----------
+    z_m : ndarray of shape (h, w), float64
+        Source elevation in metres, row 0 at the north edge; NaN where there is no data.
+    x_m : ndarray of shape (w,), float64
+        Local ENU x of each column centre, metres (increasing).
+    y_m : ndarray of shape (h,), float64
+        Local ENU y of each row centre, metres (decreasing: row 0 is north).
+    cell_m : float
+        Grid spacing, metres (the same along x and y).
+    """
+
+    z_m: FloatArray
+    x_m: FloatArray
+    y_m: FloatArray
+    cell_m: float
+
+    @property
+    def extent_km(self) -> tuple[float, float, float, float]:
+        """(left, right, bottom, top) of the cell edges in km, for ``imshow``."""
+        h = 0.5 * self.cell_m
+        return (
+            (self.x_m[0] - h) / 1000,
+            (self.x_m[-1] + h) / 1000,
+            (self.y_m[-1] - h) / 1000,
+            (self.y_m[0] + h) / 1000,
+        )
+
+
+def elevation_grid(mesh: Mesh, *, max_px: int = MAP_MAX_PX) -> ElevationGrid:
+    """Resample the mesh's source heights on a regular north-up local grid.
+
+    The grid spacing is the source cell size, or coarser so that the longer side has at
+    most `max_px` cells (the picture cannot show more, and shading fewer cells is fast).
+    A grid mesh is sampled on its source raster (bilinear, fast); a TIN by point location.
+    """
+    lo, hi = mesh.vertices[:, :2].min(axis=0), mesh.vertices[:, :2].max(axis=0)
+    raster = _SourceRaster.of(mesh)
+    native_m = raster.cell_m if raster is not None else float(np.median(mesh.edge_lengths_m))
+    cell_m = max(native_m, float(np.max(hi - lo)) / max_px)
+    x = np.arange(lo[0], hi[0] + 0.5 * cell_m, cell_m)
+    y = np.arange(hi[1], lo[1] - 0.5 * cell_m, -cell_m)
+    gx, gy = (v.ravel() for v in np.meshgrid(x, y))
+    if raster is not None:
+        z = raster.sample(gx, gy, smooth_cells=0.4 * cell_m / native_m)
+    else:
+        from planner.locate import SurfaceLocator
+
+        z = SurfaceLocator(mesh).interpolate(mesh.raw_z_m, np.column_stack([gx, gy]))
+    return ElevationGrid(z_m=z.reshape(len(y), len(x)), x_m=x, y_m=y, cell_m=cell_m)
+
+
+@dataclass(frozen=True)
+class _SourceRaster:
+    """The (H, W) source raster of a grid mesh or terrain and its affine link to (x, y).
+
+    The source grid maps onto the local frame by an affine transform to well under a
+    cell (a projected grid differs from the local transverse Mercator by a rotation of
+    under a degree and a scale change of about 1e-4 across a tile; a lon/lat grid by a
+    slow curvature), so one least-squares fit of (col, row) against (x, y) locates any
+    point in the raster.
+    """
+
+    z_m: FloatArray  # (H, W), NaN-free (no-data filled with the nearest height)
+    valid: Any  # (H, W) bool
+    coef: FloatArray  # (3, 2): [x, y, 1] @ coef = [col, row]
+
+    @classmethod
+    def of(cls, source: Terrain | Mesh) -> _SourceRaster | None:
+        if isinstance(source, Terrain):
+            h, w = source.shape
+            rows, cols = np.indices((h, w)).reshape(2, -1)
+            x, y = source.x_m.ravel(), source.y_m.ravel()
+            return cls._fit(source.elevation_m, source.valid, x, y, rows, cols)
+        if source.vertex_cell is None or source.grid_shape is None:
+            return None
+        h, w = source.grid_shape
+        z = np.full(h * w, np.nan)
+        z[source.vertex_cell] = source.raw_z_m
+        valid = np.isfinite(z).reshape(h, w)
+        rows, cols = np.divmod(source.vertex_cell, w)
+        filled = fill_nodata(np.nan_to_num(z.reshape(h, w)), valid)
+        x, y = source.vertices[:, 0], source.vertices[:, 1]
+        return cls._fit(filled, valid, x, y, rows, cols)
+
+    @classmethod
+    def _fit(
+        cls, z: FloatArray, valid: Any, x: FloatArray, y: FloatArray, rows: Any, cols: Any
+    ) -> _SourceRaster:
+        step = max(1, len(x) // 200_000)  # an affine fit needs few points: keep it fast
+        design = np.column_stack([x[::step], y[::step], np.ones_like(x[::step])])
+        target = np.column_stack([cols[::step], rows[::step]]).astype(np.float64)
+        coef, *_ = np.linalg.lstsq(design, target, rcond=None)
+        return cls(z_m=z, valid=valid, coef=np.asarray(coef, dtype=np.float64))
+
+    @property
+    def cell_m(self) -> float:
+        """Side of a source cell, metres (square root of its area)."""
+        return float(np.sqrt(1.0 / abs(np.linalg.det(self.coef[:2]))))
+
+    def sample(self, x_m: FloatArray, y_m: FloatArray, *, smooth_cells: float = 0.0) -> FloatArray:
+        """Bilinear heights at local points (flat arrays), NaN off the data.
+
+        `smooth_cells` > 0.6 low-passes the raster first (Gaussian sigma in cells), so that
+        a downsampled picture does not alias.
+        """
+        pts = np.column_stack([x_m, y_m, np.ones_like(x_m)]) @ self.coef
+        where = [pts[:, 1], pts[:, 0]]
+        z = self.z_m
+        if smooth_cells > 0.6:
+            z = gaussian_filter(z, smooth_cells, mode="nearest")
+        values = map_coordinates(z, where, order=1, mode="nearest")
+        inside = map_coordinates(self.valid.astype(np.float64), where, order=1, cval=0.0) > 0.5
+        return np.where(inside, values, np.nan)
+
+
+def _ramp_range(z_m: FloatArray) -> tuple[float, float]:
+    """Heights at the ends of the colour ramp: the 1st and 99.5th percentiles, metres."""
+    ok = z_m[np.isfinite(z_m)]
+    if not ok.size:
+        return 0.0, 1.0
+    lo, hi = float(np.percentile(ok, 1)), float(np.percentile(ok, 99.5))
+    return lo, max(hi, lo + 1.0)
+
+
+def shade(grid: ElevationGrid) -> Any:
+    """RGBA hillshade (h, w, 4) float in [0, 1]: light from the north-west, colour by height.
+
+    No-data cells are transparent.
+    """
+    z = grid.z_m
+    ok = np.isfinite(z)
+    if not ok.any():
+        return np.zeros((*z.shape, 4))
+    lo, hi = _ramp_range(z)
+    filled = np.where(ok, z, np.nanmin(z))
+    light = LightSource(azdeg=315, altdeg=40)
+    # relief exaggeration grows on gentle tiles so they still read; steep ones stay at ~1.5
+    relief = max(float(np.nanpercentile(z, 99) - np.nanpercentile(z, 1)), 1.0)
+    extent = grid.cell_m * max(z.shape)
+    vert_exag = float(np.clip(0.08 * extent / relief, 1.5, 6.0))
+    rgba = light.shade(
+        filled,
+        cmap=ELEVATION_CMAP,
+        norm=Normalize(lo, hi, clip=True),
+        blend_mode="soft",
+        vert_exag=vert_exag,
+        dx=grid.cell_m,
+        dy=grid.cell_m,
+    )
+    rgba[..., 3] = ok
+    return rgba
+
+
+def _profile(xyz_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(distance along the path in plan, km; elevation, m) of a (P, 3) path."""
+    step = np.hypot(*np.diff(xyz_m[:, :2], axis=0).T)
+    return np.r_[0.0, np.cumsum(step)] / 1000, xyz_m[:, 2]
+
+
+def _nice_length_m(span_m: float) -> float:
+    """Return a 1-2-5 length of about a fifth of `span_m`."""
+    target = span_m / 5
+    base = 10 ** math.floor(math.log10(target))
+    return float(
+        next(f * base for f in (5, 2, 1) if f * base <= target) if target >= base else base
+    )
+
+
+def _fmt_len(m: float) -> str:
+    return f"{m / 1000:g} km" if m >= 1000 else f"{m:g} m"
+
+
+def _halo(width: float = 3.0) -> list[Any]:
+    return [withStroke(linewidth=width, foreground="white")]
+
+
+def _cased(width: float) -> list[Any]:
+    return [Stroke(linewidth=width + 2.4, foreground=PATH_CASING), Normal()]
+
+
+def _figures_text(path: PlannedPath, request: PlanRequest) -> str:
+    """Return the report's key figures as a small fixed-width table."""
+    r = path.report
+    covert = request.tactic is Tactic.COVERT
+    avoided, sought = ("ridges", "valleys") if covert else ("valleys", "ridges")
+
+    def dist(v: float) -> str:
+        return f"{v:,.0f} m" if np.isfinite(v) else "n/a"
+
+    rows = [
+        ("length", f"{r.length_m / 1000:.2f} km"),
+        ("climb / descent", f"{r.elevation_gain_m:,.0f} / {r.elevation_loss_m:,.0f} m"),
+        ("steepest", f"{r.max_slope_deg:.1f}°"),
+        ("relative height", f"{r.mean_relative_height_m:+.0f} m"),
+        (f"to {avoided}: min", dist(r.min_obstacle_distance_m)),
+        (f"to {avoided}: mean", dist(r.mean_obstacle_distance_m)),
+        (f"near {sought}", f"{100 * r.share_near_preferred:.0f} % of length"),
+    ]
+    lines = [f"{k:<17}{v}" for k, v in rows]
+    lines.append("")
+    lines.append(f"{'compared with':<17}{'length':>8} {'rel. h':>7}")
+    lines.append(
+        f"{'  this path':<17}{r.length_m / 1000:>6.2f}km {r.mean_relative_height_m:>+6.0f}m"
+    )
+    for name, b in path.baselines.items():
+        lines.append(
+            f"{'  ' + name:<17}{b.length_m / 1000:>6.2f}km {b.mean_relative_height_m:>+6.0f}m"
+        )
+    return "\n".join(lines)
+
+
+def render_preview(
+    model: TerrainModel,
+    path: PlannedPath,
+    request: PlanRequest,
+    *,
+    title: str | None = None,
+    dpi: int = 100,
+) -> bytes:
+    """Draw the plan as a PNG: map, legend and key figures, and the elevation profile.
+
+    See :func:`preview_figure` for the parameters; returns the PNG file's bytes.
+    """
+    fig = preview_figure(model, path, request, title=title, dpi=dpi)
+    buffer = io.BytesIO()
+    # zlib level 3: a quarter of the encoding time of the default for a few % more bytes
+    fig.savefig(buffer, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
+    return buffer.getvalue()
+
+
+def preview_figure(
+    model: TerrainModel,
+    path: PlannedPath,
+    request: PlanRequest,
+    *,
+    title: str | None = None,
+    dpi: int = 100,
+) -> Figure:
+    """Build the preview figure (``fig.axes[0]`` is the map, in km of the local frame).
+
+    Parameters
+    ----------
+    model : TerrainModel
+        The prepared tile the path was planned on (its mesh and ridge/valley lines).
+    path : PlannedPath
+        The plan; ``path.baseline_xyz_m`` gives the comparison profiles when present.
+    request : PlanRequest
+        The request (tactic, endpoints).
+    title : str, optional
+        First line of the title, e.g. the tile's name.
+    dpi : int
+        Pixels per inch; the figure is 12.8 inches wide (1280 px at the default).
+
+    Returns
+    -------
+    Figure
+        On its own Agg canvas (no pyplot state).
+    """
+    mesh = model.mesh
+    grid = elevation_grid(mesh)
+    rgba = shade(grid)
+    left, right, bottom, top = grid.extent_km
+    aspect = (top - bottom) / max(right - left, 1e-9)
+
+    map_w_in, side_w_in, profile_h_in = 9.0, 3.8, 2.7
+    map_h_in = float(np.clip(map_w_in * aspect, 4.2, 9.0))
+    fig = Figure(figsize=(map_w_in + side_w_in, map_h_in + profile_h_in + 1.1), dpi=dpi)
+    FigureCanvasAgg(fig)
+    fig.patch.set_facecolor("white")
+    gs = fig.add_gridspec(
+        2,
+        2,
+        width_ratios=[map_w_in, side_w_in],
+        height_ratios=[map_h_in, profile_h_in],
+        left=0.055,
+        right=0.985,
+        top=1 - 0.75 / (map_h_in + profile_h_in + 1.1),
+        bottom=0.45 / (map_h_in + profile_h_in + 1.1),
+        wspace=0.06,
+        hspace=0.16,
+    )
+    ax = fig.add_subplot(gs[0, 0])
+    side = fig.add_subplot(gs[0, 1])
+    prof = fig.add_subplot(gs[1, :])
+
+    # -- map -----------------------------------------------------------------------------
+    ax.set_facecolor(NODATA_COLOUR)
+    ax.imshow(rgba, extent=grid.extent_km, origin="upper", interpolation="bilinear", zorder=0)
+    _draw_lines(ax, model, grid.cell_m)
+    straight = path.baseline_xyz_m.get("straight")
+    shortest = path.baseline_xyz_m.get("shortest")
+    if straight is not None:
+        ax.plot(
+            straight[:, 0] / 1000,
+            straight[:, 1] / 1000,
+            color=STRAIGHT_COLOUR,
+            lw=1.4,
+            ls=(0, (5, 3)),
+            zorder=3,
+            path_effects=_halo(3.4),
+        )
+    if shortest is not None:
+        ax.plot(
+            shortest[:, 0] / 1000,
+            shortest[:, 1] / 1000,
+            color=SHORTEST_COLOUR,
+            lw=1.6,
+            ls=(0, (1.2, 1.6)),
+            zorder=3,
+            path_effects=_halo(3.6),
+        )
+    xy_km = path.xyz_m[:, :2] / 1000
+    ax.plot(
+        *xy_km.T,
+        color=PATH_COLOUR,
+        lw=3.0,
+        solid_capstyle="round",
+        zorder=5,
+        path_effects=_cased(3.0),
+    )
+    sx, sy = np.asarray(request.start_xy_m) / 1000
+    gx, gy = np.asarray(request.goal_xy_m) / 1000
+    ax.plot(sx, sy, "o", ms=12, mfc=START_COLOUR, mec="black", mew=1.6, zorder=6)
+    ax.plot(gx, gy, "s", ms=11, mfc=GOAL_COLOUR, mec="black", mew=1.8, zorder=6)
+    ax.plot(gx, gy, "s", ms=4.5, mfc="black", mec="black", zorder=6)
+    for (px, py), label in (((sx, sy), "Start"), ((gx, gy), "Goal")):
+        ax.annotate(
+            label,
+            (px, py),
+            xytext=(9, 8),
+            textcoords="offset points",
+            fontsize=10,
+            fontweight="bold",
+            path_effects=_halo(3.5),
+            zorder=7,
+        )
+    ax.set_xlim(left, right)
+    ax.set_ylim(bottom, top)
+    ax.set_aspect("equal")
+    ax.set_xlabel("km east of tile centre", fontsize=9)
+    ax.set_ylabel("km north of tile centre", fontsize=9)
+    ax.tick_params(labelsize=8)
+    _scale_bar(ax, (right - left) * 1000)
+    _north_arrow(ax)
+    _corner_lonlat(ax, mesh)
+
+    # -- title ---------------------------------------------------------------------------
+    method = {"potential": "potential-field descent", "global": "global least-cost planner"}.get(
+        path.method.value, path.method.value
+    ) + (" (the descent was trapped)" if path.fallback_reason else "")
+    head = title or "Planned route"
+    fig.suptitle(
+        f"{head}\n{TACTIC_TEXT[request.tactic]}  ·  {path.report.length_m / 1000:.2f} km  ·  "
+        f"{method}",
+        x=0.055,
+        ha="left",
+        fontsize=12,
+        fontweight="bold",
+        linespacing=1.5,
+    )
+
+    # -- side panel: legend, colour ramp, key figures -------------------------------------
+    side.set_axis_off()
+    handles = [
+        Line2D(
+            [],
+            [],
+            color=PATH_COLOUR,
+            lw=3.0,
+            path_effects=_cased(3.0),
+            label=f"path ({request.tactic.value})",
+        ),
+        Line2D([], [], color=RIDGE_COLOUR, lw=1.6, label="ridge line"),
+        Line2D([], [], color=VALLEY_COLOUR, lw=1.6, label="valley line"),
+        Line2D([], [], color=STRAIGHT_COLOUR, lw=1.4, ls=(0, (5, 3)), label="straight line"),
+        Line2D([], [], color=SHORTEST_COLOUR, lw=1.6, ls=(0, (1.2, 1.6)), label="shortest path"),
+        Line2D([], [], ls="", marker="o", ms=10, mfc=START_COLOUR, mec="black", label="start"),
+        Line2D([], [], ls="", marker="s", ms=9, mfc=GOAL_COLOUR, mec="black", label="goal"),
+    ]
+    side.legend(
+        handles=handles,
+        loc="upper left",
+        bbox_to_anchor=(0.0, 1.0),
+        fontsize=9,
+        frameon=False,
+        handlelength=2.6,
+        borderaxespad=0.0,
+        labelspacing=0.45,
+    )
+    top_pt = -132.0  # below the legend's seven rows
+    side.annotate(
+        "Key figures",
+        (0, 1),
+        xycoords="axes fraction",
+        xytext=(0, top_pt),
+        textcoords="offset points",
+        va="top",
+        fontsize=9.5,
+        fontweight="bold",
+    )
+    side.annotate(
+        _figures_text(path, request),
+        (0, 1),
+        xycoords="axes fraction",
+        xytext=(0, top_pt - 16),
+        textcoords="offset points",
+        va="top",
+        ha="left",
+        family="monospace",
+        fontsize=8,
+        linespacing=1.32,
+    )
+    box = side.get_position()
+    cax = fig.add_axes((box.x0 + 0.004, box.y0 + 0.045 * box.height, box.width * 0.78, 0.011))
+    lo, hi = _ramp_range(grid.z_m)
+    bar = ColorbarBase(cax, cmap=ELEVATION_CMAP, norm=Normalize(lo, hi), orientation="horizontal")
+    bar.ax.tick_params(labelsize=7.5)
+    bar.ax.set_title("elevation, m", fontsize=8.5, loc="left")
+    datum = textwrap.shorten(path.vertical_datum, 60, placeholder="…")
+    bar.set_label(f"vertical datum: {datum}", fontsize=7)
+
+    # -- profile -------------------------------------------------------------------------
+    d_km, z_m = _profile(path.xyz_m)
+    prof.fill_between(d_km, z_m, float(np.min(z_m)) - 1e6, color=PATH_COLOUR, alpha=0.18, lw=0)
+    if straight is not None and len(straight) > 1:
+        prof.plot(
+            *_profile(straight),
+            color=STRAIGHT_COLOUR,
+            lw=1.2,
+            ls=(0, (5, 3)),
+            label="straight line",
+        )
+    if shortest is not None and len(shortest) > 1:
+        prof.plot(
+            *_profile(shortest),
+            color=SHORTEST_COLOUR,
+            lw=1.5,
+            ls=(0, (1.2, 1.6)),
+            label="shortest path",
+        )
+    prof.plot(d_km, z_m, color=PATH_COLOUR, lw=2.4, path_effects=_cased(2.4), label="path")
+    everything = [z_m, *(b[:, 2] for b in path.baseline_xyz_m.values() if len(b))]
+    z_lo = min(float(np.min(v)) for v in everything)
+    z_hi = max(float(np.max(v)) for v in everything)
+    pad = 0.06 * max(z_hi - z_lo, 10.0)
+    prof.set_ylim(z_lo - pad, z_hi + pad)
+    longest = [_profile(b)[0][-1] for b in path.baseline_xyz_m.values() if len(b) > 1]
+    prof.set_xlim(0, max([d_km[-1], *longest]))
+    prof.set_xlabel("distance along the route (horizontal), km", fontsize=9)
+    prof.set_ylabel("elevation, m", fontsize=9)
+    prof.set_title("Elevation profile", loc="left", fontsize=10, fontweight="bold")
+    prof.grid(True, color="#dddddd", lw=0.6)
+    prof.tick_params(labelsize=8)
+    prof.legend(loc="upper right", fontsize=8, ncols=3, framealpha=0.9)
+    return fig
+
+
+def _draw_lines(ax: Any, model: TerrainModel, cell_m: float) -> None:
+    """Ridge and valley polylines: weak lines faint and thin, strong ones bold.
+
+    Lines go into a few strength classes, each one NaN-separated ``Line2D``: Agg then
+    draws a handful of long paths instead of tens of thousands of short ones (a 1201 x
+    1201 SRTM tile has ~35,000 lines), which keeps big tiles fast.
+    """
+    features = model.features
+    if features.n_lines == 0:
+        return
+    scale = float(np.percentile(features.strength, 90)) or 1.0
+    weight = np.clip(features.strength / scale, 0.0, 1.0)
+    visible = features.length_m >= 3 * cell_m  # shorter than ~3 pixels: cannot be seen
+    bucket = np.minimum((weight * 4).astype(np.int64), 3)
+    starts, ends = features.offsets[:-1], features.offsets[1:]
+    for kind, colour in (("valley", VALLEY_COLOUR), ("ridge", RIDGE_COLOUR)):
+        for b in range(4):
+            idx = np.flatnonzero((features.kind == kind) & visible & (bucket == b))
+            if not idx.size:
+                continue
+            xy = _nan_joined(features.points_m[:, :2] / 1000, starts[idx], ends[idx])
+            level = (b + 0.5) / 4
+            ax.plot(
+                xy[:, 0],
+                xy[:, 1],
+                color=colour,
+                lw=0.4 + 1.3 * level,
+                alpha=0.3 + 0.65 * level,
+                solid_capstyle="round",
+                zorder=2,
+            )
+
+
+def _nan_joined(points: FloatArray, starts: Any, ends: Any) -> FloatArray:
+    """Rows ``points[s:e]`` of every line, one NaN row after each: (sum(e - s + 1), 2)."""
+    sizes = ends - starts
+    total = int(np.sum(sizes + 1))
+    out = np.full((total, points.shape[1]), np.nan)
+    dest_start = np.cumsum(np.r_[0, sizes[:-1] + 1])
+    # index of the source row for each destination row that is not a separator
+    src = np.repeat(starts - dest_start, sizes) + np.arange(total)[_not_separator(sizes, total)]
+    out[_not_separator(sizes, total)] = points[src]
+    return out
+
+
+def _not_separator(sizes: Any, total: int) -> Any:
+    mask = np.ones(total, dtype=bool)
+    mask[np.cumsum(sizes + 1) - 1] = False
+    return mask
+
+
+def _scale_bar(ax: Any, span_m: float) -> None:
+    """Draw a scale bar of a round length in the lower left corner, on a white box."""
+    length_m = _nice_length_m(span_m)
+    y0, y1 = ax.get_ylim()
+    bar = AnchoredSizeBar(
+        ax.transData,
+        length_m / 1000,
+        _fmt_len(length_m),
+        loc="lower left",
+        pad=0.45,
+        borderpad=0.7,
+        sep=4,
+        frameon=True,
+        size_vertical=0.008 * (y1 - y0),
+        fontproperties=FontProperties(size=8.5),
+    )
+    bar.patch.set(facecolor="white", alpha=0.85, edgecolor="#555555", linewidth=0.6)
+    bar.set_zorder(9)
+    ax.add_artist(bar)
+
+
+def _north_arrow(ax: Any) -> None:
+    """Draw a north arrow in the upper right corner (grid north = true north: module doc)."""
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    w, h = x1 - x0, y1 - y0
+    size = 0.07 * min(w, h)
+    cx, base = x1 - 0.05 * w, y1 - 0.06 * h - size * 1.6
+    ax.add_patch(
+        FancyArrow(
+            cx,
+            base,
+            0,
+            size,
+            width=size * 0.22,
+            head_width=size * 0.6,
+            head_length=size * 0.55,
+            length_includes_head=True,
+            color="black",
+            zorder=9,
+            path_effects=_halo(3.0),
+        )
+    )
+    ax.text(
+        cx,
+        base + size * 1.08,
+        "N",
+        ha="center",
+        va="bottom",
+        fontsize=12,
+        fontweight="bold",
+        zorder=9,
+        path_effects=_halo(3.0),
+    )
+
+
+def _corner_lonlat(ax: Any, mesh: Mesh) -> None:
+    """Longitude/latitude of the north-west and south-east corners of the map."""
+    if mesh.georef is None:
+        return
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    lon, lat = mesh.georef.frame.to_lonlat(np.array([x0, x1]) * 1000, np.array([y1, y0]) * 1000)
+    box = {"facecolor": "white", "alpha": 0.8, "edgecolor": "none", "pad": 1.5}
+    style = {"fontsize": 7.5, "color": "#222222", "bbox": box, "zorder": 9}
+    ax.text(x0, y1, f"{_lat(lat[0])} {_lon(lon[0])}", ha="left", va="top", **style)
+    ax.text(x1, y0, f"{_lat(lat[1])} {_lon(lon[1])}", ha="right", va="bottom", **style)
+
+
+def _lat(value: float) -> str:
+    return f"{abs(value):.4f}°{'N' if value >= 0 else 'S'}"
+
+
+def _lon(value: float) -> str:
+    return f"{abs(value):.4f}°{'E' if value >= 0 else 'W'}"
+
+
+def write_preview(
+    out: Path,
+    model: TerrainModel,
+    path: PlannedPath,
+    request: PlanRequest,
+    *,
+    title: str | None = None,
+) -> Path:
+    """Render the preview of a plan and write it to `out` atomically; return `out`."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(out, render_preview(model, path, request, title=title))
+    return out
+
+
+# =========================================================================================
+# The tile alone, on a lon/lat grid, for the web page
+# =========================================================================================
+
+
+@dataclass(frozen=True)
+class TerrainImage:
+    """A hillshade PNG on a regular longitude/latitude grid and where it lies.
+
+    Attributes
+    ----------
+    png : bytes
+    bounds_lonlat : (float, float, float, float)
+        (west, south, east, north) of the image's pixel edges, WGS84 degrees: pixel
+        ``(i, j)`` of a ``(h, w)`` image spans longitude ``west + j * dlon`` and latitude
+        ``north - i * dlat``.
+    width_px, height_px : int
+    elevation_range_m : (float, float)
+        Range of the colour ramp, metres.
+    """
+
+    png: bytes
+    bounds_lonlat: tuple[float, float, float, float]
+    width_px: int
+    height_px: int
+    elevation_range_m: tuple[float, float]
+
+
+def terrain_image(terrain: Terrain | Mesh, *, max_px: int = 1024) -> TerrainImage:
+    """Render the tile's hillshade on a lon/lat grid (equirectangular, north up).
+
+    On a lon/lat grid a page draws GeoJSON and turns clicks into longitude/latitude with
+    one linear map; the page stretches the picture by ``cos(lat)`` so it keeps its shape.
+
+    Raises
+    ------
+    ValueError
+        If the terrain has no georeference.
+    """
+    from PIL import Image
+
+    if terrain.georef is None or terrain.georef.bounds_lonlat is None:
+        raise ValueError("the terrain has no georeference")
+    frame = terrain.georef.frame
+    west, south, east, north = terrain.georef.bounds_lonlat
+    coslat = math.cos(math.radians(0.5 * (south + north)))
+    span_x, span_y = (east - west) * coslat, north - south
+    scale = max_px / max(span_x, span_y)
+    w_px, h_px = max(2, round(span_x * scale)), max(2, round(span_y * scale))
+    lon = west + (np.arange(w_px) + 0.5) * (east - west) / w_px
+    lat = north - (np.arange(h_px) + 0.5) * (north - south) / h_px
+    glon, glat = np.meshgrid(lon, lat)
+    gx, gy = frame.from_lonlat(glon.ravel(), glat.ravel())
+    raster = _SourceRaster.of(terrain)
+    if raster is not None:
+        ratio = (north - south) * 111_320.0 / h_px / raster.cell_m
+        z = raster.sample(gx, gy, smooth_cells=0.4 * ratio).reshape(h_px, w_px)
+    else:
+        from planner.locate import SurfaceLocator
+
+        assert isinstance(terrain, Mesh)  # a Terrain always has its raster
+        z = SurfaceLocator(terrain).interpolate(terrain.raw_z_m, np.column_stack([gx, gy]))
+        z = z.reshape(h_px, w_px)
+    metres_per_px = (north - south) * 111_320.0 / h_px
+    grid = ElevationGrid(z_m=z, x_m=lon, y_m=lat, cell_m=metres_per_px)
+    rgba = shade(grid)
+    lo, hi = _ramp_range(z)
+    image = Image.fromarray(np.round(rgba * 255).astype(np.uint8), mode="RGBA")
+    buffer = io.BytesIO()
+    image.save(buffer, format="PNG", optimize=False, compress_level=6)
+    return TerrainImage(
+        png=buffer.getvalue(),
+        bounds_lonlat=(west, south, east, north),
+        width_px=w_px,
+        height_px=h_px,
+        elevation_range_m=(lo, hi),
+    )
