@@ -1,0 +1,71 @@
+"""Request body size limit, enforced while the body streams in (before anything is stored).
+
+A declared ``Content-Length`` over the limit is refused at once, without reading a byte.
+A body without one (chunked) is counted as it arrives: the chunk that crosses the limit
+raises :class:`~service.api.errors.BodyTooLargeError` inside whoever is reading (FastAPI's
+own body parsing, the multipart parser or a route streaming the body), so the request
+ends with 413 and the partial body is dropped.
+"""
+
+from __future__ import annotations
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.api.errors import BodyTooLargeError, problem
+
+
+class BodyLimitMiddleware:
+    """Pure ASGI middleware refusing request bodies over `max_body_bytes` with 413."""
+
+    def __init__(self, app: ASGIApp, *, max_body_bytes: int) -> None:
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Handle one ASGI call."""
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.max_body_bytes
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None:
+            try:
+                too_big = int(declared) > limit
+            except ValueError:
+                too_big = False
+            if too_big:
+                response = problem(
+                    413,
+                    "body_too_large",
+                    f"request body of {int(declared):,} bytes is larger than the limit of "
+                    f"{limit:,} bytes",
+                    instance=scope.get("path"),
+                    headers={"Connection": "close"},
+                )
+                await response(scope, receive, send)
+                return
+        received = 0
+        started = False
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > limit:
+                    raise BodyTooLargeError(limit)
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except BodyTooLargeError as exc:
+            if started:
+                raise
+            response = problem(413, exc.code, str(exc.detail), instance=scope.get("path"))
+            await response(scope, receive, send)

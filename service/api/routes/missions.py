@@ -1,0 +1,97 @@
+"""``/v1/plans/{id}/mission``: the plan's mission as a QGC ``.waypoints``, ``.plan`` or GeoJSON."""
+
+from __future__ import annotations
+
+import io
+import json
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query, Response
+
+from mavlink import Mission
+from mavlink.geojson import write_geojson
+from mavlink.plan_file import write_plan
+from mavlink.qgc_wpl import write_qgc_wpl
+from service.api.deps import StoreDep
+from service.api.errors import ApiError, NotFoundError, problem_responses
+from service.codec import mission_from_dict
+from service.store import Store
+
+router = APIRouter(prefix="/plans", tags=["missions"])
+
+MissionFormat = Literal["waypoints", "plan", "geojson"]
+
+_MEDIA = {
+    "waypoints": ("text/plain; charset=utf-8", "waypoints"),
+    "plan": ("application/json", "plan"),
+    "geojson": ("application/geo+json", "geojson"),
+}
+
+
+def stored_mission(store: Store, plan_id: str) -> Mission:
+    """Return the mission of a finished plan.
+
+    Raises
+    ------
+    NotFoundError
+        No such plan.
+    ApiError
+        409 ``plan_not_done`` while it is not done; 422 with the mission's own error code
+        when the path could not become a mission for the plan's vehicle profile.
+    """
+    plan = store.get_plan(plan_id)
+    if plan is None:
+        raise NotFoundError("plan", plan_id)
+    result = store.get_result(plan_id)
+    if plan.status != "done" or result is None:
+        raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
+    if result.mission is None:
+        error = result.mission_error or {"code": "mission_error", "detail": "no mission"}
+        raise ApiError(422, error["code"], f"no mission for this plan: {error['detail']}")
+    return mission_from_dict(result.mission)
+
+
+def render(mission: Mission, fmt: MissionFormat) -> str:
+    """Render the mission file in `fmt` as text."""
+    buffer = io.StringIO()
+    if fmt == "waypoints":
+        write_qgc_wpl(buffer, mission.items)
+    elif fmt == "plan":
+        write_plan(buffer, mission)
+    else:
+        write_geojson(buffer, mission)
+    return buffer.getvalue()
+
+
+@router.get(
+    "/{plan_id}/mission",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "The mission file (QGC WPL 110 text, QGroundControl .plan JSON, or "
+            "GeoJSON of the flown route)",
+            "content": {
+                "text/plain": {"schema": {"type": "string"}},
+                "application/json": {"schema": {"type": "object"}},
+                "application/geo+json": {"schema": {"type": "object"}},
+            },
+        },
+        **problem_responses(404, 409),
+    },
+)
+def download(
+    plan_id: str,
+    store: StoreDep,
+    format: Annotated[MissionFormat, Query(description="file format")] = "waypoints",
+) -> Response:
+    """Download the plan's mission for its vehicle profile."""
+    mission = stored_mission(store, plan_id)
+    text = render(mission, format)
+    if format != "waypoints":
+        json.loads(text)  # the writers emit strict JSON; fail here rather than at the client
+    media_type, suffix = _MEDIA[format]
+    return Response(
+        content=text,
+        media_type=media_type,
+        headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}.{suffix}"'},
+    )

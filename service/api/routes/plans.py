@@ -1,0 +1,131 @@
+"""``/v1/plans``: queue a plan (202 + Location), show its state and result, list plans."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from fastapi import APIRouter, Query, Response
+
+from planner import LocalFrame
+from planner.errors import InvalidInputError
+from service.api.deps import JobsDep, OperatorDep, StoreDep
+from service.api.errors import ApiError, NotFoundError, problem_responses
+from service.jobs import RETRYABLE_CODES
+from service.schemas import PlanCreate, PlanList, PlanPublic, normalise_plan, plan_public
+from service.store import TileRecord
+
+router = APIRouter(prefix="/plans", tags=["plans"])
+
+GEOJSON = "application/geo+json"
+
+
+def _check_inside(tile: TileRecord, local: dict[str, list[float]]) -> None:
+    """Refuse endpoints outside the tile's footprint before queueing (422 naming the field).
+
+    The exact test (holes, no-data, TIN outline) is the planner's, in the worker; this
+    one catches the common mistake (swapped lon/lat, wrong tile) at once.
+    """
+    bounds = tile.metadata.get("bounds_lonlat")
+    if not bounds:
+        return
+    frame = LocalFrame(**tile.metadata["frame"])
+    for which in ("start", "goal"):
+        x, y = local[f"{which}_xy_m"]
+        lon, lat = (float(v[0]) for v in frame.to_lonlat(np.array([x]), np.array([y])))
+        margin = 1e-9
+        if not (
+            bounds["west"] - margin <= lon <= bounds["east"] + margin
+            and bounds["south"] - margin <= lat <= bounds["north"] + margin
+        ):
+            raise ApiError(
+                422,
+                "point_off_terrain",
+                f"{which} (lon {lon:.6f}, lat {lat:.6f}) lies outside tile {tile.id} "
+                f"(lon {bounds['west']:.6f}..{bounds['east']:.6f}, "
+                f"lat {bounds['south']:.6f}..{bounds['north']:.6f})",
+            )
+
+
+@router.post(
+    "",
+    status_code=202,
+    responses={
+        200: {"description": "The same request was made before: its plan", "model": PlanPublic},
+        **problem_responses(),
+    },
+)
+def create(
+    body: PlanCreate,
+    response: Response,
+    store: StoreDep,
+    jobs: JobsDep,
+    operator: OperatorDep,
+) -> PlanPublic:
+    """Queue a plan; 202 with its URL in ``Location`` (200 if this request exists already)."""
+    tile = store.get_tile(body.tile_id)
+    if tile is None:
+        raise ApiError(422, "unknown_tile", f"body.tile_id: no tile with id {body.tile_id!r}")
+    try:
+        key, stored = normalise_plan(body, tile)
+    except InvalidInputError as exc:
+        raise ApiError(422, "invalid_input", str(exc)) from None
+    _check_inside(tile, stored["local"])
+    plan, created = store.create_plan(
+        plan_id=key[:24],
+        request_key=key,
+        tile_id=tile.id,
+        request=stored,
+        created_by=operator,
+        retry_codes=RETRYABLE_CODES,
+    )
+    if created:
+        jobs.notify()
+    response.status_code = 202 if created else 200
+    response.headers["Location"] = f"/v1/plans/{plan.id}"
+    return plan_public(plan, store.get_result(plan.id))
+
+
+@router.get("")
+def list_plans(
+    store: StoreDep,
+    status: Literal["queued", "running", "done", "failed"] | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> PlanList:
+    """List plans, newest first (without their results: GET a plan for those)."""
+    plans, total = store.list_plans(status=status, limit=limit, offset=offset)
+    return PlanList(items=[plan_public(p, None) for p in plans], total=total)
+
+
+@router.get("/{plan_id}", responses=problem_responses(404))
+def show(plan_id: str, store: StoreDep) -> PlanPublic:
+    """Show a plan: status, progress by stage, and the path, report and mission when done."""
+    plan = store.get_plan(plan_id)
+    if plan is None:
+        raise NotFoundError("plan", plan_id)
+    return plan_public(plan, store.get_result(plan_id) if plan.status == "done" else None)
+
+
+@router.get(
+    "/{plan_id}/path",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "RFC 7946 FeatureCollection: the path (LineString of [lon, lat, "
+            "elevation_m], role 'path', properties.vertical_datum), start, goal and the "
+            "ridge/valley lines",
+            "content": {GEOJSON: {"schema": {"type": "object"}}},
+        },
+        **problem_responses(404, 409),
+    },
+)
+def path(plan_id: str, store: StoreDep) -> Response:
+    """Return the planned path as GeoJSON."""
+    plan = store.get_plan(plan_id)
+    if plan is None:
+        raise NotFoundError("plan", plan_id)
+    result = store.get_result(plan_id)
+    if plan.status != "done" or result is None:
+        raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
+    return Response(content=result.path_geojson, media_type=GEOJSON)

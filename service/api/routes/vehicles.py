@@ -1,0 +1,81 @@
+"""``/v1/vehicles``: the operator's vehicles, and mission upload to one of them by name.
+
+A client names a configured vehicle; the connection comes from the operator's settings
+only, so no request can make the server open an address of the client's choosing.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import anyio.to_thread
+from fastapi import APIRouter
+
+from mavlink.transfer import MissionClient, open_link
+from service.api.deps import SettingsDep, StoreDep
+from service.api.errors import ApiError, NotFoundError, problem_responses
+from service.api.routes.missions import stored_mission
+from service.config import VehicleConfig
+from service.schemas import UploadCreate, UploadPublic, VehicleList, VehiclePublic
+
+router = APIRouter(prefix="/vehicles", tags=["vehicles"])
+
+_busy: dict[str, threading.Lock] = {}
+_busy_guard = threading.Lock()
+
+
+def _vehicle_lock(name: str) -> threading.Lock:
+    with _busy_guard:
+        return _busy.setdefault(name, threading.Lock())
+
+
+@router.get("")
+def list_vehicles(settings: SettingsDep) -> VehicleList:
+    """List the vehicles the operator configured (names and profiles, never addresses)."""
+    return VehicleList(
+        items=[
+            VehiclePublic(name=name, profile=v.profile, description=v.description)
+            for name, v in sorted(settings.vehicles.items())
+        ]
+    )
+
+
+def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreDep) -> UploadPublic:
+    mission = stored_mission(store, body.plan_id)
+    if mission.profile.name != vehicle.profile:
+        raise ApiError(
+            409,
+            "profile_mismatch",
+            f"plan {body.plan_id} was built for {mission.profile.name}, but vehicle {name!r} "
+            f"is {vehicle.profile}; plan again with profile={vehicle.profile!r}",
+        )
+    lock = _vehicle_lock(name)
+    if not lock.acquire(blocking=False):
+        raise ApiError(409, "vehicle_busy", f"an upload to {name!r} is in progress")
+    try:
+        with MissionClient(open_link(vehicle.connection)) as client:
+            info = client.connect()
+            report = client.upload_verified(mission.items)
+    finally:
+        lock.release()
+    return UploadPublic(
+        vehicle=name,
+        plan_id=body.plan_id,
+        profile=mission.profile.name,
+        items=len(report.received),
+        verified=True,
+        system_id=info.system_id,
+        component_id=info.component_id,
+        home_position_from_vehicle=report.skipped_home_position,
+    )
+
+
+@router.post("/{name}/mission", responses=problem_responses(404, 409, 502, 504))
+async def upload_mission(
+    name: str, body: UploadCreate, settings: SettingsDep, store: StoreDep
+) -> UploadPublic:
+    """Upload a finished plan's mission to a configured vehicle and verify the read-back."""
+    vehicle = settings.vehicles.get(name)
+    if vehicle is None:
+        raise NotFoundError("vehicle", name)
+    return await anyio.to_thread.run_sync(lambda: _upload(name, vehicle, body, store))

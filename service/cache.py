@@ -1,0 +1,274 @@
+"""Stage caching around the endpoint-independent planner stages (mesh, features, fields).
+
+A plan's expensive work, meshing, curvature and ridge/valley extraction and the two
+geodesic distance fields, depends only on the tile and a few parameters, never on the
+endpoints. Each product is stored in SQLite under
+
+    cache_key(stage, tile id, parameter fingerprints, planner.ALGORITHM_VERSION)
+
+(sha256 hex; the tile id already hashes the file bytes and how they are read), so a
+second plan on a tile with new endpoints starts at the path search. An entry is served
+only if its checksum matches its payload, it decodes through the dataclass constructors
+(shape and index checks) and it fits the stages before it (same vertex count, indices in
+range); anything else is logged, deleted and recomputed, never served.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+
+from planner import ALGORITHM_VERSION, Mesh, Terrain, build_mesh
+from planner.features import extract_features
+from planner.geodesic import GeodesicSolver
+from planner.params import FeatureParams, MeshParams
+from planner.pipeline import TerrainModel, check_stop, never, obstacle_fields
+from planner.pipeline_types import ObstacleFields
+from planner.types import FeatureLines
+from service.codec import CODEC_VERSION, CodecError, decode, encode
+from service.store import CacheRow, Store
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+Stage = Literal["mesh", "features", "fields"]
+Outcome = Literal["hit", "miss", "recomputed"]
+"""``miss``: no entry; ``recomputed``: an entry existed but was corrupt or stale."""
+
+StageProgress = Callable[[str, str, float], None]
+"""``progress(stage, state, fraction)`` with state ``"running"``, ``"cached"`` or ``"done"``."""
+
+
+def cache_key(
+    stage: str,
+    terrain_hash: str,
+    params_fingerprint: str,
+    algorithm_version: str = ALGORITHM_VERSION,
+) -> str:
+    """Return the sha256 hex key of one stage product.
+
+    Parameters
+    ----------
+    stage : str
+        ``"mesh"``, ``"features"`` or ``"fields"``.
+    terrain_hash : str
+        The tile id: a hash of the file bytes and of the options they are read with.
+    params_fingerprint : str
+        Fingerprints of every parameter set the product depends on, joined.
+    algorithm_version : str
+        :data:`planner.ALGORITHM_VERSION`; bumping it makes every old entry miss.
+    """
+    text = json.dumps([stage, terrain_hash, params_fingerprint, algorithm_version, CODEC_VERSION])
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class StageKeys:
+    """The cache keys of the three stages for one tile and parameter choice."""
+
+    mesh: str
+    features: str
+    fields: str
+
+    @classmethod
+    def of(cls, tile_id: str, mesh_params: MeshParams, feature_params: FeatureParams) -> StageKeys:
+        """Keys for `tile_id`: each stage depends on its own parameters and those before it."""
+        mesh_fp = mesh_params.fingerprint()
+        feature_fp = f"{mesh_fp}+{feature_params.fingerprint()}"
+        return cls(
+            mesh=cache_key("mesh", tile_id, mesh_fp),
+            features=cache_key("features", tile_id, feature_fp),
+            fields=cache_key("fields", tile_id, feature_fp),
+        )
+
+
+@dataclass
+class StageCache:
+    """Typed get/put of stage products in a :class:`Store`, with integrity checks."""
+
+    store: Store
+    events: list[tuple[str, str]] = field(default_factory=list)
+    """``(stage, "hit" | "miss" | "corrupt" | "stale")`` in order, for reports and tests."""
+
+    def get(
+        self,
+        stage: Stage,
+        key: str,
+        expected: type[T],
+        validate: Callable[[Any], None] | None = None,
+    ) -> tuple[T | None, bool]:
+        """Return ``(product or None, whether a bad entry was found and dropped)``."""
+        row = self.store.cache_get(key)
+        if row is None:
+            self.events.append((stage, "miss"))
+            return None, False
+        problem, kind = None, "corrupt"
+        if row.algorithm_version != ALGORITHM_VERSION or row.codec_version != CODEC_VERSION:
+            problem, kind = f"written by algorithm {row.algorithm_version!r}", "stale"
+        elif hashlib.sha256(row.payload).hexdigest() != row.checksum:
+            problem = "checksum mismatch"
+        else:
+            try:
+                value = decode(row.payload, expected)
+                if validate is not None:
+                    validate(value)
+            except (CodecError, ValueError) as exc:
+                problem = str(exc)
+            else:
+                self.events.append((stage, "hit"))
+                return value, False
+        log.warning("dropping %s cache entry %s (%s): %s", stage, key[:12], kind, problem)
+        self.events.append((stage, kind))
+        self.store.cache_delete(key)
+        return None, True
+
+    def put(self, stage: Stage, key: str, tile_id: str, value: object) -> None:
+        """Store a stage product under `key`."""
+        payload = encode(value)
+        self.store.cache_put(
+            CacheRow(
+                key=key,
+                stage=stage,
+                tile_id=tile_id,
+                algorithm_version=ALGORITHM_VERSION,
+                codec_version=CODEC_VERSION,
+                checksum=hashlib.sha256(payload).hexdigest(),
+                size_bytes=len(payload),
+                payload=payload,
+            )
+        )
+
+    def get_or_compute(
+        self,
+        stage: Stage,
+        key: str,
+        tile_id: str,
+        expected: type[T],
+        compute: Callable[[], T],
+        validate: Callable[[T], None] | None = None,
+    ) -> tuple[T, Outcome]:
+        """Return the cached product, or compute, store and return it."""
+        value, dropped = self.get(stage, key, expected, validate)
+        if value is not None:
+            return value, "hit"
+        value = compute()
+        self.put(stage, key, tile_id, value)
+        return value, "recomputed" if dropped else "miss"
+
+
+# -- consistency checks between stages ---------------------------------------------------
+
+
+def _check_mesh(mesh: Mesh) -> None:
+    if mesh.vertex_cell is not None and mesh.grid_shape is not None:
+        h, w = mesh.grid_shape
+        if mesh.vertex_cell.min(initial=0) < 0 or mesh.vertex_cell.max(initial=0) >= h * w:
+            raise ValueError("vertex_cell outside grid_shape")
+
+
+def _features_fit(mesh: Mesh) -> Callable[[FeatureLines], None]:
+    def check(features: FeatureLines) -> None:
+        for name in ("ridge_vertices", "valley_vertices"):
+            indices = getattr(features, name)
+            if indices.size and (indices.min() < 0 or indices.max() >= mesh.n_vertices):
+                raise ValueError(f"{name} index outside the mesh")
+        if not np.isfinite(features.points_m).all():
+            raise ValueError("feature points are not finite")
+
+    return check
+
+
+def _fields_fit(mesh: Mesh) -> Callable[[ObstacleFields], None]:
+    def check(fields: ObstacleFields) -> None:
+        for name in ("ridge_distance_m", "valley_distance_m"):
+            values = getattr(fields, name)
+            if len(values) != mesh.n_vertices:
+                raise ValueError(f"{name} has {len(values)} values for {mesh.n_vertices} vertices")
+            if np.isnan(values).any() or (values < 0).any():
+                raise ValueError(f"{name} holds NaN or negative distances")
+
+    return check
+
+
+@dataclass
+class StageReport:
+    """What each stage did: ``{stage: {"state": "cached" | "computed", "seconds": s}}``."""
+
+    stages: dict[str, dict[str, object]] = field(default_factory=dict)
+
+
+def _no_progress(stage: str, state: str, fraction: float) -> None:
+    """Ignore progress reports."""
+
+
+def prepare_model_cached(
+    cache: StageCache,
+    *,
+    tile_id: str,
+    load_terrain: Callable[[], Terrain | Mesh],
+    mesh_params: MeshParams,
+    feature_params: FeatureParams,
+    progress: StageProgress | None = None,
+    should_stop: Callable[[], bool] = never,
+) -> TerrainModel:
+    """Build the tile's :class:`TerrainModel` from the cache, computing only what is missing.
+
+    The terrain file is decoded only when the mesh itself is not cached. Each stage is
+    reported through `progress` as ``running`` then ``cached`` or ``done``.
+    """
+    report = progress or _no_progress
+    keys = StageKeys.of(tile_id, mesh_params, feature_params)
+
+    def compute_mesh() -> Mesh:
+        check_stop(should_stop, "mesh")
+        return build_mesh(load_terrain(), mesh_params)
+
+    report("mesh", "running", 0.0)
+    mesh, outcome = cache.get_or_compute(
+        "mesh", keys.mesh, tile_id, Mesh, compute_mesh, _check_mesh
+    )
+    report("mesh", "cached" if outcome == "hit" else "done", 1.0)
+
+    def compute_features() -> FeatureLines:
+        check_stop(should_stop, "features")
+        return extract_features(
+            mesh,
+            feature_params,
+            progress=lambda _s, f: report("features", "running", f),
+        )
+
+    report("features", "running", 0.0)
+    features, outcome = cache.get_or_compute(
+        "features", keys.features, tile_id, FeatureLines, compute_features, _features_fit(mesh)
+    )
+    report("features", "cached" if outcome == "hit" else "done", 1.0)
+
+    solver: GeodesicSolver | None = None
+
+    def compute_fields() -> ObstacleFields:
+        nonlocal solver
+        check_stop(should_stop, "distance fields")
+        solver = GeodesicSolver(mesh)
+        return obstacle_fields(mesh, features, solver=solver, should_stop=should_stop)
+
+    report("fields", "running", 0.0)
+    fields, outcome = cache.get_or_compute(
+        "fields", keys.fields, tile_id, ObstacleFields, compute_fields, _fields_fit(mesh)
+    )
+    report("fields", "cached" if outcome == "hit" else "done", 1.0)
+    model = TerrainModel(mesh=mesh, features=features, fields=fields)
+    if solver is not None:
+        model.__dict__["solver"] = solver  # keep the factorisation already built
+    return model
+
+
+def elapsed_since(start: float) -> float:
+    """Seconds since `start` (``time.monotonic()``), rounded to milliseconds."""
+    return round(time.monotonic() - start, 3)

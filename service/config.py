@@ -1,0 +1,152 @@
+"""Service settings: pydantic-settings with the ``RIDGEVALLEY_`` prefix, nothing read at import.
+
+Every field can be set as an environment variable ``RIDGEVALLEY_<NAME>`` (complex ones as
+JSON, e.g. ``RIDGEVALLEY_TOKENS='{"ops": "…"}'``), from a TOML file given to
+:meth:`Settings.from_toml` (``ridgevalley serve --config``), or as constructor arguments
+(tests). Planner tuning never comes from here: it is part of each request.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import tomllib
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from mavlink import PROFILES
+
+AuthMode = Literal["token", "open"]
+
+_CONNECTION_SCHEMES = ("udpin", "udpout", "tcp")
+
+
+class VehicleConfig(BaseModel):
+    """One vehicle the operator lets clients upload missions to.
+
+    Clients name a vehicle; only the operator's configuration says where it is, so a
+    client can never make the server open an address of its choosing.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    connection: str = Field(
+        description="MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT"
+    )
+    profile: str = Field(description="vehicle profile name (see mavlink.PROFILES)")
+    description: str = ""
+
+    @field_validator("connection")
+    @classmethod
+    def _known_scheme(cls, value: str) -> str:
+        scheme, _, rest = value.partition(":")
+        host, _, port = rest.rpartition(":")
+        if scheme not in _CONNECTION_SCHEMES or not host or not port.isdigit():
+            raise ValueError(
+                f"bad connection {value!r}; use udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT"
+            )
+        return value
+
+    @field_validator("profile")
+    @classmethod
+    def _known_profile(cls, value: str) -> str:
+        if value not in PROFILES:
+            raise ValueError(
+                f"unknown vehicle profile {value!r}; choose one of {', '.join(PROFILES)}"
+            )
+        return value
+
+
+def is_loopback(host: str) -> bool:
+    """Return True if `host` names only this machine (127.0.0.0/8, ::1 or ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """Service settings; each field can be set as ``RIDGEVALLEY_<NAME>``.
+
+    Authentication: with ``tokens`` set, every ``/v1`` request except ``/v1/health`` needs
+    ``Authorization: Bearer <token>``. Without tokens the service runs in *open
+    development mode*, which is only allowed when ``host`` is a loopback address, and
+    then also refuses requests from other addresses.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="RIDGEVALLEY_", extra="forbid")
+
+    database_path: Path = Path("var/ridgevalley.sqlite3")
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+    workers: int = Field(default=2, ge=1, le=64)
+
+    tokens: dict[str, SecretStr] = Field(
+        default_factory=dict, description="operator name -> bearer token (16 characters or more)"
+    )
+    vehicles: dict[str, VehicleConfig] = Field(default_factory=dict)
+
+    plan_timeout_s: float = Field(default=120.0, gt=0, description="wall time per plan attempt")
+    plan_memory_mb: int = Field(
+        default=4096, ge=256, description="address-space limit of a worker during one plan"
+    )
+    max_attempts: int = Field(
+        default=3, ge=1, le=20, description="tries of a plan whose worker process died"
+    )
+    hard_kill_grace_s: float = Field(
+        default=10.0, gt=0, description="after the time limit, how long a worker may take to stop"
+    )
+    max_body_bytes: int = Field(default=64 * 1024 * 1024, gt=0)
+    max_dem_cells: int = Field(default=4_000_000, gt=0)
+    cache_max_bytes: int = Field(
+        default=2 * 1024**3, ge=0, description="stage cache size; least recently used go first"
+    )
+    worker_models: int = Field(
+        default=2, ge=0, le=16, description="prepared tiles each worker keeps in memory"
+    )
+    busy_timeout_s: float = Field(default=30.0, gt=0, description="SQLite busy timeout")
+    poll_interval_s: float = Field(default=0.5, gt=0, description="job queue poll interval")
+
+    @field_validator("tokens")
+    @classmethod
+    def _strong_tokens(cls, value: dict[str, SecretStr]) -> dict[str, SecretStr]:
+        for name, token in value.items():
+            if len(token.get_secret_value()) < 16:
+                raise ValueError(f"token of {name!r} is shorter than 16 characters")
+        return value
+
+    @model_validator(mode="after")
+    def _open_only_on_loopback(self) -> Settings:
+        if not self.tokens and not is_loopback(self.host):
+            raise ValueError(
+                f"no tokens configured: open development mode is only allowed on 127.0.0.1, "
+                f"not on {self.host!r}; set RIDGEVALLEY_TOKENS to serve other hosts"
+            )
+        return self
+
+    @property
+    def auth_mode(self) -> AuthMode:
+        """``"token"`` when operator tokens are configured, else ``"open"`` (dev mode)."""
+        return "token" if self.tokens else "open"
+
+    @classmethod
+    def from_toml(cls, path: Path, **overrides: Any) -> Settings:
+        """Read settings from a TOML file; `overrides` (e.g. CLI options) win over it.
+
+        Environment variables still fill the fields the file and the overrides leave out.
+        """
+        with path.open("rb") as fp:
+            data = tomllib.load(fp)
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**data)
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """Return the settings from the environment (built once, on first use)."""
+    return Settings()

@@ -1,0 +1,594 @@
+"""Wire models of the REST API (one per direction) and the only bridge to domain types.
+
+``…Create`` models are what clients send, ``…Public`` what they get back. Their limits
+mirror the planner's own validation, so an out-of-range parameter is a 422 that names
+the field before any job is queued. The converters at the bottom (``*_to_domain``,
+``*_public``) are the only code that knows both the wire and the planner/mavlink types.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, WithJsonSchema
+
+from mavlink import PROFILES, Frame, MissionOptions
+from planner import LocalFrame
+from planner.errors import InvalidInputError
+from planner.geo import parse_crs
+from planner.params import FeatureParams, MeshParams, SearchParams
+from planner.pipeline_types import Method, PlanRequest, Tactic
+from service.store import PlanRecord, PlanResult, TileRecord
+
+
+class _Wire(BaseModel):
+    """Base of request models: unknown fields are errors, NaN and infinity are refused."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# -- shared pieces -----------------------------------------------------------------------
+
+
+def _known_profile(value: str) -> str:
+    if value not in PROFILES:
+        raise ValueError(f"unknown vehicle profile {value!r}; choose one of {', '.join(PROFILES)}")
+    return value
+
+
+ProfileName = Annotated[
+    str,
+    AfterValidator(_known_profile),
+    WithJsonSchema({"type": "string", "enum": sorted(PROFILES)}),
+]
+Position = Annotated[
+    tuple[float, float],
+    Field(description="(lon, lat) degrees, or (x, y) in the tile's CRS or local metres"),
+]
+Polygon = Annotated[list[Position], Field(min_length=3, max_length=2000)]
+
+
+class Problem(BaseModel):
+    """RFC 9457 problem details (``application/problem+json``)."""
+
+    type: str = Field(description="URI naming the problem kind: urn:ridgevalley:problem:<code>")
+    title: str
+    status: int
+    detail: str
+    code: str = Field(description="stable machine-readable code (the planner's error codes too)")
+    instance: str | None = None
+    errors: list[FieldError] | None = Field(
+        default=None, description="for 422 validation errors: each offending field"
+    )
+
+
+class FieldError(BaseModel):
+    """One invalid field of a request."""
+
+    field: str = Field(description="dotted location, e.g. body.search.zeta or query.limit")
+    message: str
+
+
+# -- tiles -------------------------------------------------------------------------------
+
+
+class Bounds(BaseModel):
+    """(west, south, east, north) of the data footprint, WGS84 degrees."""
+
+    west: float
+    south: float
+    east: float
+    north: float
+
+
+class ElevationRange(BaseModel):
+    """Elevation statistics over valid data, metres above the vertical datum."""
+
+    min: float
+    max: float
+    mean: float
+
+
+class TilePublic(BaseModel):
+    """A stored terrain tile and its metadata."""
+
+    id: str = Field(description="hash of the file bytes and of how they are read")
+    name: str
+    content_sha256: str
+    size_bytes: int
+    created_at: datetime
+    format: str
+    crs: str | None = Field(description="horizontal CRS of the source data")
+    vertical_datum: str
+    size: dict[str, int] = Field(description="{rows, cols} for rasters, {vertices, faces} for TINs")
+    resolution_m: dict[str, float]
+    bounds_lonlat: Bounds | None
+    elevation_m: ElevationRange
+    nodata_fraction: float
+    local_frame: str | None = Field(description="PROJ string of the local ENU frame")
+    notes: list[str]
+    links: dict[str, str]
+
+
+class TileList(BaseModel):
+    """A page of tiles, newest first."""
+
+    items: list[TilePublic]
+    total: int
+
+
+# -- plans -------------------------------------------------------------------------------
+
+
+class MeshParamsIn(_Wire):
+    """How the terrain becomes the analysis mesh (see ``planner.params.MeshParams``)."""
+
+    smooth_m: float | None = Field(
+        default=None, ge=0, le=10_000, description="Gaussian smoothing length; null: one cell"
+    )
+    simplify_m: float | None = Field(
+        default=None, gt=0, le=1_000, description="TIN vertical error bound; null: full grid"
+    )
+
+
+class FeatureParamsIn(_Wire):
+    """Which ridge and valley lines count (see ``planner.params.FeatureParams``)."""
+
+    min_height_m: float = Field(default=5.0, ge=0, le=10_000)
+    feature_scale_m: float | None = Field(
+        default=None, gt=0, le=100_000, description="null: the mesh smoothing length"
+    )
+    min_length_edges: float = Field(default=5.0, ge=0, le=10_000)
+    rings: int = Field(default=1, ge=1, le=3)
+    join_distance_edges: float = Field(default=1.0, ge=0, le=1_000)
+    join_angle_deg: float = Field(default=45.0, ge=0, le=90)
+
+
+class SearchParamsIn(_Wire):
+    """Potentials, descent and vehicle limits (see ``planner.params.SearchParams``)."""
+
+    zeta: float = Field(default=0.65, ge=0, le=1)
+    eta: float | None = Field(default=None, ge=0, le=1)
+    transition_rho_e: float = Field(default=10.0, gt=0, le=10_000)
+    influence_rho_e: float = Field(default=4.0, gt=0, le=10_000)
+    step_rho_e: float = Field(default=0.1, gt=0, le=100)
+    clamp: float = Field(default=1e-3, gt=0, lt=1)
+    max_slope_deg: float | None = Field(
+        default=None,
+        gt=0,
+        le=90,
+        description="steepest ground along the path, degrees; null: 25 for ground vehicles, "
+        "90 (no limit) for aircraft profiles",
+    )
+    feature_weight: float = Field(default=4.0, ge=0, le=10_000)
+    max_steps_factor: float = Field(default=8.0, gt=0, le=1_000)
+
+
+class MissionOptionsIn(_Wire):
+    """How the path becomes a vehicle mission (see ``mavlink.MissionOptions``)."""
+
+    clearance_m: float | None = Field(
+        default=None, gt=0, le=10_000, description="aircraft height above terrain"
+    )
+    frame: Literal["relative", "amsl", "terrain"] | None = None
+    tolerance_m: float = Field(default=5.0, gt=0, le=10_000)
+    speed_m_s: float | None = Field(default=None, ge=0, le=300)
+    finish: Literal["none", "rtl", "land"] | None = None
+    hold_s: float = Field(default=0.0, ge=0, le=86_400)
+    geoid_offset_m: float | None = Field(default=None, ge=-200, le=200)
+
+
+class PlanCreate(_Wire):
+    """A planning request on an uploaded tile."""
+
+    tile_id: str = Field(min_length=1, max_length=128)
+    start: Position
+    goal: Position
+    coordinates: Literal["lonlat", "tile", "local"] = Field(
+        default="lonlat",
+        description="lonlat: WGS84 (lon, lat) degrees; tile: (x, y) in the tile's source CRS; "
+        "local: the tile's local ENU metres",
+    )
+    tactic: Literal["covert", "surveil"] = "covert"
+    method: Literal["auto", "potential", "global"] = "auto"
+    profile: ProfileName = Field(default="ardupilot-rover", description="vehicle profile")
+    mesh: MeshParamsIn = Field(default_factory=MeshParamsIn)
+    features: FeatureParamsIn = Field(default_factory=FeatureParamsIn)
+    search: SearchParamsIn = Field(default_factory=SearchParamsIn)
+    mission: MissionOptionsIn = Field(default_factory=MissionOptionsIn)
+    no_go: list[Polygon] = Field(
+        default_factory=list, max_length=100, description="polygons the path must not enter"
+    )
+
+
+class StagePublic(BaseModel):
+    """One stage of a plan."""
+
+    name: str
+    state: Literal["pending", "running", "done", "cached", "failed"]
+    fraction: float = 0.0
+    seconds: float | None = None
+    detail: str | None = None
+
+
+class ProgressPublic(BaseModel):
+    """Where a plan is: the current stage and every stage's state."""
+
+    stage: str | None
+    fraction: float = Field(description="share of the current stage done, 0..1")
+    stages: list[StagePublic]
+
+
+class ErrorPublic(BaseModel):
+    """Why a plan failed: a stable code (the planner's own) and a message."""
+
+    code: str
+    detail: str
+
+
+class MissionPublic(BaseModel):
+    """The mission built for the plan's vehicle profile."""
+
+    profile: str
+    frame: str
+    vertical_datum: str
+    items: int
+    waypoint_count: int
+    max_cross_track_m: float
+    clearance_waypoints_added: int
+    home_lat_deg: float
+    home_lon_deg: float
+    home_alt_amsl_m: float | None
+    downloads: dict[str, str] = Field(description="format -> URL (waypoints, plan, geojson)")
+
+
+class PlanResultPublic(BaseModel):
+    """What a successful plan produced."""
+
+    method: str = Field(description="potential or global: the method that made the path")
+    fallback_reason: str | None
+    points: int
+    vertical_datum: str
+    report: dict[str, float]
+    baselines: dict[str, dict[str, float]]
+    path: dict[str, Any] = Field(
+        description="GeoJSON Feature: LineString of [lon, lat, elevation_m], role 'path'"
+    )
+    mission: MissionPublic | None
+    mission_error: ErrorPublic | None
+
+
+class PlanPublic(BaseModel):
+    """A plan: its request, job state and (when done) its result."""
+
+    id: str
+    status: Literal["queued", "running", "done", "failed"]
+    tile_id: str
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    attempts: int
+    progress: ProgressPublic
+    error: ErrorPublic | None
+    request: PlanCreate
+    result: PlanResultPublic | None
+    links: dict[str, str]
+
+
+class PlanList(BaseModel):
+    """A page of plans, newest first (without their results)."""
+
+    items: list[PlanPublic]
+    total: int
+
+
+# -- vehicles ----------------------------------------------------------------------------
+
+
+class VehiclePublic(BaseModel):
+    """A vehicle the operator configured (its address is never shown)."""
+
+    name: str
+    profile: str
+    description: str
+
+
+class VehicleList(BaseModel):
+    """The configured vehicles."""
+
+    items: list[VehiclePublic]
+
+
+class UploadCreate(_Wire):
+    """Upload the mission of a finished plan to a configured vehicle."""
+
+    plan_id: str = Field(min_length=1, max_length=128)
+
+
+class UploadPublic(BaseModel):
+    """A verified upload: the vehicle read the mission back identical."""
+
+    vehicle: str
+    plan_id: str
+    profile: str
+    items: int
+    verified: bool
+    system_id: int
+    component_id: int
+    home_position_from_vehicle: bool
+
+
+# -- health ------------------------------------------------------------------------------
+
+
+class HealthPublic(BaseModel):
+    """Liveness and what the service is running with."""
+
+    status: Literal["ok"]
+    version: str
+    algorithm_version: str
+    auth: Literal["token", "open"] = Field(description="open: development mode, loopback only")
+    schema_version: int
+    workers: int
+    busy_workers: int
+    plans: dict[str, int]
+    cache: dict[str, int]
+
+
+# -- converters --------------------------------------------------------------------------
+
+
+def _time(value: float | None) -> datetime | None:
+    return None if value is None else datetime.fromtimestamp(value, tz=UTC)
+
+
+def tile_public(tile: TileRecord) -> TilePublic:
+    """Render a stored tile."""
+    meta = tile.metadata
+    return TilePublic(
+        id=tile.id,
+        name=tile.name,
+        content_sha256=tile.content_sha256,
+        size_bytes=tile.size_bytes,
+        created_at=datetime.fromtimestamp(tile.created_at, tz=UTC),
+        format=meta["format"],
+        crs=meta["crs"],
+        vertical_datum=meta["vertical_datum"],
+        size=meta["size"],
+        resolution_m=meta["resolution_m"],
+        bounds_lonlat=meta["bounds_lonlat"],
+        elevation_m=meta["elevation_m"],
+        nodata_fraction=meta["nodata_fraction"],
+        local_frame=meta["local_frame"],
+        notes=meta["notes"],
+        links={"self": f"/v1/tiles/{tile.id}", "features": f"/v1/tiles/{tile.id}/features"},
+    )
+
+
+_STAGES = ("mesh", "features", "fields", "path", "mission")
+
+
+def progress_public(progress: dict[str, Any]) -> ProgressPublic:
+    """Render the progress document a worker stores (see ``jobs.ProgressTracker``)."""
+    stages = progress.get("stages", {})
+    return ProgressPublic(
+        stage=progress.get("stage"),
+        fraction=float(progress.get("fraction", 0.0)),
+        stages=[
+            StagePublic(name=name, **stages.get(name, {"state": "pending"})) for name in _STAGES
+        ],
+    )
+
+
+def mission_public(plan_id: str, mission: dict[str, Any]) -> MissionPublic:
+    """Render the stored mission document (see ``codec.mission_to_dict``)."""
+    base = f"/v1/plans/{plan_id}/mission"
+    return MissionPublic(
+        profile=mission["profile"],
+        frame=Frame(mission["frame"]).name,
+        vertical_datum=mission["vertical_datum"],
+        items=len(mission["items"]),
+        waypoint_count=mission["waypoint_count"],
+        max_cross_track_m=round(mission["max_cross_track_m"], 3),
+        clearance_waypoints_added=mission["clearance_waypoints_added"],
+        home_lat_deg=mission["home_lat_deg"],
+        home_lon_deg=mission["home_lon_deg"],
+        home_alt_amsl_m=mission["home_alt_amsl_m"],
+        downloads={fmt: f"{base}?format={fmt}" for fmt in ("waypoints", "plan", "geojson")},
+    )
+
+
+def path_feature(path_geojson: str) -> dict[str, Any]:
+    """Return the ``role == "path"`` Feature of a plan's GeoJSON document."""
+    document = json.loads(path_geojson)
+    for feature in document.get("features", []):
+        if (feature.get("properties") or {}).get("role") == "path":
+            return dict(feature)
+    return {}
+
+
+def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
+    """Render a plan with its result (when given)."""
+    result_public = None
+    if result is not None:
+        summary = result.summary
+        result_public = PlanResultPublic(
+            method=summary["method"],
+            fallback_reason=summary["fallback_reason"],
+            points=summary["points"],
+            vertical_datum=summary["vertical_datum"],
+            report=summary["report"],
+            baselines=summary["baselines"],
+            path=path_feature(result.path_geojson),
+            mission=None if result.mission is None else mission_public(plan.id, result.mission),
+            mission_error=None
+            if result.mission_error is None
+            else ErrorPublic(**result.mission_error),
+        )
+    error = None
+    if plan.status == "failed":
+        error = ErrorPublic(code=plan.error_code or "internal", detail=plan.error_detail or "")
+    links = {"self": f"/v1/plans/{plan.id}", "tile": f"/v1/tiles/{plan.tile_id}"}
+    if plan.status == "done":
+        links |= {"path": f"/v1/plans/{plan.id}/path", "mission": f"/v1/plans/{plan.id}/mission"}
+    return PlanPublic(
+        id=plan.id,
+        status=plan.status,
+        tile_id=plan.tile_id,
+        created_at=datetime.fromtimestamp(plan.created_at, tz=UTC),
+        started_at=_time(plan.started_at),
+        finished_at=_time(plan.finished_at),
+        attempts=plan.attempts,
+        progress=progress_public(plan.progress),
+        error=error,
+        request=PlanCreate.model_validate(plan.request["create"]),
+        result=result_public,
+        links=links,
+    )
+
+
+# -- to the domain -----------------------------------------------------------------------
+
+
+def mesh_params(create: PlanCreate) -> MeshParams:
+    """Return the request's :class:`MeshParams`."""
+    return MeshParams(**create.mesh.model_dump())
+
+
+def feature_params(create: PlanCreate) -> FeatureParams:
+    """Return the request's :class:`FeatureParams` (feature scale: the smoothing length).
+
+    That default is the one ``planner.pipeline.prepare_terrain`` applies, written out
+    here so that the cache key carries the value actually used.
+    """
+    values = create.features.model_dump()
+    if values["feature_scale_m"] is None:
+        values["feature_scale_m"] = create.mesh.smooth_m or None
+    return FeatureParams(**values)
+
+
+def _frame(tile: TileRecord) -> LocalFrame:
+    frame = tile.metadata["frame"]
+    return LocalFrame(lon0_deg=frame["lon0_deg"], lat0_deg=frame["lat0_deg"])
+
+
+def to_local_xy(
+    points: list[tuple[float, float]],
+    coordinates: str,
+    tile: TileRecord,
+    where: str,
+) -> np.ndarray:
+    """Convert request positions to the tile's local ENU metres, shape (N, 2).
+
+    Raises
+    ------
+    InvalidInputError
+        If a position is not finite after conversion (e.g. outside the CRS's domain).
+    """
+    xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if coordinates == "local":
+        out = xy
+    elif coordinates == "lonlat":
+        if (np.abs(xy[:, 0]) > 180).any() or (np.abs(xy[:, 1]) > 90).any():
+            raise InvalidInputError(f"{where}: longitude/latitude out of range")
+        x, y = _frame(tile).from_lonlat(xy[:, 0], xy[:, 1])
+        out = np.column_stack([x, y])
+    else:
+        crs = tile.metadata.get("crs")
+        if not crs:
+            raise InvalidInputError(f"{where}: the tile has no source CRS; use lonlat or local")
+        x, y = _frame(tile).from_crs(parse_crs(crs), xy[:, 0], xy[:, 1])
+        out = np.column_stack([x, y])
+    if not np.isfinite(out).all():
+        raise InvalidInputError(f"{where}: position cannot be converted to the tile's frame")
+    return out
+
+
+def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str, Any]]:
+    """Return ``(request key, stored request)`` of a plan request on `tile`.
+
+    The key hashes what determines the result: the tile, the endpoints and no-go areas
+    in local metres (to the millimetre, so the same point given in lon/lat or in the
+    tile's CRS is the same request), and every parameter. Equal keys plan once.
+    """
+    start = to_local_xy([create.start], create.coordinates, tile, "start")[0]
+    goal = to_local_xy([create.goal], create.coordinates, tile, "goal")[0]
+    no_go = [
+        to_local_xy(list(p), create.coordinates, tile, f"no_go[{i}]").round(3).tolist()
+        for i, p in enumerate(create.no_go)
+    ]
+    local = {
+        "start_xy_m": [round(float(v), 3) for v in start],
+        "goal_xy_m": [round(float(v), 3) for v in goal],
+        "no_go_xy_m": no_go,
+    }
+    keyed = {
+        "tile_id": tile.id,
+        **local,
+        "tactic": create.tactic,
+        "method": create.method,
+        "profile": create.profile,
+        "mesh": create.mesh.model_dump(),
+        "features": create.features.model_dump(),
+        "search": dataclasses.asdict(search_params(create)),
+        "mission": create.mission.model_dump(),
+    }
+    text = json.dumps(keyed, sort_keys=True, separators=(",", ":"))
+    key = hashlib.sha256(text.encode()).hexdigest()
+    return key, {"create": create.model_dump(mode="json"), "local": local}
+
+
+def search_params(create: PlanCreate) -> SearchParams:
+    """Return the request's :class:`SearchParams`; the slope limit defaults by vehicle class."""
+    values = create.search.model_dump()
+    if values["max_slope_deg"] is None:
+        aircraft = PROFILES[create.profile].is_aircraft
+        values["max_slope_deg"] = 90.0 if aircraft else SearchParams().max_slope_deg
+    return SearchParams(**values)
+
+
+def plan_request(stored: dict[str, Any]) -> PlanRequest:
+    """Rebuild the planner's :class:`PlanRequest` from a stored request."""
+    create = PlanCreate.model_validate(stored["create"])
+    local = stored["local"]
+    return PlanRequest(
+        start_xy_m=tuple(local["start_xy_m"]),
+        goal_xy_m=tuple(local["goal_xy_m"]),
+        tactic=Tactic(create.tactic),
+        method=Method(create.method),
+        params=search_params(create),
+        no_go_xy_m=tuple(np.asarray(p, dtype=np.float64) for p in local["no_go_xy_m"]),
+    )
+
+
+_FRAMES = {
+    "relative": Frame.GLOBAL_RELATIVE_ALT,
+    "amsl": Frame.GLOBAL,
+    "terrain": Frame.GLOBAL_TERRAIN_ALT,
+}
+
+
+def mission_options(create: PlanCreate, vertical_datum: str) -> MissionOptions:
+    """Return the request's :class:`MissionOptions` for heights in `vertical_datum`."""
+    options = create.mission
+    return MissionOptions(
+        vertical_datum=vertical_datum,
+        clearance_m=options.clearance_m,
+        frame=None if options.frame is None else _FRAMES[options.frame],
+        tolerance_m=options.tolerance_m,
+        speed_m_s=options.speed_m_s,
+        finish=options.finish,
+        hold_s=options.hold_s,
+        geoid_offset_m=options.geoid_offset_m,
+    )
+
+
+def finite_or_none(value: float | None) -> float | None:
+    """JSON has no NaN: map non-finite floats to None."""
+    return None if value is None or not math.isfinite(value) else value

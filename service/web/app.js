@@ -1,0 +1,618 @@
+// ridgevalley operator page: plain JavaScript, no framework, nothing fetched from outside.
+//
+// The map is a canvas in an equirectangular view of the tile: world coordinates are
+// u = (lon - west) * cos(lat_mid) and v = north - lat (degrees), so the server's lon/lat
+// hillshade image, the GeoJSON lines and the clicks all go through one linear map, and the
+// picture keeps its shape (the cos(lat) stretch varies by < 0.5 % across a tile).
+"use strict";
+
+(() => {
+  const $ = (id) => document.getElementById(id);
+  const COLOURS = { ridge: "#d7191c", valley: "#1f5fd6", path: "#ffd60a", casing: "#111111",
+                    start: "#00c853", goal: "#ffffff" };
+  const STAGE_NAMES = { mesh: "terrain mesh", features: "ridge and valley lines",
+                        fields: "distance fields", path: "path", mission: "mission" };
+
+  const state = {
+    auth: "open",
+    tiles: [],
+    tile: null,          // TilePublic
+    image: null,         // ImageBitmap / HTMLImageElement of the hillshade
+    bounds: null,        // {west, south, east, north} of the image
+    k: 1,                // cos(mid latitude)
+    lines: null,         // {ridge: [Path2D x3], valley: [...]} in world coordinates
+    lineCount: 0,
+    start: null,         // [lon, lat]
+    goal: null,
+    pick: "start",
+    plan: null,          // PlanPublic
+    path: null,          // [[lon, lat, z], ...]
+    pathWorld: null,     // Path2D
+    view: { scale: 1, ox: 0, oy: 0 },
+    loadToken: 0,
+  };
+
+  // -- API ----------------------------------------------------------------------------
+
+  function headers(extra) {
+    const h = Object.assign({}, extra || {});
+    const token = $("token").value.trim();
+    if (token) h.Authorization = "Bearer " + token;
+    return h;
+  }
+
+  async function api(path, options) {
+    const opts = Object.assign({}, options || {});
+    opts.headers = headers(opts.headers);
+    const response = await fetch(path, opts);
+    if (!response.ok) {
+      let detail = response.status + " " + response.statusText;
+      try {
+        const body = await response.json();
+        detail = body.detail || detail;
+        if (body.code) detail += " (" + body.code + ")";
+      } catch (e) { /* not JSON */ }
+      const error = new Error(detail);
+      error.status = response.status;
+      throw error;
+    }
+    return response;
+  }
+
+  function say(text, kind) {
+    const el = $("message");
+    el.textContent = text || "";
+    el.className = "small " + (kind || "");
+  }
+
+  // -- map geometry -------------------------------------------------------------------
+
+  const canvas = $("map");
+  const ctx = canvas.getContext("2d");
+
+  function toWorld(lon, lat) {
+    return [(lon - state.bounds.west) * state.k, state.bounds.north - lat];
+  }
+  function fromWorld(u, v) {
+    return [state.bounds.west + u / state.k, state.bounds.north - v];
+  }
+  function toScreen(lon, lat) {
+    const [u, v] = toWorld(lon, lat);
+    return [u * state.view.scale + state.view.ox, v * state.view.scale + state.view.oy];
+  }
+  function fromScreen(x, y) {
+    return fromWorld((x - state.view.ox) / state.view.scale, (y - state.view.oy) / state.view.scale);
+  }
+
+  function fit() {
+    if (!state.bounds) return;
+    const rect = canvas.getBoundingClientRect();
+    const w = (state.bounds.east - state.bounds.west) * state.k;
+    const h = state.bounds.north - state.bounds.south;
+    const scale = 0.96 * Math.min(rect.width / w, rect.height / h);
+    state.view = { scale, ox: (rect.width - w * scale) / 2, oy: (rect.height - h * scale) / 2 };
+    draw();
+  }
+
+  function resize() {
+    const rect = canvas.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1;
+    canvas.width = Math.max(1, Math.round(rect.width * dpr));
+    canvas.height = Math.max(1, Math.round(rect.height * dpr));
+    draw();
+  }
+
+  // -- drawing ------------------------------------------------------------------------
+
+  function draw() {
+    const dpr = window.devicePixelRatio || 1;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = "#d9d9d9";
+    ctx.fillRect(0, 0, canvas.width, canvas.height);
+    if (!state.bounds) return;
+    const { scale, ox, oy } = state.view;
+    // world -> device pixels
+    ctx.setTransform(dpr * scale, 0, 0, dpr * scale, dpr * ox, dpr * oy);
+    const w = (state.bounds.east - state.bounds.west) * state.k;
+    const h = state.bounds.north - state.bounds.south;
+    if (state.image) {
+      ctx.imageSmoothingEnabled = true;
+      ctx.drawImage(state.image, 0, 0, w, h);
+    }
+    const px = 1 / scale; // one CSS pixel in world units
+    ctx.lineCap = "round";
+    ctx.lineJoin = "round";
+    if (state.lines) {
+      for (const kind of ["valley", "ridge"]) {
+        state.lines[kind].forEach((path, level) => {
+          ctx.strokeStyle = COLOURS[kind];
+          ctx.globalAlpha = 0.35 + 0.3 * level;
+          ctx.lineWidth = (0.6 + 0.6 * level) * px;
+          ctx.stroke(path);
+        });
+      }
+      ctx.globalAlpha = 1;
+    }
+    if (state.pathWorld) {
+      ctx.strokeStyle = COLOURS.casing;
+      ctx.lineWidth = 6.5 * px;
+      ctx.stroke(state.pathWorld);
+      ctx.strokeStyle = COLOURS.path;
+      ctx.lineWidth = 3.8 * px;
+      ctx.stroke(state.pathWorld);
+    }
+    // markers in CSS pixels
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    if (state.start) marker(state.start, "start");
+    if (state.goal) marker(state.goal, "goal");
+  }
+
+  function marker(lonlat, kind) {
+    const [x, y] = toScreen(lonlat[0], lonlat[1]);
+    ctx.lineWidth = 2;
+    ctx.strokeStyle = "#000";
+    if (kind === "start") {
+      ctx.beginPath();
+      ctx.arc(x, y, 8, 0, 2 * Math.PI);
+      ctx.fillStyle = COLOURS.start;
+      ctx.fill();
+      ctx.stroke();
+    } else {
+      ctx.fillStyle = COLOURS.goal;
+      ctx.fillRect(x - 7.5, y - 7.5, 15, 15);
+      ctx.strokeRect(x - 7.5, y - 7.5, 15, 15);
+      ctx.fillStyle = "#000";
+      ctx.fillRect(x - 3, y - 3, 6, 6);
+    }
+    ctx.font = "bold 13px system-ui, sans-serif";
+    ctx.lineWidth = 4;
+    ctx.strokeStyle = "#fff";
+    const label = kind === "start" ? "Start" : "Goal";
+    ctx.strokeText(label, x + 11, y - 9);
+    ctx.fillStyle = "#000";
+    ctx.fillText(label, x + 11, y - 9);
+  }
+
+  function buildLines(geojson) {
+    // three strength classes per kind, each one Path2D: fast to redraw on pan and zoom
+    const features = (geojson.features || []).filter((f) => f.geometry && f.geometry.type === "LineString");
+    const strengths = features.map((f) => (f.properties && f.properties.strength) || 0).sort((a, b) => a - b);
+    const p90 = strengths.length ? strengths[Math.floor(0.9 * (strengths.length - 1))] || 1 : 1;
+    const lines = { ridge: [new Path2D(), new Path2D(), new Path2D()],
+                    valley: [new Path2D(), new Path2D(), new Path2D()] };
+    for (const f of features) {
+      const kind = f.properties.kind === "ridge" ? "ridge" : "valley";
+      const level = Math.min(2, Math.floor(3 * Math.min(1, (f.properties.strength || 0) / p90)));
+      const path = lines[kind][level];
+      f.geometry.coordinates.forEach((c, i) => {
+        const [u, v] = toWorld(c[0], c[1]);
+        if (i === 0) path.moveTo(u, v); else path.lineTo(u, v);
+      });
+    }
+    state.lines = lines;
+    state.lineCount = features.length;
+  }
+
+  function buildPath(coords) {
+    const path = new Path2D();
+    coords.forEach((c, i) => {
+      const [u, v] = toWorld(c[0], c[1]);
+      if (i === 0) path.moveTo(u, v); else path.lineTo(u, v);
+    });
+    state.path = coords;
+    state.pathWorld = path;
+  }
+
+  // -- tiles --------------------------------------------------------------------------
+
+  async function loadTiles(selectId) {
+    const response = await api("/v1/tiles?limit=1000");
+    const body = await response.json();
+    state.tiles = body.items;
+    const select = $("tile-select");
+    select.innerHTML = "";
+    const none = document.createElement("option");
+    none.value = "";
+    none.textContent = state.tiles.length ? "— choose a tile —" : "no tiles yet: upload one";
+    select.appendChild(none);
+    for (const t of state.tiles) {
+      const o = document.createElement("option");
+      o.value = t.id;
+      const size = t.size.rows ? `${t.size.rows}×${t.size.cols}` : `${t.size.vertices} vertices`;
+      o.textContent = `${t.name} (${size})`;
+      select.appendChild(o);
+    }
+    if (selectId) {
+      select.value = selectId;
+      await selectTile(selectId);
+    }
+  }
+
+  async function selectTile(id) {
+    const token = ++state.loadToken;
+    state.tile = state.tiles.find((t) => t.id === id) || null;
+    Object.assign(state, { image: null, bounds: null, lines: null, lineCount: 0, start: null,
+                           goal: null, path: null, pathWorld: null, plan: null });
+    document.body.dataset.tileLoaded = "0";
+    document.body.dataset.features = "0";
+    document.body.dataset.state = "idle";
+    $("result").hidden = true;
+    $("progress").hidden = true;
+    setPick("start");
+    updatePoints();
+    draw();
+    if (!state.tile) {
+      $("map-empty").hidden = false;
+      $("tile-info").textContent = "";
+      return;
+    }
+    const t = state.tile;
+    const res = t.resolution_m || {};
+    const resText = res.x ? `${res.x.toFixed(0)} m cells` : "";
+    $("tile-info").textContent = `${t.format}, ${t.crs || "no CRS"}, ${resText} · ` +
+      `${t.elevation_m.min.toFixed(0)}–${t.elevation_m.max.toFixed(0)} m (${t.vertical_datum})`;
+    $("map-empty").hidden = false;
+    $("map-empty").textContent = "Rendering the terrain…";
+    try {
+      const info = await (await api(`/v1/tiles/${id}/hillshade.json`)).json();
+      const blob = await (await api(info.image)).blob();
+      const image = await loadImage(blob);
+      if (token !== state.loadToken) return;
+      state.bounds = info.bounds_lonlat;
+      state.k = Math.cos(((state.bounds.south + state.bounds.north) / 2) * Math.PI / 180);
+      state.image = image;
+      $("map-empty").hidden = true;
+      document.body.dataset.tileLoaded = "1";
+      fit();
+    } catch (e) {
+      $("map-empty").textContent = "Could not render the tile: " + e.message;
+      return;
+    }
+    say("Finding the ridge and valley lines… (the first time on a big tile takes a minute)");
+    try {
+      const geojson = await (await api(`/v1/tiles/${id}/features`)).json();
+      if (token !== state.loadToken) return;
+      buildLines(geojson);
+      document.body.dataset.features = String(state.lineCount);
+      say(`${state.lineCount.toLocaleString()} ridge and valley lines. Click the map to set the start.`);
+      draw();
+    } catch (e) {
+      if (token === state.loadToken) say("Ridge and valley lines unavailable: " + e.message, "error");
+    }
+  }
+
+  function loadImage(blob) {
+    if (window.createImageBitmap) return createImageBitmap(blob);
+    return new Promise((resolve, reject) => {
+      const img = new Image();
+      img.onload = () => resolve(img);
+      img.onerror = reject;
+      img.src = URL.createObjectURL(blob);
+    });
+  }
+
+  async function uploadTile(file) {
+    const form = new FormData();
+    form.append("file", file, file.name);
+    form.append("name", file.name);
+    const crs = $("upload-crs").value.trim();
+    const datum = $("upload-datum").value.trim();
+    if (crs) form.append("crs", crs);
+    if (datum) form.append("vertical_datum", datum);
+    say(`Uploading ${file.name}…`);
+    try {
+      const response = await api("/v1/tiles", { method: "POST", body: form });
+      const tile = await response.json();
+      say(response.status === 201 ? `Uploaded ${tile.name}.` : `${tile.name} was uploaded before.`, "ok");
+      await loadTiles(tile.id);
+    } catch (e) {
+      say("Upload failed: " + e.message, "error");
+    }
+  }
+
+  // -- start, goal, plan --------------------------------------------------------------
+
+  function setPick(which) {
+    state.pick = which;
+    for (const b of document.querySelectorAll("button.pick")) {
+      b.classList.toggle("active", b.dataset.pick === which);
+    }
+  }
+
+  function fmt(p) {
+    return p ? `${p[1].toFixed(5)}°, ${p[0].toFixed(5)}°` : "click the map";
+  }
+
+  function updatePoints() {
+    $("start-text").textContent = fmt(state.start);
+    $("goal-text").textContent = fmt(state.goal);
+    $("plan-button").disabled = !(state.tile && state.start && state.goal) ||
+      document.body.dataset.state === "planning";
+  }
+
+  function inside(p) {
+    const b = state.bounds;
+    return b && p[0] >= b.west && p[0] <= b.east && p[1] >= b.south && p[1] <= b.north;
+  }
+
+  function setPoint(lonlat) {
+    if (!inside(lonlat)) { say("That point is off the tile.", "error"); return; }
+    state[state.pick] = lonlat;
+    state.path = null;
+    state.pathWorld = null;
+    if (state.pick === "start") setPick("goal");
+    updatePoints();
+    draw();
+    say(state.start && state.goal ? "Ready: press Plan mission." : "Now click the goal.");
+  }
+
+  async function plan() {
+    const body = {
+      tile_id: state.tile.id,
+      start: state.start,
+      goal: state.goal,
+      tactic: document.querySelector("input[name=tactic]:checked").value,
+      profile: $("profile").value,
+    };
+    document.body.dataset.state = "planning";
+    updatePoints();
+    $("result").hidden = true;
+    $("progress").hidden = false;
+    state.path = null;
+    state.pathWorld = null;
+    draw();
+    say("Planning…");
+    try {
+      const response = await api("/v1/plans", {
+        method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+      });
+      let current = await response.json();
+      while (current.status === "queued" || current.status === "running") {
+        showProgress(current);
+        await new Promise((r) => setTimeout(r, 500));
+        current = await (await api(`/v1/plans/${current.id}`)).json();
+      }
+      showProgress(current);
+      state.plan = current;
+      if (current.status === "done") {
+        showResult(current);
+        document.body.dataset.state = "done";
+        say("Planned.", "ok");
+      } else {
+        document.body.dataset.state = "failed";
+        const err = current.error || { code: "failed", detail: "" };
+        say(`The plan failed: ${err.detail} (${err.code})`, "error");
+      }
+    } catch (e) {
+      document.body.dataset.state = "failed";
+      say("Planning failed: " + e.message, "error");
+    }
+    updatePoints();
+  }
+
+  function showProgress(plan) {
+    const stages = plan.progress.stages;
+    const list = $("stages");
+    list.innerHTML = "";
+    let done = 0;
+    for (const s of stages) {
+      const li = document.createElement("li");
+      li.className = s.state;
+      let text = STAGE_NAMES[s.name] || s.name;
+      if (s.state === "running") text += ` ${(100 * s.fraction).toFixed(0)} %` + (s.detail ? ` · ${s.detail}` : "");
+      else if (s.state === "cached") text += " (cached)";
+      else if (s.seconds != null && s.state === "done") text += ` · ${s.seconds.toFixed(1)} s`;
+      li.textContent = text;
+      list.appendChild(li);
+      if (s.state === "done" || s.state === "cached") done += 1;
+      else if (s.state === "running") done += s.fraction;
+    }
+    const fraction = plan.status === "done" ? 1 : done / Math.max(1, stages.length);
+    $("progress-bar").style.width = `${(100 * fraction).toFixed(1)}%`;
+    if (plan.status === "queued") say("Queued…");
+  }
+
+  function row(table, label, value, cls) {
+    const tr = document.createElement("tr");
+    if (cls) tr.className = cls;
+    const th = document.createElement("th");
+    th.textContent = label;
+    const td = document.createElement("td");
+    td.textContent = value;
+    tr.append(th, td);
+    table.appendChild(tr);
+  }
+
+  function zoomTo(coords) {
+    // frame the route with a wide margin, never closer than a quarter of the tile
+    const rect = canvas.getBoundingClientRect();
+    const uv = coords.map((c) => toWorld(c[0], c[1]));
+    const us = uv.map((p) => p[0]);
+    const vs = uv.map((p) => p[1]);
+    const tileW = (state.bounds.east - state.bounds.west) * state.k;
+    const tileH = state.bounds.north - state.bounds.south;
+    const w = Math.max(1.6 * (Math.max(...us) - Math.min(...us)), 0.25 * tileW);
+    const h = Math.max(1.6 * (Math.max(...vs) - Math.min(...vs)), 0.25 * tileH);
+    const scale = Math.min(rect.width / w, rect.height / h);
+    const cu = (Math.max(...us) + Math.min(...us)) / 2;
+    const cv = (Math.max(...vs) + Math.min(...vs)) / 2;
+    state.view = { scale, ox: rect.width / 2 - cu * scale, oy: rect.height / 2 - cv * scale };
+  }
+
+  function showResult(plan) {
+    const result = plan.result;
+    buildPath(result.path.geometry.coordinates);
+    zoomTo(result.path.geometry.coordinates);
+    draw();
+    const r = result.report;
+    const covert = plan.request.tactic === "covert";
+    const avoided = covert ? "ridges" : "valleys";
+    const sought = covert ? "valleys" : "ridges";
+    const m = (v) => (v == null ? "n/a" : `${Math.round(v).toLocaleString()} m`);
+    const table = $("report");
+    table.innerHTML = "";
+    row(table, "tactic", covert ? "covert (valleys)" : "surveil (ridges)");
+    row(table, "method", result.method + (result.fallback_reason ? " (descent trapped)" : ""));
+    row(table, "length", `${(r.length_m / 1000).toFixed(2)} km`);
+    row(table, "climb / descent", `${m(r.elevation_gain_m)} / ${m(r.elevation_loss_m)}`);
+    row(table, "steepest", `${r.max_slope_deg.toFixed(1)}°`);
+    row(table, "relative height", `${r.mean_relative_height_m >= 0 ? "+" : ""}${r.mean_relative_height_m.toFixed(0)} m`);
+    row(table, `to ${avoided} (min / mean)`, `${m(r.min_obstacle_distance_m)} / ${m(r.mean_obstacle_distance_m)}`);
+    row(table, `near ${sought}`, `${(100 * r.share_near_preferred).toFixed(0)} % of length`);
+    row(table, "compared with", "length · rel. height", "sep");
+    for (const [name, b] of Object.entries(result.baselines)) {
+      row(table, name, `${(b.length_m / 1000).toFixed(2)} km · ${b.mean_relative_height_m >= 0 ? "+" : ""}${b.mean_relative_height_m.toFixed(0)} m`);
+    }
+    if (result.mission) {
+      row(table, "mission", `${result.mission.profile}, ${result.mission.items} items, frame ${result.mission.frame}`, "sep");
+    } else if (result.mission_error) {
+      row(table, "mission", `none: ${result.mission_error.detail}`, "sep");
+    }
+    const downloads = $("downloads");
+    downloads.innerHTML = "";
+    const files = [];
+    if (result.mission) {
+      files.push(["QGC .waypoints", result.mission.downloads.waypoints, `plan-${plan.id}.waypoints`]);
+      files.push(["QGC .plan", result.mission.downloads.plan, `plan-${plan.id}.plan`]);
+      files.push(["mission GeoJSON", result.mission.downloads.geojson, `plan-${plan.id}.geojson`]);
+    }
+    files.push(["path GeoJSON", plan.links.path, `path-${plan.id}.geojson`]);
+    files.push(["preview PNG", `/v1/plans/${plan.id}/preview.png`, `plan-${plan.id}-preview.png`]);
+    for (const [label, url, filename] of files) {
+      const button = document.createElement("button");
+      button.type = "button";
+      button.textContent = label;
+      button.dataset.download = filename;
+      button.addEventListener("click", () => download(url, filename, button));
+      downloads.appendChild(button);
+    }
+    $("result").hidden = false;
+  }
+
+  async function download(url, filename, button) {
+    // fetch with the token, then save the blob: a plain link could not carry the header
+    const label = button.textContent;
+    button.disabled = true;
+    button.textContent = label + " …";
+    try {
+      const blob = await (await api(url)).blob();
+      const a = document.createElement("a");
+      a.href = URL.createObjectURL(blob);
+      a.download = filename;
+      document.body.appendChild(a);
+      a.click();
+      a.remove();
+      setTimeout(() => URL.revokeObjectURL(a.href), 30000);
+    } catch (e) {
+      say(`Download failed: ${e.message}`, "error");
+    } finally {
+      button.disabled = false;
+      button.textContent = label;
+    }
+  }
+
+  // -- events -------------------------------------------------------------------------
+
+  let drag = null;
+  canvas.addEventListener("pointerdown", (e) => {
+    drag = { x: e.clientX, y: e.clientY, ox: state.view.ox, oy: state.view.oy, moved: false };
+    canvas.setPointerCapture(e.pointerId);
+  });
+  canvas.addEventListener("pointermove", (e) => {
+    const rect = canvas.getBoundingClientRect();
+    if (state.bounds) {
+      const p = fromScreen(e.clientX - rect.left, e.clientY - rect.top);
+      $("cursor").textContent = inside(p) ? fmt(p) : "";
+    }
+    if (!drag) return;
+    const dx = e.clientX - drag.x;
+    const dy = e.clientY - drag.y;
+    if (Math.hypot(dx, dy) > 4) drag.moved = true;
+    if (drag.moved) {
+      canvas.classList.add("dragging");
+      state.view.ox = drag.ox + dx;
+      state.view.oy = drag.oy + dy;
+      draw();
+    }
+  });
+  canvas.addEventListener("pointerup", (e) => {
+    const wasClick = drag && !drag.moved;
+    drag = null;
+    canvas.classList.remove("dragging");
+    if (wasClick && state.bounds && document.body.dataset.state !== "planning") {
+      const rect = canvas.getBoundingClientRect();
+      setPoint(fromScreen(e.clientX - rect.left, e.clientY - rect.top));
+    }
+  });
+  canvas.addEventListener("wheel", (e) => {
+    if (!state.bounds) return;
+    e.preventDefault();
+    const rect = canvas.getBoundingClientRect();
+    const x = e.clientX - rect.left;
+    const y = e.clientY - rect.top;
+    const factor = Math.exp(-e.deltaY * 0.0015);
+    state.view.ox = x - (x - state.view.ox) * factor;
+    state.view.oy = y - (y - state.view.oy) * factor;
+    state.view.scale *= factor;
+    draw();
+  }, { passive: false });
+  canvas.addEventListener("dblclick", fit);
+  window.addEventListener("resize", () => { resize(); });
+
+  for (const b of document.querySelectorAll("button.pick")) {
+    b.addEventListener("click", () => setPick(b.dataset.pick));
+  }
+  $("tile-select").addEventListener("change", (e) => selectTile(e.target.value));
+  $("tile-file").addEventListener("change", (e) => {
+    const file = e.target.files[0];
+    if (file) uploadTile(file);
+    e.target.value = "";
+  });
+  $("plan-button").addEventListener("click", plan);
+  $("token").addEventListener("change", () => {
+    localStorage.setItem("ridgevalley-token", $("token").value);
+    loadTiles().catch((e) => say(e.message, "error"));
+  });
+
+  // -- start --------------------------------------------------------------------------
+
+  async function start() {
+    resize();
+    try {
+      const config = await (await fetch("/ui/config.json")).json();
+      state.auth = config.auth;
+      $("token-section").hidden = config.auth !== "token";
+      $("token").value = localStorage.getItem("ridgevalley-token") || "";
+      const select = $("profile");
+      for (const p of config.profiles) {
+        const o = document.createElement("option");
+        o.value = p.name;
+        o.textContent = p.name;
+        o.title = p.description;
+        select.appendChild(o);
+      }
+      select.value = "ardupilot-rover";
+    } catch (e) {
+      say("Could not read the page configuration: " + e.message, "error");
+    }
+    try {
+      const health = await (await fetch("/v1/health")).json();
+      $("health").textContent = `service ${health.version} · algorithm ${health.algorithm_version} · ` +
+        `${health.workers} workers` + (health.auth === "open" ? " · open development mode" : "");
+    } catch (e) { /* health is informative only */ }
+    try {
+      await loadTiles();
+    } catch (e) {
+      say(e.status === 401 ? "Enter your operator token." : "Could not list tiles: " + e.message, "error");
+    }
+  }
+
+  // hooks for the end-to-end test and for scripting the page
+  window.ridgevalley = {
+    state,
+    toScreen: (lon, lat) => toScreen(lon, lat),
+    pathScreenPoints: () => (state.path || []).map((c) => toScreen(c[0], c[1])),
+  };
+
+  start();
+})();

@@ -1,0 +1,218 @@
+"""``/v1/plans`` through TestClient: the job lifecycle, dedup, validation, failures."""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+from typing import Any
+
+import pytest
+from starlette.testclient import TestClient
+
+from tests.service.conftest import local_lonlat, make_settings, upload, wait_for
+
+pytestmark = pytest.mark.timeout(240)
+
+
+@pytest.fixture(scope="module")
+def demo_tile(shared_client: TestClient, demo_bytes: bytes) -> dict[str, Any]:
+    return upload(shared_client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
+
+
+def plan_body(tile: dict[str, Any], **extra: Any) -> dict[str, Any]:
+    body = {
+        "tile_id": tile["id"],
+        "start": local_lonlat(tile, 0.2, 0.5),
+        "goal": local_lonlat(tile, 0.8, 0.5),
+        "profile": "ardupilot-copter",
+    }
+    body.update(extra)
+    return body
+
+
+def test_covert_then_surveil_on_one_tile(shared_client: TestClient, demo_tile) -> None:
+    client = shared_client
+    response = client.post("/v1/plans", json=plan_body(demo_tile, tactic="covert"))
+    assert response.status_code == 202, response.text
+    location = response.headers["location"]
+    assert location == f"/v1/plans/{response.json()['id']}"
+    assert response.json()["status"] in ("queued", "running")
+    covert = wait_for(client, location)
+    assert covert["status"] == "done", covert["error"]
+    assert covert["attempts"] == 1
+    stages = {s["name"]: s for s in covert["progress"]["stages"]}
+    assert all(s["state"] in ("done", "cached") for s in stages.values())
+    assert stages["path"]["seconds"] > 0
+
+    result = covert["result"]
+    path = result["path"]
+    assert path["geometry"]["type"] == "LineString"
+    assert path["properties"]["role"] == "path"
+    assert path["properties"]["vertical_datum"] == "NAVD88"
+    coords = path["geometry"]["coordinates"]
+    start, goal = plan_body(demo_tile)["start"], plan_body(demo_tile)["goal"]
+    assert math.dist(coords[0][:2], start) < 1e-3 and math.dist(coords[-1][:2], goal) < 1e-3
+    assert result["report"]["length_m"] >= result["baselines"]["shortest"]["length_m"] - 1e-6
+    assert result["points"] == len(coords)
+    mission = result["mission"]
+    assert mission["profile"] == "ardupilot-copter" and mission["waypoint_count"] >= 2
+    assert set(mission["downloads"]) == {"waypoints", "plan", "geojson"}
+
+    surveil = wait_for(
+        client,
+        client.post("/v1/plans", json=plan_body(demo_tile, tactic="surveil")).headers["location"],
+    )
+    assert surveil["status"] == "done", surveil["error"]
+    # The second plan on the tile reuses mesh, lines and distance fields.
+    states = {s["name"]: s["state"] for s in surveil["progress"]["stages"]}
+    assert states == {
+        "mesh": "cached", "features": "cached", "fields": "cached",
+        "path": "done", "mission": "done",
+    }  # fmt: skip
+    # Different tactics, different ground: covert keeps lower than surveil.
+    assert (
+        covert["result"]["report"]["mean_relative_height_m"]
+        < surveil["result"]["report"]["mean_relative_height_m"]
+    )
+    full = client.get(covert["links"]["path"])
+    assert full.headers["content-type"] == "application/geo+json"
+    roles = {f["properties"].get("role") for f in full.json()["features"]}
+    assert {"path", "start", "goal"} <= roles
+
+
+def test_same_request_twice_plans_once(shared_client: TestClient, demo_tile) -> None:
+    client = shared_client
+    body = plan_body(demo_tile, tactic="covert", method="global")
+    first = client.post("/v1/plans", json=body)
+    second = client.post("/v1/plans", json=body)
+    assert first.status_code == 202
+    assert second.status_code == 200
+    assert second.json()["id"] == first.json()["id"]
+    done = wait_for(client, first.headers["location"])
+    assert done["status"] == "done" and done["attempts"] == 1
+    third = client.post("/v1/plans", json=body)
+    assert third.status_code == 200 and third.json()["status"] == "done"
+    listed = client.get("/v1/plans", params={"status": "done"}).json()
+    assert [p["id"] for p in listed["items"]].count(first.json()["id"]) == 1
+
+
+def test_endpoints_in_the_tiles_crs_are_the_same_request(client: TestClient, crest_tif) -> None:
+    tile = upload(client, crest_tif, name="crest.tif", vertical_datum="EGM96")
+    features = {"min_height_m": 2.0}
+    utm = {"start": [380_300.0, 3_799_900.0], "goal": [380_300.0, 3_799_700.0]}
+    by_utm = client.post(
+        "/v1/plans",
+        json={"tile_id": tile["id"], "coordinates": "tile", "features": features, **utm},
+    )
+    assert by_utm.status_code == 202, by_utm.text
+    plan = wait_for(client, by_utm.headers["location"])
+    assert plan["status"] == "done", plan["error"]
+    from pyproj import Transformer
+
+    to_lonlat = Transformer.from_crs("EPSG:32611", "EPSG:4326", always_xy=True)
+    start, goal = (list(to_lonlat.transform(*utm[k])) for k in ("start", "goal"))
+    by_lonlat = client.post(
+        "/v1/plans",
+        json={"tile_id": tile["id"], "features": features, "start": start, "goal": goal},
+    )
+    assert by_lonlat.status_code == 200, by_lonlat.text
+    assert by_lonlat.json()["id"] == plan["id"]
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"search": {"zeta": 2.0}}, "body.search.zeta"),
+        ({"search": {"max_slope_deg": 0}}, "body.search.max_slope_deg"),
+        ({"features": {"rings": 5}}, "body.features.rings"),
+        ({"mesh": {"smooth_m": -1}}, "body.mesh.smooth_m"),
+        ({"mission": {"frame": "sideways"}}, "body.mission.frame"),
+        ({"tactic": "loud"}, "body.tactic"),
+        ({"profile": "bicycle"}, "body.profile"),
+        ({"start": [1.0]}, "body.start"),
+        ({"colour": "red"}, "body.colour"),
+        ({"no_go": [[[0, 0], [1, 1]]]}, "body.no_go.0"),
+    ],
+)
+def test_out_of_range_parameters_name_the_field(
+    shared_client: TestClient, demo_tile, change: dict[str, Any], field: str
+) -> None:
+    response = shared_client.post("/v1/plans", json=plan_body(demo_tile, **change))
+    assert response.status_code == 422, response.text
+    assert response.headers["content-type"] == "application/problem+json"
+    problem = response.json()
+    assert problem["code"] == "invalid_request"
+    assert any(e["field"].startswith(field) for e in problem["errors"]), problem
+    assert field.split(".")[1] in problem["detail"]
+
+
+def test_non_finite_numbers_are_refused(shared_client: TestClient, demo_tile) -> None:
+    raw = '{"tile_id": "TILE", "start": [NaN, 36.5], "goal": [-84.2, 36.6]}'.replace(
+        "TILE", demo_tile["id"]
+    )
+    response = shared_client.post(
+        "/v1/plans", content=raw, headers={"content-type": "application/json"}
+    )
+    assert response.status_code == 422
+    assert response.json()["errors"][0]["field"].startswith("body.start")
+
+
+def test_unknown_tile_and_points_off_the_tile(shared_client: TestClient, demo_tile) -> None:
+    unknown = shared_client.post("/v1/plans", json=plan_body(demo_tile, tile_id="f" * 32))
+    assert unknown.status_code == 422 and unknown.json()["code"] == "unknown_tile"
+    off = shared_client.post("/v1/plans", json=plan_body(demo_tile, start=[36.6, -84.3]))
+    assert off.status_code == 422
+    assert off.json()["code"] == "point_off_terrain" and "start" in off.json()["detail"]
+    assert shared_client.get("/v1/plans/nope").status_code == 404
+
+
+def test_planner_failures_carry_the_planner_code(shared_client: TestClient, demo_tile) -> None:
+    body = plan_body(demo_tile, method="global", search={"max_slope_deg": 1.0})
+    plan = wait_for(shared_client, shared_client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "failed"
+    assert plan["error"]["code"] == "no_path"
+    assert "vehicle's limits" in plan["error"]["detail"]
+    assert plan["result"] is None
+    assert plan["attempts"] == 1  # a planner failure is an answer, not retried
+    mission = shared_client.get(f"/v1/plans/{plan['id']}/mission")
+    assert mission.status_code == 409 and mission.json()["code"] == "plan_not_done"
+
+
+def test_time_limit_stops_the_plan(tmp_path, client_for, demo_bytes) -> None:
+    client = client_for(make_settings(tmp_path, plan_timeout_s=0.3))
+    tile = upload(client, demo_bytes, name="jacksboro.npz")
+    plan = wait_for(client, client.post("/v1/plans", json=plan_body(tile)).headers["location"])
+    assert plan["status"] == "failed"
+    assert plan["error"]["code"] == "timeout"
+    assert "0.3 s" in plan["error"]["detail"]
+    assert (
+        any(s["state"] == "failed" for s in plan["progress"]["stages"])
+        or "overran" in (plan["error"]["detail"])
+    )
+
+
+def test_memory_limit_stops_the_plan(tmp_path, client_for, demo_bytes) -> None:
+    # A worker has ~0.45 GB of address space mapped before planning (numpy, scipy, PROJ).
+    client = client_for(make_settings(tmp_path, plan_memory_mb=600))
+    tile = upload(client, demo_bytes, name="jacksboro.npz")
+    plan = wait_for(client, client.post("/v1/plans", json=plan_body(tile)).headers["location"])
+    assert plan["status"] == "failed"
+    assert plan["error"]["code"] == "memory_limit"
+    assert "600 MiB" in plan["error"]["detail"]
+    assert client.get("/v1/health").json()["status"] == "ok"
+
+
+def test_delete_refused_while_plans_run(client: TestClient, demo_bytes, settings) -> None:
+    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
+    location = client.post("/v1/plans", json=plan_body(tile)).headers["location"]
+    refused = client.delete(f"/v1/tiles/{tile['id']}")
+    assert refused.status_code == 409 and refused.json()["code"] == "tile_in_use"
+    early = client.get(f"{location}/mission")
+    assert early.status_code == 409
+    assert wait_for(client, location)["status"] == "done"
+    assert client.delete(f"/v1/tiles/{tile['id']}").status_code == 204
+    # The finished plan keeps its result; the cache of the tile is gone.
+    assert client.get(location).json()["status"] == "done"
+    assert client.get(f"{location}/mission").status_code == 200
+    with sqlite3.connect(settings.database_path) as db:
+        assert db.execute("SELECT COUNT(*) FROM stage_cache").fetchone()[0] == 0

@@ -1,0 +1,98 @@
+"""``/v1/vehicles``: configured vehicles only, upload to the simulated autopilot (UDP loopback)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+from starlette.testclient import TestClient
+
+from mavlink.messages import diff_items
+from service.main import create_app
+from tests.mavlink.sim_autopilot import SimAutopilot, SimConfig
+from tests.service.conftest import local_lonlat, make_settings, upload, wait_for
+
+pytestmark = pytest.mark.timeout(240)
+
+
+@pytest.fixture(scope="module")
+def sim() -> Iterator[SimAutopilot]:
+    config = SimConfig(
+        autopilot=mav.MAV_AUTOPILOT_ARDUPILOTMEGA, ardupilot_storage=True, capacity=700,
+        heartbeat_interval_s=0.2,
+    )  # fmt: skip
+    with SimAutopilot.udp_server(config) as autopilot:
+        yield autopilot
+
+
+@pytest.fixture(scope="module")
+def vehicle_client(tmp_path_factory, sim: SimAutopilot) -> Iterator[TestClient]:
+    settings = make_settings(
+        tmp_path_factory.mktemp("vehicles"),
+        vehicles={
+            "alpha": {"connection": f"udpout:127.0.0.1:{sim.port}", "profile": "ardupilot-copter",
+                      "description": "simulated ArduCopter"},
+            "ghost": {"connection": "udpout:127.0.0.1:9", "profile": "px4-multicopter"},
+        },
+    )  # fmt: skip
+    with TestClient(create_app(settings)) as client:
+        yield client
+
+
+def test_vehicles_list_names_and_profiles_only(vehicle_client: TestClient) -> None:
+    listed = vehicle_client.get("/v1/vehicles").json()["items"]
+    assert listed == [
+        {"name": "alpha", "profile": "ardupilot-copter", "description": "simulated ArduCopter"},
+        {"name": "ghost", "profile": "px4-multicopter", "description": ""},
+    ]
+    assert "udpout" not in vehicle_client.get("/v1/vehicles").text
+
+
+def test_upload_to_the_simulated_autopilot(
+    vehicle_client: TestClient, sim: SimAutopilot, demo_bytes: bytes
+) -> None:
+    client = vehicle_client
+    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
+    body = {
+        "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.4),
+        "goal": local_lonlat(tile, 0.7, 0.6), "profile": "ardupilot-copter", "tactic": "covert",
+    }  # fmt: skip
+    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "done", plan["error"]
+    response = client.post("/v1/vehicles/alpha/mission", json={"plan_id": plan["id"]})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["verified"] is True
+    assert report["home_position_from_vehicle"] is True  # ArduPilot keeps its own home
+    assert report["items"] == plan["result"]["mission"]["items"] == len(sim.mission)
+
+    from service.codec import mission_from_dict
+    from service.store import Store
+
+    # What the vehicle holds is what the service stored (at wire precision).
+    store = Store(client.app.state.settings.database_path)
+    result = store.get_result(plan["id"])
+    store.close()
+    assert result is not None and result.mission is not None
+    items = mission_from_dict(result.mission).items
+    assert diff_items(items, sim.mission, skip_seq0_position=True) == []
+
+    # Another profile than the vehicle's is refused, not flown.
+    px4 = dict(body, profile="px4-multicopter")
+    other = wait_for(client, client.post("/v1/plans", json=px4).headers["location"])
+    refused = client.post("/v1/vehicles/alpha/mission", json={"plan_id": other["id"]})
+    assert refused.status_code == 409 and refused.json()["code"] == "profile_mismatch"
+
+
+def test_only_configured_vehicles(vehicle_client: TestClient) -> None:
+    unknown = vehicle_client.post(
+        "/v1/vehicles/udpout:10.0.0.1:14550/mission", json={"plan_id": "x"}
+    )
+    assert unknown.status_code == 404
+    extra = vehicle_client.post(
+        "/v1/vehicles/alpha/mission", json={"plan_id": "x", "connection": "udpout:10.0.0.1:1"}
+    )
+    assert extra.status_code == 422 and extra.json()["errors"][0]["field"] == "body.connection"
+    missing = vehicle_client.post("/v1/vehicles/alpha/mission", json={"plan_id": "nope"})
+    assert missing.status_code == 404

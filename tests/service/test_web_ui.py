@@ -1,0 +1,223 @@
+"""End to end in a real browser: plan a mission on a shared real DEM through the page.
+
+Starts the real app with uvicorn on 127.0.0.1 (a subprocess, as in production: the job
+runner's worker processes need a real ``__main__``), drives Debian's headless Chromium with
+Playwright, uploads the Big Tujunga SRTM GeoTIFF through the page's file input, clicks a
+start and a goal on the map, plans, checks that the path is drawn on the canvas and that
+the mission files download, and saves a screenshot in the test's tmp dir.
+
+Needs ``/usr/bin/chromium`` (apt package ``chromium``) and the ``playwright`` Python
+package; skips with the reason otherwise.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+import urllib.request
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM = os.environ.get("RIDGEVALLEY_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+DEM = "srtm_bigtujunga30m_utm11.tif"
+START_LONLAT, GOAL_LONLAT = (-118.2, 34.3), (-118.15, 34.32)
+SCREENSHOT_COPY = os.environ.get("RIDGEVALLEY_SCREENSHOT")  # also save it here, if set
+
+pytestmark = pytest.mark.slow
+
+SERVER = textwrap.dedent(
+    """
+    import sys
+    from pathlib import Path
+
+    import uvicorn
+    from fastapi import Depends
+
+    from service.api.deps import current_operator
+    from service.api.routes import preview, ui
+    from service.config import Settings
+    from service.main import create_app
+
+
+    def main() -> None:
+        settings = Settings(
+            database_path=Path(sys.argv[1]), workers=2, plan_timeout_s=240.0, poll_interval_s=0.1
+        )
+        app = create_app(settings)
+        paths = {getattr(route, "path", None) for route in app.routes}
+        if "/v1/plans/{plan_id}/preview.png" not in paths:
+            auth = [Depends(current_operator)]
+            app.include_router(preview.router, prefix="/v1", dependencies=auth)
+        if "/" not in paths:
+            app.include_router(ui.router)
+        uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[2]), log_level="warning")
+
+
+    if __name__ == "__main__":  # the worker processes import this module too
+        main()
+    """
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def live_server(tmp_path: Path) -> Iterator[str]:
+    """Base URL of the real app served by uvicorn on 127.0.0.1 (stopped after the test)."""
+    script = tmp_path / "serve.py"
+    script.write_text(SERVER)
+    port = _free_port()
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    log = (tmp_path / "server.log").open("wb")
+    process = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "db.sqlite3"), str(port)],
+        cwd=repo,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            if process.poll() is not None:
+                raise AssertionError(f"server exited: {(tmp_path / 'server.log').read_text()}")
+            with (
+                contextlib.suppress(OSError),
+                urllib.request.urlopen(base + "/v1/health", timeout=1) as r,
+            ):
+                if r.status == 200:
+                    break
+            if time.monotonic() > deadline:
+                raise AssertionError("server did not start in 30 s")
+            time.sleep(0.2)
+        yield base
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        log.close()
+
+
+@pytest.fixture
+def browser_page(tmp_path: Path) -> Iterator[Any]:
+    """A Playwright page in headless Debian Chromium with an empty profile."""
+    if not (Path(CHROMIUM).is_file() or shutil.which(CHROMIUM)):
+        pytest.skip(f"Chromium not installed at {CHROMIUM} (apt-get install chromium)")
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="the playwright Python package is not installed"
+    )
+    with sync_api.sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(
+            str(tmp_path / "chromium-profile"),
+            executable_path=CHROMIUM,
+            args=CHROMIUM_ARGS,
+            headless=True,
+            accept_downloads=True,
+            viewport={"width": 1400, "height": 900},
+        )
+        try:
+            yield context.new_page()
+        finally:
+            context.close()
+
+
+def test_plan_a_mission_through_the_page(
+    live_server: str, browser_page: Any, shared_dem: Callable[[str], Path], tmp_path: Path
+) -> None:
+    page = browser_page
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(live_server + "/")
+    page.wait_for_function("document.querySelectorAll('#profile option').length > 0")
+
+    # upload the real DEM through the file input (SRTM heights are on the EGM96 geoid)
+    page.click("#upload-options summary")
+    page.fill("#upload-datum", "EGM96 geoid")
+    page.set_input_files("#tile-file", str(shared_dem(DEM)))
+    page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)
+    assert DEM in page.inner_text("#tile-select")
+    page.wait_for_function("Number(document.body.dataset.features) > 0", timeout=240_000)
+
+    # start and goal by clicking the map where those lon/lat are drawn
+    box = page.locator("#map").bounding_box()
+    for lon, lat in (START_LONLAT, GOAL_LONLAT):
+        x, y = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
+        page.mouse.click(box["x"] + x, box["y"] + y)
+    start = page.evaluate("window.ridgevalley.state.start")
+    goal = page.evaluate("window.ridgevalley.state.goal")
+    assert start == pytest.approx(START_LONLAT, abs=0.002)
+    assert goal == pytest.approx(GOAL_LONLAT, abs=0.002)
+
+    page.check("input[name=tactic][value=covert]")
+    page.select_option("#profile", "ardupilot-copter")
+    page.click("#plan-button")
+    page.wait_for_function(
+        "['done', 'failed'].includes(document.body.dataset.state)", timeout=240_000
+    )
+    assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#message")
+
+    # the path is drawn: canvas pixels along it are the path colour (#ffd60a)
+    share = page.evaluate(
+        """() => {
+            const canvas = document.getElementById('map');
+            const ctx = canvas.getContext('2d');
+            const dpr = window.devicePixelRatio || 1;
+            const pts = window.ridgevalley.pathScreenPoints();
+            let hits = 0, n = 0;
+            for (let i = Math.floor(pts.length * 0.1); i < pts.length * 0.9; i++) {
+                const [x, y] = pts[i];
+                const d = ctx.getImageData(Math.round(x * dpr), Math.round(y * dpr), 1, 1).data;
+                n += 1;
+                if (d[0] > 215 && d[1] > 175 && d[1] < 250 && d[2] < 80) hits += 1;
+            }
+            return n ? hits / n : 0;
+        }"""
+    )
+    assert share > 0.8
+    assert "km" in page.inner_text("#report")
+
+    # the mission files download
+    for suffix in ("waypoints", "plan"):
+        with page.expect_download() as info:
+            page.click(f"#downloads button[data-download$='.{suffix}']")
+        target = tmp_path / info.value.suggested_filename
+        info.value.save_as(target)
+        text = target.read_text()
+        if suffix == "waypoints":
+            assert text.startswith("QGC WPL 110")
+        else:
+            assert '"fileType": "Plan"' in text or '"fileType":"Plan"' in text
+
+    shot = tmp_path / "web_ui.png"
+    page.screenshot(path=str(shot))
+    if SCREENSHOT_COPY:
+        shutil.copy(shot, SCREENSHOT_COPY)
+    assert not errors, errors
