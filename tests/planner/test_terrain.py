@@ -214,8 +214,10 @@ def test_same_terrain_written_in_two_crss_gives_the_same_mesh():
     inside = ~np.ma.getmaskarray(on_geo)
     assert inside.mean() > 0.99
     diff = np.abs(np.ma.getdata(on_geo)[inside] - mesh_utm.vertices[inside, 2])
-    # linear interpolation error of the surface on 27 x 33 m cells: about 0.3 m at most
-    assert diff.max() < 0.5 and np.median(diff) < 0.1
+    # measured: 5 mm at most, 1.3 mm median on 160 m of relief (linear interpolation
+    # between the two grids); a frame off by a rotation or scale would be metres off
+    assert diff.max() < 0.05
+    assert np.median(diff) < 0.01
 
 
 def test_nodata_cells_become_holes_in_the_mesh():
@@ -357,3 +359,33 @@ def test_mesh_crs_from_header_or_caller():
     assert mesh.raw_z_m.max() == 5.0  # merged heights are averaged: (1 + 9) / 2
     stated = read_terrain(small_ply("EPSG:4326", xy_scale=100.0), name="m.ply", crs="EPSG:32633")
     np.testing.assert_allclose(stated.vertices, mesh.vertices)
+
+
+@pytest.mark.parametrize("file_type", ["obj", "off", "stl", "ply"])
+def test_every_mesh_format_reads_the_same_surface(file_type):
+    """A small TIN in UTM metres, written by trimesh in each format, reads back equal."""
+    import trimesh
+
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(0, 500, (60, 2)) + [500_000.0, 4_000_000.0]
+    from scipy.spatial import Delaunay
+
+    faces = Delaunay(xy).simplices
+    z = 100 + 0.05 * (xy[:, 0] - 500_000) + 10 * np.sin(xy[:, 1] / 50)
+    source = trimesh.Trimesh(vertices=np.column_stack([xy, z]), faces=faces, process=False)
+    data = source.export(file_type=file_type)
+    data = data.encode() if isinstance(data, str) else data
+    mesh = read_terrain(data, name=f"tin.{file_type}", crs="EPSG:32633")
+    assert isinstance(mesh, Mesh)
+    assert mesh.n_vertices == 60
+    assert len(mesh.faces) == len(faces)
+    assert mesh.georef is not None
+    # back to UTM: the same points (STL stores float32: 0.1 m at 4,000 km northing)
+    utm = mesh.georef.frame.to_crs(
+        __import__("pyproj").CRS.from_epsg(32633), mesh.vertices[:, 0], mesh.vertices[:, 1]
+    )
+    got = np.column_stack(utm)
+    tolerance = 0.5 if file_type == "stl" else 1e-6
+    order = np.lexsort((got[:, 1], got[:, 0]))
+    want = xy[np.lexsort((xy[:, 1], xy[:, 0]))]
+    np.testing.assert_allclose(got[order], want, atol=tolerance)
