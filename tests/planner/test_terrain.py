@@ -365,10 +365,11 @@ def test_mesh_crs_from_header_or_caller():
 def test_every_mesh_format_reads_the_same_surface(file_type):
     """A small TIN in UTM metres, written by trimesh in each format, reads back equal."""
     import trimesh
+    from pyproj import CRS
+    from scipy.spatial import Delaunay
 
     rng = np.random.default_rng(2)
-    xy = rng.uniform(0, 500, (60, 2)) + [500_000.0, 4_000_000.0]
-    from scipy.spatial import Delaunay
+    xy = rng.uniform(0, 500, (60, 2)) + np.array([500_000.0, 4_000_000.0])
 
     faces = Delaunay(xy).simplices
     z = 100 + 0.05 * (xy[:, 0] - 500_000) + 10 * np.sin(xy[:, 1] / 50)
