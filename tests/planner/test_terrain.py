@@ -382,9 +382,7 @@ def test_every_mesh_format_reads_the_same_surface(file_type):
     assert len(mesh.faces) == len(faces)
     assert mesh.georef is not None
     # back to UTM: the same points (STL stores float32: 0.1 m at 4,000 km northing)
-    utm = mesh.georef.frame.to_crs(
-        __import__("pyproj").CRS.from_epsg(32633), mesh.vertices[:, 0], mesh.vertices[:, 1]
-    )
+    utm = mesh.georef.frame.to_crs(CRS.from_epsg(32633), mesh.vertices[:, 0], mesh.vertices[:, 1])
     got = np.column_stack(utm)
     tolerance = 0.5 if file_type == "stl" else 1e-6
     order = np.lexsort((got[:, 1], got[:, 0]))
