@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mavlink import get_profile
 from planner import MeshParams, build_mesh, describe
 from planner.params import SearchParams
 from planner.pipeline import prepare_terrain
@@ -125,12 +126,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     assert frame is not None
     (sx,), (sy,) = frame.from_lonlat([DemoDEM.start_lonlat[0]], [DemoDEM.start_lonlat[1]])
     (gx,), (gy,) = frame.from_lonlat([DemoDEM.goal_lonlat[0]], [DemoDEM.goal_lonlat[1]])
+    aircraft = get_profile(args.vehicle).is_aircraft
+    demo_slope = args.max_slope_deg or (90.0 if aircraft else SearchParams().max_slope_deg)
     request = PlanRequest(
         start_xy_m=(float(sx), float(sy)),
         goal_xy_m=(float(gx), float(gy)),
         tactic=Tactic(args.tactic),
         method=Method(args.method),
-        params=SearchParams(zeta=args.zeta, eta=args.eta, max_slope_deg=args.max_slope_deg),
+        params=SearchParams(zeta=args.zeta, eta=args.eta, max_slope_deg=demo_slope),
     )
     model = prepare_terrain(terrain, progress=progress)
     print(f"demo terrain: {DemoDEM.name} (USGS DEM, Jacksboro fault, Tennessee) from matplotlib")
@@ -177,7 +180,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--method", choices=[m.value for m in Method], default="auto")
     demo.add_argument("--zeta", type=float, default=0.65)
     demo.add_argument("--eta", type=float, default=None)
-    demo.add_argument("--max-slope-deg", type=float, default=25.0)
+    demo.add_argument(
+        "--max-slope-deg",
+        type=float,
+        default=None,
+        help="default 25 for ground vehicles, 90 for aircraft",
+    )
     demo.add_argument("--vehicle", default="ardupilot-copter", help="mission profile")
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     demo.set_defaults(handler=cmd_demo)

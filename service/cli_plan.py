@@ -23,6 +23,8 @@ from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import write_preview
 from service.progress import TerminalProgress
 
+ASSUMED_DATUM = "mean sea level (assumed: the terrain does not say; state --vertical-datum)"
+
 
 class PlanInputError(Exception):
     """A bad command-line value (coordinates, no-go file)."""
@@ -136,6 +138,7 @@ def run_plan(
         report["mission"] = {
             "vehicle": vehicle,
             "items": len(mission.items),
+            "vertical_datum": mission.vertical_datum,
             "files": [p.name for p in mission_files],
         }
     atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
@@ -160,7 +163,11 @@ def build_vehicle_mission(
         # off the tile the mission's own heights are all there is: treat as no obstacle
         return np.where(np.isfinite(z), z, -np.inf)
 
-    options = MissionOptions(vertical_datum=path.vertical_datum, clearance_m=clearance_m)
+    datum = path.vertical_datum
+    if datum == "unknown":
+        # Nearly every DEM holds orthometric (mean-sea-level) heights; say so in the report.
+        datum = ASSUMED_DATUM
+    options = MissionOptions(vertical_datum=datum, clearance_m=clearance_m)
     return mavlink.build_mission(
         path.lon_deg,
         path.lat_deg,
@@ -181,10 +188,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     start = to_local(terrain, parse_point(args.start), args.points_crs)
     goal = to_local(terrain, parse_point(args.goal), args.points_crs)
     no_go = read_no_go(Path(args.no_go), terrain) if args.no_go else ()
+    aircraft = args.vehicle is not None and get_profile(args.vehicle).is_aircraft
+    max_slope_deg = args.max_slope_deg or (90.0 if aircraft else SearchParams().max_slope_deg)
     params = SearchParams(
         zeta=args.zeta,
         eta=args.eta,
-        max_slope_deg=args.max_slope_deg,
+        max_slope_deg=max_slope_deg,
         influence_rho_e=args.keep_off_rho_e,
     )
     request = PlanRequest(
@@ -271,8 +280,9 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-slope-deg",
         type=float,
-        default=25.0,
-        help="steepest grade the vehicle may drive (default 25; 90 for aircraft)",
+        default=None,
+        help="steepest terrain the vehicle may drive on, degrees "
+        "(default 25 for ground vehicles, 90 (none) for aircraft profiles)",
     )
     parser.add_argument("--no-go", metavar="FILE", help="GeoJSON polygons (lon/lat) to avoid")
     parser.add_argument(

@@ -279,10 +279,10 @@ def _figures_text(path: PlannedPath, request: PlanRequest) -> str:
     lines.append(
         f"{'  this path':<17}{r.length_m / 1000:>6.2f}km {r.mean_relative_height_m:>+6.0f}m"
     )
+    labels = {"straight": "straight", "shortest": "shortest", "shortest_within_limits": "drivable"}
     for name, b in path.baselines.items():
-        lines.append(
-            f"{'  ' + name:<17}{b.length_m / 1000:>6.2f}km {b.mean_relative_height_m:>+6.0f}m"
-        )
+        label = "  " + labels.get(name, name)
+        lines.append(f"{label:<17}{b.length_m / 1000:>6.2f}km {b.mean_relative_height_m:>+6.0f}m")
     return "\n".join(lines)
 
 

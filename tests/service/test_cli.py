@@ -143,3 +143,35 @@ def test_plan_takes_western_coordinates_as_typed(tmp_path):
     assert off.returncode == 2
     assert off.stderr.splitlines()[-1].startswith("error [point_off_terrain]: start")
     assert "Traceback" not in bad.stderr + off.stderr
+
+
+def test_plan_for_an_aircraft_on_a_geotiff_without_a_datum(tmp_path):
+    """A user's GeoTIFF rarely names its vertical datum: the mission still comes out.
+
+    Aircraft have no slope limit, and the heights are taken as mean sea level, which the
+    report says.
+    """
+    import rasterio
+    from affine import Affine
+
+    _, cols = np.indices((120, 160))
+    # a steep 300 m ridge across the tile: impassable at 25 degrees, nothing to a copter
+    z = 200 + 300 * np.exp(-0.5 * ((cols - 80) / 6.0) ** 2)
+    dem = tmp_path / "ridge.tif"
+    transform = Affine(30, 0, 390_000, 0, -30, 3_800_000)
+    profile = {"driver": "GTiff", "height": 120, "width": 160, "count": 1, "dtype": "float32"}
+    profile |= {"crs": "EPSG:32611", "transform": transform}
+    with rasterio.open(dem, "w", **profile) as ds:
+        ds.write(z.astype("float32"), 1)
+    out = tmp_path / "out"
+    common = ["--points-crs", "terrain", "--start", "390600,3798200", "--goal", "394200,3797000"]
+    rover = run("plan", str(dem), *common, "--vehicle", "ardupilot-rover", "-o", str(out), "-q")
+    assert rover.returncode == 2
+    assert rover.stderr.splitlines()[-1].startswith("error [no_path]")
+    copter = run("plan", str(dem), *common, "--vehicle", "ardupilot-copter", "-o", str(out), "-q")
+    assert copter.returncode == 0, copter.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["mission"]["vertical_datum"].startswith("mean sea level (assumed")
+    assert report["report"]["max_slope_deg"] > 25.0
+    assert (out / "mission.plan").is_file()
+    assert (out / "preview.png").stat().st_size > 50_000
