@@ -59,9 +59,14 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
     xyz = np.column_stack(
         [terrain.x_m.ravel()[cells], terrain.y_m.ravel()[cells], z.ravel()[cells]]
     )
-    faces = orient_up(xyz, renumber[faces])
+    # Grid triangles share one orientation (the raster-to-frame map keeps or flips them
+    # all), so one face decides for a full grid; a TIN's faces are checked one by one.
+    faces = renumber[faces]
+    faces = (
+        orient_up(xyz, faces) if params.simplify_m is not None else _orient_like_first(xyz, faces)
+    )
     normals = raster_normals(terrain.x_m, terrain.y_m, z).reshape(-1, 3)[cells]
-    return Mesh(
+    mesh = Mesh(
         vertices=xyz,
         faces=faces,
         raw_z_m=terrain.elevation_m.ravel()[cells],
@@ -70,6 +75,55 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
         grid_shape=terrain.shape,
         georef=terrain.georef,
     )
+    if params.simplify_m is None:
+        edges, counts = grid_edges(cells[faces], terrain.shape)
+        mesh.__dict__["edges"] = edges_readonly = renumber[edges]
+        edges_readonly.flags.writeable = False
+        counts.flags.writeable = False
+        mesh.__dict__["_edge_face_count"] = counts
+    return mesh
+
+
+def grid_edges(faces: IndexArray, shape: tuple[int, int]) -> tuple[IndexArray, IndexArray]:
+    """Return the unique edges of grid-cell triangles and how many faces use each.
+
+    Parameters
+    ----------
+    faces : ndarray of shape (F, 3), int64
+        Triangles of flat cell indices ``row * W + col`` whose corners are raster
+        neighbours (as :func:`grid_faces` makes them).
+    shape : (int, int)
+        (H, W).
+
+    Returns
+    -------
+    edges : ndarray of shape (E, 2), int64
+        Cell pairs ``(lo, hi)``, sorted by ``lo`` then ``hi``: the order of
+        :attr:`planner.types.Mesh.edges`.
+    counts : ndarray of shape (E,), int64
+        Faces per edge (1 on a boundary or hole, 2 inside).
+
+    Notes
+    -----
+    Every edge joins a cell to its east, south-west, south or south-east neighbour
+    (``hi - lo`` is 1, W - 1, W or W + 1, in that order), so counting the four kinds
+    per cell and reading the counts out row by row gives the edges already sorted:
+    no sort, O(F) instead of the O(F log F) of the generic path.
+    """
+    h, w = shape
+    small = np.int32 if 4 * h * w < 2**31 else np.int64  # half the memory on any real tile
+    c0, c1, c2 = (faces[:, k].astype(small) for k in range(3))
+    a = np.concatenate([c0, c1, c2])
+    b = np.concatenate([c1, c2, c0])
+    lo = np.minimum(a, b)
+    d = np.abs(a - b)
+    # kind 0..3 for d = 1, W - 1, W, W + 1
+    key = 4 * lo + (d >= w - 1).astype(small) + (d >= w) + (d > w)
+    table = np.bincount(key, minlength=4 * h * w)
+    slot = np.flatnonzero(table)
+    step = np.array([1, w - 1, w, w + 1], dtype=np.int64)
+    first = slot // 4
+    return np.column_stack([first, first + step[slot % 4]]), table[slot].astype(np.int64)
 
 
 def smooth_raster(terrain: Terrain, smooth_m: float | None) -> FloatArray:
@@ -148,6 +202,12 @@ def tin_faces(z: FloatArray, valid: BoolArray, max_error_m: float) -> IndexArray
     cell = rows * w + cols
     faces = cell[np.asarray(tin.triangles, dtype=np.int64)]
     return np.asarray(faces[valid.ravel()[faces].all(axis=1)], dtype=np.int64)
+
+
+def _orient_like_first(vertices: FloatArray, faces: IndexArray) -> IndexArray:
+    """Flip all faces if the first is clockwise seen from +z (consistently oriented grids)."""
+    first = orient_up(vertices, faces[:1])
+    return faces if (first == faces[:1]).all() else np.ascontiguousarray(faces[:, [0, 2, 1]])
 
 
 def orient_up(vertices: FloatArray, faces: IndexArray) -> IndexArray:

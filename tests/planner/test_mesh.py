@@ -167,3 +167,15 @@ def test_tin_smoothing_preserves_mean_and_matches_the_gaussian():
     crest = smoothed.vertices[middle & (np.abs(xy[:, 0] - 300.0) < 3.0), 2]
     assert crest.mean() == pytest.approx(25.0 * 60.0 / np.hypot(60.0, 30.0), rel=0.01)
     np.testing.assert_array_equal(smoothed.raw_z_m, z)
+
+
+def test_structural_grid_edges_match_the_generic_ones():
+    rng = np.random.default_rng(4)
+    z = rng.normal(size=(23, 31))
+    z[5:8, 9:12] = np.nan
+    z[0, 0] = np.nan
+    mesh = build_mesh(Terrain.from_grid(z, 10.0), RAW)
+    generic = Mesh(vertices=mesh.vertices, faces=mesh.faces)  # no precomputed edges
+    np.testing.assert_array_equal(mesh.edges, generic.edges)
+    np.testing.assert_array_equal(mesh.boundary_edges, generic.boundary_edges)
+    np.testing.assert_array_equal(mesh.boundary_vertices, generic.boundary_vertices)

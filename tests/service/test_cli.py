@@ -112,10 +112,11 @@ def test_demo_plans_on_the_embedded_dem(tmp_path):
     report = json.loads((out / "report.json").read_text())
     assert report["tactic"] == "covert"
     assert report["method"] in {"potential", "global"}
-    assert report["report"]["max_slope_deg"] <= 25.0
-    # a covert path runs lower than the shortest path the vehicle could drive
-    fair = report["baselines"]["shortest_within_limits"]
-    assert report["report"]["mean_relative_height_m"] < fair["mean_relative_height_m"]
+    # the demo flies a copter: no slope limit, so the yardstick is the plain shortest path
+    assert "shortest_within_limits" not in report["baselines"]
+    shortest = report["baselines"]["shortest"]
+    assert report["report"]["mean_relative_height_m"] < shortest["mean_relative_height_m"]
+    assert report["mission"]["vehicle"] == "ardupilot-copter"
     document = json.loads((out / "path.geojson").read_text())
     roles = [f["properties"]["role"] for f in document["features"]]
     assert roles[:3] == ["path", "start", "goal"] and "feature_line" in roles
