@@ -20,7 +20,7 @@ from planner.params import SearchParams
 from planner.pipeline import prepare_terrain
 from planner.pipeline_types import Method, PlanRequest, Tactic
 from planner.terrain import DEFAULT_MAX_CELLS
-from service import cli_features, cli_mission, cli_plan, cli_serve
+from service import cli_features, cli_mission, cli_plan, cli_replan, cli_serve
 from service.cli_plan import print_summary, run_plan
 from service.files import DemoDEM, load_terrain, write_mesh
 from service.progress import TerminalProgress
@@ -193,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_plan.register(sub, _add_terrain_options)
 
     cli_serve.register(sub)  # serve
+    cli_replan.register(sub)  # replan --once
     cli_features.register(sub)  # features
     cli_mission.register(sub)  # mission, upload, download
     return parser

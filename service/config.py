@@ -112,12 +112,49 @@ class Settings(BaseSettings):
     busy_timeout_s: float = Field(default=30.0, gt=0, description="SQLite busy timeout")
     poll_interval_s: float = Field(default=0.5, gt=0, description="job queue poll interval")
 
+    # Re-planning standing missions on new terrain (service/replan.py).
+    terrain_inbox: Path | None = Field(
+        default=None,
+        description="folder the re-plan job takes new DEM files from (write a file as NAME.part "
+        "and rename it, so a half-written file is never read); null: no inbox",
+    )
+    replan_interval_s: float | None = Field(
+        default=None,
+        gt=0,
+        description="`serve` runs the re-plan job this often; null: never (use cron/systemd "
+        "with `ridgevalley replan --once`)",
+    )
+    replan_lock_lease_s: float = Field(
+        default=120.0, ge=5, description="lease of the re-plan lock; the runner renews it"
+    )
+    replan_timeout_s: float = Field(
+        default=3600.0, gt=0, description="longest a re-plan run waits for its plans"
+    )
+    replan_change_tolerance_m: float = Field(
+        default=1.0, ge=0, description="a revision whose path moved less than this is unchanged"
+    )
+    replan_corridor_buffer_m: float = Field(
+        default=0.0, ge=0, description="margin around a mission's path when matching new terrain"
+    )
+    replan_webhook_url: str | None = Field(
+        default=None,
+        description="operator's URL that each re-plan run's new revisions are POSTed to as JSON",
+    )
+    replan_webhook_timeout_s: float = Field(default=10.0, gt=0)
+
     @field_validator("tokens")
     @classmethod
     def _strong_tokens(cls, value: dict[str, SecretStr]) -> dict[str, SecretStr]:
         for name, token in value.items():
             if len(token.get_secret_value()) < 16:
                 raise ValueError(f"token of {name!r} is shorter than 16 characters")
+        return value
+
+    @field_validator("replan_webhook_url")
+    @classmethod
+    def _http_url(cls, value: str | None) -> str | None:
+        if value is not None and not value.startswith(("http://", "https://")):
+            raise ValueError(f"webhook URL must be http:// or https://, got {value!r}")
         return value
 
     @model_validator(mode="after")

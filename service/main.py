@@ -27,6 +27,7 @@ from service.api.routes import ui
 from service.codec import CODEC_VERSION
 from service.config import Settings, get_settings
 from service.jobs import JobRunner
+from service.replan import replan_loop
 from service.schemas import Problem
 from service.store import Store
 
@@ -64,7 +65,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 version,
                 pruned,
             )
-            async with JobRunner(settings, store) as jobs:
+            async with JobRunner(settings, store) as jobs, replan_loop(settings, store, jobs):
                 app.state.store, app.state.jobs = store, jobs
                 yield
 

@@ -592,3 +592,168 @@ def mission_options(create: PlanCreate, vertical_datum: str) -> MissionOptions:
 def finite_or_none(value: float | None) -> float | None:
     """JSON has no NaN: map non-finite floats to None."""
     return None if value is None or not math.isfinite(value) else value
+
+
+# -- standing missions (service/standing.py, service/replan.py) ----------------------------
+
+LonLat = Annotated[
+    tuple[float, float],
+    Field(description="(lon, lat) WGS84 degrees: standing missions outlive any one tile"),
+]
+
+
+class StandingCreate(_Wire):
+    """A planning request saved as a standing mission, re-planned on newer terrain.
+
+    Endpoints and no-go areas are WGS84 lon/lat, so the mission outlives any one tile.
+    """
+
+    name: str = Field(min_length=1, max_length=200)
+    tile_id: str | None = Field(
+        default=None,
+        max_length=128,
+        description="tile of the first revision; null: the newest tile holding both endpoints",
+    )
+    vehicle: str | None = Field(
+        default=None, max_length=200, description="configured vehicle that uploads go to"
+    )
+    start: LonLat
+    goal: LonLat
+    tactic: Literal["covert", "surveil"] = "covert"
+    method: Literal["auto", "potential", "global"] = "auto"
+    profile: ProfileName = Field(default="ardupilot-rover", description="vehicle profile")
+    mesh: MeshParamsIn = Field(default_factory=MeshParamsIn)
+    features: FeatureParamsIn = Field(default_factory=FeatureParamsIn)
+    search: SearchParamsIn = Field(default_factory=SearchParamsIn)
+    mission: MissionOptionsIn = Field(default_factory=MissionOptionsIn)
+    no_go: list[Polygon] = Field(default_factory=list, max_length=100)
+
+    def template(self) -> dict[str, Any]:
+        """Return the PlanCreate document of every revision, without its tile."""
+        values = self.model_dump(mode="json", exclude={"name", "tile_id", "vehicle"})
+        return {**values, "coordinates": "lonlat"}
+
+
+class ChangeReportPublic(BaseModel):
+    """How a revision differs from the one before it (its base)."""
+
+    changed: bool = Field(description="the path moved or its length changed beyond tolerance_m")
+    base_revision: int
+    old_tile_id: str
+    new_tile_id: str
+    max_distance_m: float = Field(
+        description="discrete Hausdorff distance between old and new path (horizontal)"
+    )
+    mean_distance_m: float = Field(description="mean nearest distance between the two paths")
+    sample_spacing_m: float = Field(description="arc-length sampling of the comparison")
+    length_m: dict[str, float] = Field(description="{old, new, change}")
+    report_change: dict[str, float | None] = Field(
+        description="new minus old of each figure of the path report"
+    )
+    method: dict[str, str | None] = Field(description="{old, new} planning method")
+    tolerance_m: float
+
+
+class RevisionPublic(BaseModel):
+    """One plan of a standing mission on one tile."""
+
+    mission_id: str
+    revision: int
+    status: Literal["pending", "done", "failed"]
+    reason: str = Field(description="created, or new_terrain")
+    tile_id: str
+    plan_id: str
+    base_revision: int | None
+    created_at: datetime
+    settled_at: datetime | None
+    change: ChangeReportPublic | None = Field(description="null for a first revision")
+    error: ErrorPublic | None
+    path_bounds_lonlat: Bounds | None
+    run_id: str | None
+    links: dict[str, str]
+
+
+class StandingPublic(BaseModel):
+    """A standing mission and its latest revision."""
+
+    id: str
+    name: str
+    vehicle: str | None
+    created_at: datetime
+    start: LonLat
+    goal: LonLat
+    request: dict[str, Any] = Field(description="the planning request of every revision")
+    revisions: int
+    latest_revision: int | None = Field(description="newest done revision: what downloads use")
+    latest: RevisionPublic | None
+    pending_revision: int | None
+    links: dict[str, str]
+
+
+class StandingList(BaseModel):
+    """Standing missions, oldest first."""
+
+    items: list[StandingPublic]
+    total: int
+
+
+class RevisionList(BaseModel):
+    """A mission's revisions, oldest first."""
+
+    items: list[RevisionPublic]
+
+
+class StandingUpload(_Wire):
+    """Upload a standing mission's mission file to a vehicle."""
+
+    vehicle: str | None = Field(default=None, description="null: the mission's own vehicle")
+    revision: int | None = Field(default=None, ge=1, description="null: the latest done")
+
+
+class TerrainVersionPublic(BaseModel):
+    """A tile as terrain of the area under its footprint; the newest wins."""
+
+    tile_id: str
+    bounds_lonlat: Bounds
+    uploaded_at: datetime
+    source: str = Field(description="api or inbox")
+    source_path: str | None
+
+
+class TerrainVersionList(BaseModel):
+    """Terrain versions, newest first."""
+
+    items: list[TerrainVersionPublic]
+
+
+class QuarantinedPublic(BaseModel):
+    """An inbox file that failed to load."""
+
+    sha256: str
+    name: str
+    size_bytes: int
+    code: str
+    detail: str
+    seen_at: datetime
+
+
+class QuarantineList(BaseModel):
+    """Quarantined inbox files, newest first."""
+
+    items: list[QuarantinedPublic]
+
+
+class ReplanRunPublic(BaseModel):
+    """One run of the re-plan job and its report."""
+
+    id: str
+    status: str = Field(description="running, done, incomplete, failed or interrupted")
+    started_at: datetime
+    finished_at: datetime | None
+    report: dict[str, Any]
+
+
+class ReplanRunList(BaseModel):
+    """Re-plan runs, newest first."""
+
+    items: list[ReplanRunPublic]
