@@ -73,31 +73,47 @@ RETRYABLE_CODES = ("worker_lost", "internal")
 # =========================================================================================
 
 
-@dataclass(frozen=True)
-class JobSpec:
+@dataclass(frozen=True, kw_only=True)
+class WorkerLimits:
+    """Where a worker finds the store and the limits of one attempt (picklable).
+
+    Every job a worker runs (plans, feature lines, previews) carries these; build them
+    with :meth:`of` so that all jobs follow the same settings.
+    """
+
+    database_path: str
+    busy_timeout_s: float
+    timeout_s: float
+    memory_limit_bytes: int
+    max_dem_cells: int
+    worker_models: int
+
+    @staticmethod
+    def of(settings: Settings) -> dict[str, Any]:
+        """Return the limits of `settings` as keyword arguments for a job spec."""
+        return {
+            "database_path": str(settings.database_path),
+            "busy_timeout_s": settings.busy_timeout_s,
+            "timeout_s": settings.plan_timeout_s,
+            "memory_limit_bytes": settings.plan_memory_mb * 2**20,
+            "max_dem_cells": settings.max_dem_cells,
+            "worker_models": settings.worker_models,
+        }
+
+
+@dataclass(frozen=True, kw_only=True)
+class JobSpec(WorkerLimits):
     """Everything a worker needs for one attempt of one plan (picklable, no connections)."""
 
     plan_id: str
     lease: str
-    database_path: str
-    busy_timeout_s: float
-    timeout_s: float
-    memory_limit_bytes: int
-    max_dem_cells: int
-    worker_models: int
 
 
-@dataclass(frozen=True)
-class FeatureSpec:
+@dataclass(frozen=True, kw_only=True)
+class FeatureSpec(WorkerLimits):
     """A ridge/valley GeoJSON request for :func:`run_features`."""
 
     tile_id: str
-    database_path: str
-    busy_timeout_s: float
-    timeout_s: float
-    memory_limit_bytes: int
-    max_dem_cells: int
-    worker_models: int
     mesh: dict[str, Any]
     features: dict[str, Any]
 
@@ -658,17 +674,7 @@ class JobRunner:
             task.add_done_callback(self._tasks.discard)
 
     def _spec(self, plan: PlanRecord, lease: str) -> JobSpec:
-        s = self.settings
-        return JobSpec(
-            plan_id=plan.id,
-            lease=lease,
-            database_path=str(s.database_path),
-            busy_timeout_s=s.busy_timeout_s,
-            timeout_s=s.plan_timeout_s,
-            memory_limit_bytes=s.plan_memory_mb * 2**20,
-            max_dem_cells=s.max_dem_cells,
-            worker_models=s.worker_models,
-        )
+        return JobSpec(plan_id=plan.id, lease=lease, **WorkerLimits.of(self.settings))
 
     async def _run(self, slot: Slot, plan: PlanRecord, lease: str) -> None:
         s = self.settings

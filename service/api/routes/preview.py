@@ -94,17 +94,11 @@ PictureCacheDep = Annotated[PictureCache, Depends(get_picture_cache)]
 # -- plan preview --------------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class PreviewSpec:
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PreviewSpec(jobs.WorkerLimits):
     """A preview request for :func:`render_plan_preview` (picklable, no connections)."""
 
     plan_id: str
-    database_path: str
-    busy_timeout_s: float
-    timeout_s: float
-    memory_limit_bytes: int
-    max_dem_cells: int
-    worker_models: int
 
 
 def render_plan_preview(spec: PreviewSpec) -> bytes:
@@ -210,12 +204,7 @@ async def plan_preview(
     if png is None:
         spec = PreviewSpec(
             plan_id=plan_id,
-            database_path=str(settings.database_path),
-            busy_timeout_s=settings.busy_timeout_s,
-            timeout_s=settings.plan_timeout_s,
-            memory_limit_bytes=settings.plan_memory_mb * 2**20,
-            max_dem_cells=settings.max_dem_cells,
-            worker_models=settings.worker_models,
+            **jobs.WorkerLimits.of(settings),
         )
         png = await jobs_runner.call(render_plan_preview, spec, timeout_s=settings.plan_timeout_s)
         cache.put(key, png, len(png))

@@ -16,7 +16,7 @@ from planner import read_terrain
 from planner.terrain import describe
 from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.jobs import FeatureSpec, run_features
+from service.jobs import FeatureSpec, WorkerLimits, run_features
 from service.schemas import TileList, TilePublic, tile_public
 from service.store import Store, TileRecord
 
@@ -223,12 +223,7 @@ async def features(
         raise NotFoundError("tile", tile_id)
     spec = FeatureSpec(
         tile_id=tile_id,
-        database_path=str(settings.database_path),
-        busy_timeout_s=settings.busy_timeout_s,
-        timeout_s=settings.plan_timeout_s,
-        memory_limit_bytes=settings.plan_memory_mb * 2**20,
-        max_dem_cells=settings.max_dem_cells,
-        worker_models=settings.worker_models,
+        **WorkerLimits.of(settings),
         mesh={"smooth_m": smooth_m, "simplify_m": simplify_m},
         features={
             "min_height_m": min_height_m,
