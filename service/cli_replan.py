@@ -18,39 +18,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
-
-from service.config import Settings
+from service.config import Settings, SettingsError, load_settings
 from service.store import Store
 
 EXIT = {"done": 0, "locked": 0, "incomplete": 4, "failed": 1, "interrupted": 1}
 
 
-class ReplanConfigError(Exception):
-    """Settings that cannot run the job; ``code`` is stable."""
-
-    code = "invalid_config"
-
-
 def _settings(args: argparse.Namespace) -> Settings:
-    overrides: dict[str, Any] = {
-        "database_path": args.db,
-        "workers": args.workers,
-        "terrain_inbox": args.inbox,
-        "replan_webhook_url": args.webhook,
-    }
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    try:
-        if args.config is not None:
-            return Settings.from_toml(Path(args.config), **overrides)
-        return Settings(**overrides)
-    except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
-        )
-        raise ReplanConfigError(problems) from None
-    except OSError as exc:
-        raise ReplanConfigError(f"cannot read {args.config}: {exc.strerror}") from None
+    config = Path(args.config) if args.config is not None else None
+    return load_settings(
+        config,
+        database_path=args.db,
+        workers=args.workers,
+        terrain_inbox=args.inbox,
+        replan_webhook_url=args.webhook,
+    )
 
 
 def summary_lines(report: dict[str, Any]) -> list[str]:
@@ -101,7 +83,7 @@ def cmd_replan(args: argparse.Namespace) -> int:
     from service.replan import run_once
 
     if not args.once:
-        raise ReplanConfigError(
+        raise SettingsError(
             "give --once (cron/systemd), or set replan_interval_s and run `ridgevalley serve`"
         )
     settings = _settings(args)
@@ -147,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return cmd_replan(args)
-    except ReplanConfigError as exc:
+    except SettingsError as exc:
         sys.stderr.write(f"error [{exc.code}]: {exc}\n")
         return 2
 

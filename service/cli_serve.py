@@ -13,36 +13,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
-
-from service.config import Settings
-
-
-class ServeConfigError(Exception):
-    """Settings that cannot start the service; ``code`` is stable."""
-
-    code = "invalid_config"
+from service.config import Settings, SettingsError, load_settings
 
 
 def _settings(args: argparse.Namespace) -> Settings:
-    overrides: dict[str, Any] = {
-        "host": args.host,
-        "port": args.port,
-        "database_path": args.db,
-        "workers": args.workers,
-    }
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    try:
-        if args.config is not None:
-            return Settings.from_toml(Path(args.config), **overrides)
-        return Settings(**overrides)
-    except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
-        )
-        raise ServeConfigError(problems) from None
-    except OSError as exc:
-        raise ServeConfigError(f"cannot read {args.config}: {exc.strerror}") from None
+    config = Path(args.config) if args.config is not None else None
+    return load_settings(
+        config, host=args.host, port=args.port, database_path=args.db, workers=args.workers
+    )
 
 
 def banner(settings: Settings) -> str:
@@ -115,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return cmd_serve(args)
-    except ServeConfigError as exc:
+    except SettingsError as exc:
         sys.stderr.write(f"error [{exc.code}]: {exc}\n")
         return 2
 

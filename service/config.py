@@ -14,7 +14,15 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from mavlink import PROFILES
@@ -181,6 +189,37 @@ class Settings(BaseSettings):
             data = tomllib.load(fp)
         data.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**data)
+
+
+class SettingsError(Exception):
+    """Settings that cannot be used (bad values, unreadable file); ``code`` is stable."""
+
+    code = "invalid_config"
+
+
+def load_settings(config: Path | None, **overrides: Any) -> Settings:
+    """Return settings from the environment, an optional TOML file, and CLI `overrides`.
+
+    Overrides that are None are ignored (the option was not given); the rest win over
+    the file, which wins over the environment.
+
+    Raises
+    ------
+    SettingsError
+        Naming every bad field, or the file that cannot be read.
+    """
+    given = {k: v for k, v in overrides.items() if v is not None}
+    try:
+        if config is not None:
+            return Settings.from_toml(config, **given)
+        return Settings(**given)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
+        )
+        raise SettingsError(problems) from None
+    except OSError as exc:
+        raise SettingsError(f"cannot read {config}: {exc.strerror}") from None
 
 
 @lru_cache
