@@ -156,6 +156,19 @@ class MissionItem:
                 )
 
     @property
+    def wire_params(self) -> tuple[float, float, float, float, float, float, float]:
+        """The seven MAVLink parameters in wire and file order: param1-4, x (lat), y (lon), z."""
+        return (
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.lat_deg,
+            self.lon_deg,
+            self.alt_m,
+        )
+
+    @property
     def is_positional(self) -> bool:
         """True if this item's x/y/z are a position (positional command in a global frame)."""
         return self.command in POSITIONAL_COMMANDS and self.frame != Frame.MISSION

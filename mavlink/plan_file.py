@@ -153,18 +153,7 @@ def write_plan_items(
                     "command": int(item.command),
                     "doJumpId": jump_id,
                     "frame": int(item.frame),
-                    "params": [
-                        _json_number(v)
-                        for v in (
-                            item.param1,
-                            item.param2,
-                            item.param3,
-                            item.param4,
-                            item.lat_deg,
-                            item.lon_deg,
-                            item.alt_m,
-                        )
-                    ],
+                    "params": [_json_number(v) for v in item.wire_params],
                     "type": "SimpleItem",
                 }
                 for jump_id, item in enumerate(items, start=1)

@@ -53,18 +53,7 @@ def write_qgc_wpl(fp: TextIO, items: Sequence[MissionItem]) -> None:
             "1" if seq == 0 else "0",
             str(int(item.frame)),
             str(int(item.command)),
-            *(
-                format_number(v)
-                for v in (
-                    item.param1,
-                    item.param2,
-                    item.param3,
-                    item.param4,
-                    item.lat_deg,
-                    item.lon_deg,
-                    item.alt_m,
-                )
-            ),
+            *(format_number(v) for v in item.wire_params),
             "1" if item.autocontinue else "0",
         ]
         fp.write("\t".join(columns) + "\n")
