@@ -50,7 +50,8 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
         faces = tin_faces(z, terrain.valid, params.simplify_m)
     if len(faces) == 0:
         raise InvalidTerrainError("no triangle of the terrain has three cells with data")
-    # Keep only referenced cells, numbered in raster order.
+    # Keep only referenced cells, numbered in raster order (all of them, without holes:
+    # then vertex and cell numbers agree and the faces need no renumbering).
     used = np.zeros(z.size, dtype=bool)
     used[faces.ravel()] = True
     cells = np.flatnonzero(used)
@@ -61,7 +62,8 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
     )
     # Grid triangles share one orientation (the raster-to-frame map keeps or flips them
     # all), so one face decides for a full grid; a TIN's faces are checked one by one.
-    faces = renumber[faces]
+    if len(cells) < z.size:
+        faces = renumber[faces]
     faces = (
         orient_up(xyz, faces) if params.simplify_m is not None else _orient_like_first(xyz, faces)
     )
@@ -76,7 +78,8 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
         georef=terrain.georef,
     )
     if params.simplify_m is None:
-        edges, counts = grid_edges(cells[faces], terrain.shape)
+        cell_faces = faces if len(cells) == z.size else cells[faces]
+        edges, counts = grid_edges(cell_faces, terrain.shape)
         mesh.__dict__["edges"] = edges_readonly = renumber[edges]
         edges_readonly.flags.writeable = False
         counts.flags.writeable = False
@@ -179,6 +182,8 @@ def grid_faces(z: FloatArray, valid: BoolArray) -> IndexArray:
     tri_a = np.column_stack([nw, sw, np.where(main, se, ne)])
     tri_b = np.column_stack([np.where(main, nw, sw), se, ne])
     faces = np.concatenate([tri_a, tri_b])
+    if ok.all():
+        return faces
     return np.asarray(faces[ok[faces].all(axis=1)], dtype=np.int64)
 
 
@@ -230,12 +235,17 @@ def raster_normals(x_m: FloatArray, y_m: FloatArray, z_m: FloatArray) -> FloatAr
     rows (second-order central differences, one-sided at the edges), so the normals are
     right on curvilinear grids too. They point up (+z).
     """
-    p = np.stack([x_m, y_m, z_m], axis=-1)
-    along_col = np.gradient(p, axis=1)
-    along_row = np.gradient(p, axis=0)
-    n = np.cross(along_col, along_row)
-    n *= np.sign(n[..., 2:3]) + (n[..., 2:3] == 0)
-    return np.asarray(n / np.linalg.norm(n, axis=-1, keepdims=True), dtype=np.float64)
+    # Component by component: a 1201 x 1201 tile would otherwise stack five (H, W, 3)
+    # temporaries, and fresh memory is what costs most here.
+    xc, yc, zc = (np.gradient(a, axis=1) for a in (x_m, y_m, z_m))  # along columns
+    xr, yr, zr = (np.gradient(a, axis=0) for a in (x_m, y_m, z_m))  # along rows
+    n = np.empty((*x_m.shape, 3))
+    n[..., 0] = yc * zr - zc * yr
+    n[..., 1] = zc * xr - xc * zr
+    n[..., 2] = xc * yr - yc * xr
+    up = np.where(n[..., 2] < 0, -1.0, 1.0)
+    n *= (up / np.sqrt(np.einsum("...k,...k->...", n, n)))[..., None]
+    return n
 
 
 def _smooth_tin(mesh: Mesh, smooth_m: float | None, *, steps: int = 4) -> Mesh:

@@ -336,7 +336,9 @@ class Mesh:
     def edge_lengths_m(self) -> FloatArray:
         """Ndarray of shape (E,), float64: 3-D edge lengths, metres."""
         a, b = self.edges.T
-        return _readonly(np.linalg.norm(self.vertices[b] - self.vertices[a], axis=1))
+        v = self.vertices
+        # per axis: no (E, 3) temporaries on million-vertex meshes
+        return _readonly(np.sqrt(sum((v[b, k] - v[a, k]) ** 2 for k in range(3))))
 
     @cached_property
     def mean_edge_length_m(self) -> float:
