@@ -78,8 +78,10 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
         georef=terrain.georef,
     )
     if params.simplify_m is None:
-        cell_faces = faces if len(cells) == z.size else cells[faces]
-        edges, counts = grid_edges(cell_faces, terrain.shape)
+        if len(cells) == z.size:  # no holes: the edges follow from the grid alone
+            edges, counts = full_grid_edges(diagonal_split(z, terrain.valid))
+        else:
+            edges, counts = grid_edges(cells[faces], terrain.shape)
         mesh.__dict__["edges"] = edges_readonly = renumber[edges]
         edges_readonly.flags.writeable = False
         counts.flags.writeable = False
@@ -152,6 +154,45 @@ def smooth_raster(terrain: Terrain, smooth_m: float | None) -> FloatArray:
     return np.where(terrain.valid, smoothed, terrain.elevation_m)
 
 
+def diagonal_split(z: FloatArray, valid: BoolArray) -> BoolArray:
+    """Return (H-1, W-1) bool: True where a quad is split NW-SE (see :func:`grid_faces`)."""
+    ok = valid
+    # Odd reflection extrapolates linearly, so planes have zero second difference everywhere.
+    p = np.pad(z, 1, mode="reflect", reflect_type="odd")  # p[r + 1, c + 1] == z[r, c]
+    bend_main = np.abs(p[:-3, :-3] - p[1:-2, 1:-2] - p[2:-1, 2:-1] + p[3:, 3:])  # NW-SE
+    bend_anti = np.abs(p[:-3, 3:] - p[1:-2, 2:-1] - p[2:-1, 1:-2] + p[3:, :-3])  # NE-SW
+    main = bend_main <= bend_anti
+    if ok.all():
+        return main
+    all_ok = ok[:-1, :-1] & ok[:-1, 1:] & ok[1:, :-1] & ok[1:, 1:]
+    # With a corner missing, split so that the three valid corners share a triangle.
+    return np.where(all_ok, main, ok[:-1, :-1] & ok[1:, 1:])
+
+
+def full_grid_edges(main: BoolArray) -> tuple[IndexArray, IndexArray]:
+    """Edges of a grid without holes, from its diagonal split alone (as :func:`grid_edges`).
+
+    Each cell has an edge east and south (but on the last column and row), one to the
+    south-west when the quad to its south-west is split NE-SW, and one to the south-east
+    when the quad to its south-east is split NW-SE. Axis edges inside the grid have two
+    faces, those on its border one; diagonals always two.
+    """
+    hq, wq = main.shape
+    h, w = hq + 1, wq + 1
+    table = np.zeros((h, w, 4), dtype=np.int8)  # faces per edge slot: E, SW, S, SE
+    table[:, :-1, 0] = 2
+    table[[0, -1], :-1, 0] = 1
+    table[:-1, 1:, 1] = 2 * ~main
+    table[:-1, :, 2] = 2
+    table[:-1, [0, -1], 2] = 1
+    table[:-1, :-1, 3] = 2 * main
+    flat = table.ravel()
+    slot = np.flatnonzero(flat)
+    step = np.array([1, w - 1, w, w + 1], dtype=np.int64)
+    first = slot // 4
+    return np.column_stack([first, first + step[slot % 4]]), flat[slot].astype(np.int64)
+
+
 def grid_faces(z: FloatArray, valid: BoolArray) -> IndexArray:
     """Return two triangles per grid quad, ndarray of shape (F, 3), int64 flat cell indices.
 
@@ -168,14 +209,7 @@ def grid_faces(z: FloatArray, valid: BoolArray) -> IndexArray:
     idx = np.arange(h * w, dtype=np.int64).reshape(h, w)
     nw, ne, sw, se = (idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:])
     ok = valid.ravel()
-    # Odd reflection extrapolates linearly, so planes have zero second difference everywhere.
-    p = np.pad(z, 1, mode="reflect", reflect_type="odd")  # p[r + 1, c + 1] == z[r, c]
-    bend_main = np.abs(p[:-3, :-3] - p[1:-2, 1:-2] - p[2:-1, 2:-1] + p[3:, 3:])  # NW-SE
-    bend_anti = np.abs(p[:-3, 3:] - p[1:-2, 2:-1] - p[2:-1, 1:-2] + p[3:, :-3])  # NE-SW
-    main = bend_main <= bend_anti  # split NW-SE
-    all_ok = ok[nw] & ok[ne] & ok[sw] & ok[se]
-    # With a corner missing, split so that the three valid corners share a triangle.
-    main = np.where(all_ok, main, ok[nw] & ok[se])
+    main = diagonal_split(z, valid)
     # NW-SE split: (nw, sw, se) + (nw, se, ne); NE-SW split: (nw, sw, ne) + (sw, se, ne).
     # Both keep the counter-clockwise order seen from +z for a north-up raster.
     nw, ne, sw, se, main = (a.ravel() for a in (nw, ne, sw, se, main))

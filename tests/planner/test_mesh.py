@@ -179,3 +179,11 @@ def test_structural_grid_edges_match_the_generic_ones():
     np.testing.assert_array_equal(mesh.edges, generic.edges)
     np.testing.assert_array_equal(mesh.boundary_edges, generic.boundary_edges)
     np.testing.assert_array_equal(mesh.boundary_vertices, generic.boundary_vertices)
+
+
+def test_full_grid_edges_match_the_generic_ones():
+    rng = np.random.default_rng(8)
+    mesh = build_mesh(Terrain.from_grid(rng.normal(size=(17, 26)), 10.0), RAW)  # no holes
+    generic = Mesh(vertices=mesh.vertices, faces=mesh.faces)
+    np.testing.assert_array_equal(mesh.edges, generic.edges)
+    np.testing.assert_array_equal(mesh.boundary_edges, generic.boundary_edges)
