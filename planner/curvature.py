@@ -65,11 +65,10 @@ _RIDGE = 1e-12
 
 @dataclass(frozen=True, eq=False)
 class MeshTopology:
-    """Edges, face-edge incidence, boundary and one-ring of a mesh, built in one pass.
+    """Edges, face-edge incidence, boundary and one-ring of a mesh, in one bundle.
 
-    :class:`planner.types.Mesh` offers edges and boundary through cached properties;
-    this builds them together with the face-edge map from one stable sort of integer
-    edge keys (0.45 s on a 1201 x 1201 grid mesh; ``np.unique(..., axis=0)``: 14 s).
+    The pieces are :class:`planner.types.Mesh`'s cached properties, so the curvature and
+    feature stages share them with the rest of the planner instead of rebuilding them.
 
     Attributes
     ----------
@@ -94,35 +93,18 @@ class MeshTopology:
 
 
 def mesh_topology(mesh: Mesh) -> MeshTopology:
-    """Return the :class:`MeshTopology` of `mesh` (edges, boundary, one-ring)."""
-    n = mesh.n_vertices
-    half = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # (3F, 2), face-major
-    key = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
-    # A stable sort (timsort) runs in near-linear time on the long sorted runs that
-    # raster- and spatially-ordered faces produce; np.unique's quicksort does not.
-    order = np.argsort(key, kind="stable")
-    sorted_key = key[order]
-    first = np.empty(len(key), dtype=bool)
-    first[0] = True
-    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
-    inverse = np.empty(len(key), dtype=np.int64)
-    inverse[order] = np.cumsum(first) - 1
-    uniq = sorted_key[first]
-    counts = np.diff(np.r_[np.flatnonzero(first), len(key)])
-    edges = np.column_stack([uniq // n, uniq % n]).astype(np.int64)
-    boundary = np.zeros(n, dtype=bool)
-    boundary[edges[counts == 1].ravel()] = True
-    a, b = edges.T
-    ones = np.ones(2 * len(a), dtype=np.int8)
-    ring = csr_matrix((ones, (np.r_[a, b], np.r_[b, a])), shape=(n, n))
-    ring.sort_indices()
-    for array in (edges, boundary):
-        array.flags.writeable = False
-    face_edges = inverse.reshape(-1, 3).astype(np.int64)
-    face_edges.flags.writeable = False
-    edge_faces = counts.astype(np.int64)
-    edge_faces.flags.writeable = False
-    return MeshTopology(edges, face_edges, edge_faces, boundary, ring)
+    """Return the :class:`MeshTopology` of `mesh`, from the mesh's own cached topology.
+
+    Raster meshes know their edges from the grid (no sort); the face-edge map is a
+    binary search over them (:attr:`planner.types.Mesh.face_edges`).
+    """
+    return MeshTopology(
+        edges=mesh.edges,
+        face_edges=mesh.face_edges,
+        edge_faces=mesh.edge_face_counts,
+        boundary=mesh.boundary_vertices,
+        ring=mesh.adjacency,
+    )
 
 
 def neighbourhoods(topology: MeshTopology, rings: int) -> csr_matrix:

@@ -85,7 +85,7 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
         mesh.__dict__["edges"] = edges_readonly = renumber[edges]
         edges_readonly.flags.writeable = False
         counts.flags.writeable = False
-        mesh.__dict__["_edge_face_count"] = counts
+        mesh.__dict__["edge_face_counts"] = counts
     return mesh
 
 

@@ -257,7 +257,7 @@ def plan_path(
     if request.method in (Method.AUTO, Method.POTENTIAL):
         progress("potential descent", 0.0)
         result = _descend(model, rho_goal, obstacle, start, goal, params, straight_m, should_stop)
-        problem = result[1] or _limit_violation(model, result[0], params, request, blocked)
+        problem = result[1] or _limit_violation(model, result[0], params, blocked)
         if problem is None:
             xy = result[0]
         elif request.method is Method.POTENTIAL:
@@ -269,7 +269,7 @@ def plan_path(
         progress("global least-cost path", 0.0)
         check_stop(should_stop, "global least-cost path")
         cost = _tactical_cost(model, request)
-        xy = _global_path(model, cost, allowed(), start, goal, params, request, blocked)
+        xy = _global_path(model, cost, allowed(), start, goal, params, blocked)
     progress("report", 0.0)
     check_stop(should_stop, "report")
     baselines = {
@@ -280,7 +280,7 @@ def plan_path(
         # the fair yardstick of a limited vehicle: the shortest path it could drive
         try:
             ones = np.ones(mesh.n_vertices)
-            fair = _global_path(model, ones, allowed(), start, goal, params, request, blocked)
+            fair = _global_path(model, ones, allowed(), start, goal, params, blocked)
             baselines["shortest_within_limits"] = _drape(model, fair)
         except NoPathError:
             pass
@@ -392,11 +392,9 @@ def _limit_violation(
     model: TerrainModel,
     xy: FloatArray,
     params: SearchParams,
-    request: PlanRequest,
     blocked: BoolArray | None,
 ) -> str | None:
     """Return why a path breaks a vehicle limit, or None when it keeps them all."""
-    del request
     faces, _ = model.locator.locate(xy)
     faces = faces[faces >= 0]
     steepest = float(model.face_slope_deg[faces].max()) if faces.size else 0.0
@@ -417,7 +415,6 @@ def _global_path(
     start: _Endpoint,
     goal: _Endpoint,
     params: SearchParams,
-    request: PlanRequest,
     blocked: BoolArray | None,
 ) -> FloatArray:
     """Least-cost path for `cost` per metre (V,) on the `allowed` chords, straightened."""
@@ -436,7 +433,7 @@ def _global_path(
     dense = densify(raw, 0.5 * rho_e)
     ok_at = None if blocked is None else ~blocked
     relaxed = relax_path(dense, model.locator, ok_at, max_shift_m=0.5 * rho_e)
-    if _limit_violation(model, relaxed, params, request, blocked) is not None:
+    if _limit_violation(model, relaxed, params, blocked) is not None:
         # Straightening would leave admissible ground: keep the graph's own chords, each
         # on admissible ground by construction, driven straight vertex to vertex.
         return raw

@@ -37,7 +37,7 @@ def local_relief_m(mesh: Mesh, radius_m: float) -> FloatArray:
         z[mesh.vertex_cell] = mesh.raw_z_m
         weight[mesh.vertex_cell] = 1.0
         plan_area = float(np.sum(_plan_areas(mesh)))
-        cell_m = np.sqrt(plan_area / max(len(mesh.faces) / 2, 1)) if _dense(mesh) else None
+        cell_m = np.sqrt(plan_area / max(len(mesh.faces) / 2, 1)) if mesh.is_full_grid else None
         if cell_m is not None:
             sigma = radius_m / cell_m
             num = gaussian_filter(z.reshape(h, w), sigma, mode="nearest")
@@ -53,13 +53,6 @@ def _plan_areas(mesh: Mesh) -> FloatArray:
     p = mesh.vertices[mesh.faces][:, :, :2]
     u, v = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     return np.asarray(0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]), dtype=np.float64)
-
-
-def _dense(mesh: Mesh) -> bool:
-    """Tell a full grid mesh (two faces per cell, True) from a simplified TIN (False)."""
-    assert mesh.grid_shape is not None
-    h, w = mesh.grid_shape
-    return len(mesh.faces) >= 1.5 * mesh.n_vertices * (h - 1) * (w - 1) / (h * w)
 
 
 def path_slopes_deg(xyz_m: FloatArray, window_m: float) -> FloatArray:

@@ -72,7 +72,7 @@ def vertex_slopes_deg(mesh: Mesh, face_slope_deg: FloatArray) -> FloatArray:
 
 def surface_graph(mesh: Mesh) -> SurfaceGraph:
     """Return the chord graph of `mesh` (16-neighbour stencil on full raster grids)."""
-    pairs = _grid_pairs(mesh) if _is_full_grid(mesh) else _tin_pairs(mesh)
+    pairs = _grid_pairs(mesh) if mesh.is_full_grid else _tin_pairs(mesh)
     tails, heads = pairs
     # the vehicle drives the real terrain: lengths and grades from the source heights
     real = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])
@@ -81,7 +81,7 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
     slope = np.arctan2(np.abs(step[:, 2]), plan)
     around = vertex_slopes_deg(mesh, face_slopes_deg(mesh))
     ground = np.maximum(around[tails], around[heads])
-    if mesh.vertex_cell is not None and _is_full_grid(mesh):
+    if mesh.is_full_grid:
         # grade of each half-chord too: the chord is draped over the faces it crosses
         mid, via = _grid_midpoint_heights(mesh, tails, heads)
         ground = np.maximum(ground, np.maximum(around[via[:, 0]], around[via[:, 1]]))
@@ -96,16 +96,6 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
         slope_deg=np.degrees(slope),
         ground_slope_deg=ground,
     )
-
-
-def _is_full_grid(mesh: Mesh) -> bool:
-    """Tell whether every face joins raster-adjacent cells (a grid mesh, not a TIN)."""
-    if mesh.vertex_cell is None or mesh.grid_shape is None:
-        return False
-    w = mesh.grid_shape[1]
-    cells = mesh.vertex_cell[mesh.faces]
-    rows, cols = cells // w, cells % w
-    return bool((np.ptp(rows, axis=1) <= 1).all() and (np.ptp(cols, axis=1) <= 1).all())
 
 
 def _grid_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:

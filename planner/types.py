@@ -323,8 +323,32 @@ class Mesh:
         count = coo_matrix((np.ones(len(lo), np.int32), (lo, hi)), shape=(n, n)).tocsr()
         count.sum_duplicates()
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(count.indptr))
-        self.__dict__["_edge_face_count"] = _readonly(count.data.astype(np.int64))
+        self.__dict__["edge_face_counts"] = _readonly(count.data.astype(np.int64))
         return _readonly(np.column_stack([rows, count.indices.astype(np.int64)]))
+
+    @cached_property
+    def edge_face_counts(self) -> IndexArray:
+        """Ndarray of shape (E,), int64: faces using each edge (1: boundary or hole, 2: inside).
+
+        Found in the same pass as :attr:`edges`, which stores it.
+        """
+        _ = self.edges
+        counts: IndexArray = self.__dict__["edge_face_counts"]
+        return counts
+
+    @cached_property
+    def face_edges(self) -> IndexArray:
+        """Ndarray of shape (F, 3), int64: column k is the edge from corner k to corner k+1.
+
+        Rows of :attr:`edges` are sorted, so each face edge is found by a binary search
+        of its key ``lo * V + hi`` (no second sort of the 3F half-edges).
+        """
+        n = np.int64(self.n_vertices)
+        keys = self.edges[:, 0] * n + self.edges[:, 1]
+        a = self.faces.ravel()
+        b = self.faces[:, [1, 2, 0]].ravel()
+        wanted = np.minimum(a, b) * n + np.maximum(a, b)
+        return _readonly(np.searchsorted(keys, wanted).reshape(-1, 3).astype(np.int64))
 
     @cached_property
     def _half_edges(self) -> IndexArray:
@@ -348,8 +372,7 @@ class Mesh:
     @cached_property
     def boundary_edges(self) -> IndexArray:
         """Ndarray of shape (B, 2), int64: edges used by exactly one face, rows sorted."""
-        edges = self.edges
-        return _readonly(edges[self.__dict__["_edge_face_count"] == 1])
+        return _readonly(self.edges[self.edge_face_counts == 1])
 
     @cached_property
     def boundary_vertices(self) -> BoolArray:
@@ -357,6 +380,16 @@ class Mesh:
         mask = np.zeros(self.n_vertices, dtype=bool)
         mask[self.boundary_edges.ravel()] = True
         return _readonly(mask)
+
+    @cached_property
+    def is_full_grid(self) -> bool:
+        """True for a raster grid mesh: every face joins raster-adjacent cells (not a TIN)."""
+        if self.vertex_cell is None or self.grid_shape is None:
+            return False
+        w = self.grid_shape[1]
+        cells = self.vertex_cell[self.faces]
+        rows, cols = cells // w, cells % w
+        return bool((np.ptp(rows, axis=1) <= 1).all() and (np.ptp(cols, axis=1) <= 1).all())
 
     # -- adjacency ---------------------------------------------------------------------
 

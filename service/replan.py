@@ -35,7 +35,7 @@ import urllib.request
 from collections.abc import AsyncIterator
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from planner import PlannerError
 from service.config import Settings
@@ -86,25 +86,17 @@ class ReplanQueueStore(Store):
         super().__init__(path, busy_timeout_s=busy_timeout_s)
         self._claimed: dict[str, str] = {}  # plan id -> lease
 
+    # a constant of this class, never user input
+    QUEUE_FILTER: ClassVar[str] = (
+        " AND id IN (SELECT plan_id FROM standing_revisions WHERE status = 'pending')"
+    )
+
     def claim_next(self, lease: str) -> PlanRecord | None:
         """Claim the oldest queued plan of a pending standing revision."""
-        now = time.time()
-        with self.write() as conn:
-            row = conn.execute(
-                "SELECT id FROM plans WHERE status = 'queued' AND id IN"
-                " (SELECT plan_id FROM standing_revisions WHERE status = 'pending')"
-                " ORDER BY created_at, id LIMIT 1"
-            ).fetchone()
-            if row is None:
-                return None
-            conn.execute(
-                "UPDATE plans SET status = 'running', lease = ?, attempts = attempts + 1,"
-                " worker_pid = NULL, started_at = ?, updated_at = ?, progress = '{}'"
-                " WHERE id = ?",
-                (lease, now, now, row["id"]),
-            )
-            self._claimed[str(row["id"])] = lease
-        return self.get_plan(str(row["id"]))
+        plan = super().claim_next(lease)
+        if plan is not None:
+            self._claimed[plan.id] = lease
+        return plan
 
     def recover_interrupted(self) -> list[str]:
         """Re-queue what this pool claimed and left running, and orphans of dead workers."""

@@ -31,7 +31,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 PlanStatus = Literal["queued", "running", "done", "failed"]
 ACTIVE: tuple[PlanStatus, ...] = ("queued", "running")
@@ -213,6 +213,9 @@ class Store:
     busy_timeout_s : float
         How long a writer waits for another writer before giving up.
     """
+
+    QUEUE_FILTER: ClassVar[str] = ""
+    """Extra SQL condition on the plans :meth:`claim_next` may take (subclasses narrow it)."""
 
     def __init__(self, path: Path, *, busy_timeout_s: float = 30.0) -> None:
         self.path = Path(path)
@@ -493,7 +496,9 @@ class Store:
         now = time.time()
         with self.write() as conn:
             row = conn.execute(
-                "SELECT id FROM plans WHERE status = 'queued' ORDER BY created_at, id LIMIT 1"
+                "SELECT id FROM plans WHERE status = 'queued'"
+                + self.QUEUE_FILTER
+                + " ORDER BY created_at, id LIMIT 1"
             ).fetchone()
             if row is None:
                 return None
