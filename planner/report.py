@@ -26,9 +26,12 @@ RELIEF_RADIUS_RHO_E = 10.0
 def local_relief_m(mesh: Mesh, radius_m: float) -> FloatArray:
     """Return each vertex's source height minus the mean height around it, (V,) metres.
 
-    The mean is a Gaussian of standard deviation `radius_m` over the terrain (on the
-    raster for raster meshes, by heat diffusion on TINs). Negative values are low
-    ground: valley floors and hollows; positive values crests and knolls.
+    The mean is a Gaussian of standard deviation `radius_m` over the terrain. For meshes
+    made from a raster (full grids and their simplified TINs) it is a normalised
+    convolution of the vertices' heights on the raster's cells: one Gaussian filter,
+    however many vertices (on a TIN the mean is over its vertices, which are denser
+    where the terrain is rough). Other TINs use heat diffusion over the mesh. Negative
+    values are low ground (valley floors, hollows), positive ones crests and knolls.
     """
     if mesh.vertex_cell is not None and mesh.grid_shape is not None:
         h, w = mesh.grid_shape
@@ -36,23 +39,29 @@ def local_relief_m(mesh: Mesh, radius_m: float) -> FloatArray:
         weight = np.zeros(h * w)
         z[mesh.vertex_cell] = mesh.raw_z_m
         weight[mesh.vertex_cell] = 1.0
-        plan_area = float(np.sum(_plan_areas(mesh)))
-        cell_m = np.sqrt(plan_area / max(len(mesh.faces) / 2, 1)) if mesh.is_full_grid else None
-        if cell_m is not None:
-            sigma = radius_m / cell_m
-            num = gaussian_filter(z.reshape(h, w), sigma, mode="nearest")
-            den = gaussian_filter(weight.reshape(h, w), sigma, mode="nearest")
-            mean = (num / np.maximum(den, 1e-12)).ravel()[mesh.vertex_cell]
-            return np.asarray(mesh.raw_z_m - mean, dtype=np.float64)
+        sigma = radius_m / _cell_size_m(mesh)
+        num = gaussian_filter(z.reshape(h, w), sigma, mode="nearest")
+        den = gaussian_filter(weight.reshape(h, w), sigma, mode="nearest")
+        mean = (num / np.maximum(den, 1e-12)).ravel()[mesh.vertex_cell]
+        return np.asarray(mesh.raw_z_m - mean, dtype=np.float64)
     raw = Mesh(vertices=np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m]), faces=mesh.faces)
     smoothed = _smooth_tin(raw, radius_m)
     return np.asarray(mesh.raw_z_m - smoothed.vertices[:, 2], dtype=np.float64)
 
 
-def _plan_areas(mesh: Mesh) -> FloatArray:
-    p = mesh.vertices[mesh.faces][:, :, :2]
-    u, v = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    return np.asarray(0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]), dtype=np.float64)
+def _cell_size_m(mesh: Mesh) -> float:
+    """Mean raster cell size in metres: the affine fit of vertex positions to (col, row).
+
+    Valid for full grids and for TINs of them alike (the frame is nearly affine over a
+    tile), unlike face counts, which only a full grid ties to the cell size.
+    """
+    assert mesh.vertex_cell is not None
+    assert mesh.grid_shape is not None
+    w = mesh.grid_shape[1]
+    rows, cols = mesh.vertex_cell // w, mesh.vertex_cell % w
+    design = np.column_stack([cols, rows, np.ones(len(rows))]).astype(np.float64)
+    (ax, ay), (bx, by), _ = np.linalg.lstsq(design, mesh.vertices[:, :2], rcond=None)[0]
+    return float(np.sqrt(abs(ax * by - ay * bx)))
 
 
 def path_slopes_deg(xyz_m: FloatArray, window_m: float) -> FloatArray:
