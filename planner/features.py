@@ -35,13 +35,26 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from planner.curvature import MeshTopology, mesh_topology, principal_curvatures
-from planner.params import FeatureParams
-from planner.types import BoolArray, Curvature, FeatureLines, FloatArray, IndexArray, Mesh
+from planner.mesh import _smooth_tin, build_mesh
+from planner.params import FeatureParams, MeshParams
+from planner.scale import select_feature_scale
+from planner.types import (
+    BoolArray,
+    Curvature,
+    FeatureLines,
+    FloatArray,
+    IndexArray,
+    Mesh,
+    Terrain,
+)
 
 __all__ = [
     "LineSet",
+    "analysis_mesh",
+    "block_mean",
     "extract_features",
     "features_geojson",
+    "interior_vertices",
     "invert_mesh",
     "ridge_lines",
     "salience_threshold",
@@ -129,55 +142,162 @@ def _mean_edge_length_m(points_m: FloatArray, topology: MeshTopology) -> float:
     return float(np.linalg.norm(points_m[b] - points_m[a], axis=1).mean())
 
 
-def salience_threshold(mesh: Mesh, params: FeatureParams, *, rho_e: float | None = None) -> float:
+SAMPLES_PER_SCALE = 3.0
+"""Lines are found on a grid of at most ``sigma / 3`` spacing: after a Gaussian of width
+``sigma`` the heights hold nothing finer (a wave of that spacing's Nyquist is damped to
+``exp(-9 pi^2 / 2)``), and central differences there are within 3 % of exact."""
+
+
+def salience_threshold(params: FeatureParams, scale_m: float) -> float:
     """Return the strength a line needs to be kept, ``k_ref * L_min`` (dimensionless).
 
-    ``k_ref = min_height_m / feature_scale_m**2`` (1/m) is the crest curvature of a
-    Gaussian ridge of that height and width; ``L_min = min_length_edges * rho_e`` (m).
+    ``k_ref = min_height_m / sigma**2`` (1/m) is the crest curvature of a Gaussian ridge
+    of that height and width; ``L_min = min_length_scales * sigma`` (m).
     """
-    rho_e = rho_e or mesh.mean_edge_length_m
-    scale_m = params.feature_scale_m or rho_e
-    return float(params.min_height_m / scale_m**2 * params.min_length_edges * rho_e)
+    return float(params.min_height_m / scale_m**2 * params.min_length_scales * scale_m)
+
+
+def analysis_mesh(terrain: Terrain | Mesh, scale_m: float) -> Mesh:
+    """Return the surface the lines are found on: the terrain smoothed at `scale_m`.
+
+    A raster is block-averaged to a spacing of at most ``scale_m / 3`` and smoothed by the
+    remaining width on that grid, so the cost follows the feature scale, not the cell
+    count (a 1201 x 1201 tile at a 220 m scale is analysed on 400 x 400 cells). A TIN is
+    smoothed on itself by heat diffusion of its raw heights.
+    """
+    if isinstance(terrain, Mesh):
+        raw = Mesh(
+            vertices=np.column_stack([terrain.vertices[:, :2], terrain.raw_z_m]),
+            faces=terrain.faces,
+            raw_z_m=terrain.raw_z_m,
+            georef=terrain.georef,
+        )
+        return _smooth_tin(raw, scale_m)
+    dy_m, dx_m = terrain.spacing_m
+    cell_m = float(np.sqrt(dx_m * dy_m))
+    block = max(1, int(scale_m / (SAMPLES_PER_SCALE * cell_m)))
+    coarse = block_mean(terrain, block) if block > 1 else terrain
+    # a b x b block mean is a kernel of variance (b^2 - 1) / 12 cells^2: smooth the rest
+    residual = np.sqrt(max(scale_m**2 - (block * block - 1) / 12.0 * cell_m**2, 0.0))
+    return build_mesh(coarse, MeshParams(smooth_m=residual))
+
+
+def block_mean(terrain: Terrain, block: int) -> Terrain:
+    """Return the raster averaged over `block` x `block` cells (trailing partial blocks dropped).
+
+    A block is valid when at least half its cells are; positions are the blocks' mean
+    positions, so curvilinear (lon/lat) grids stay exact.
+    """
+    h, w = terrain.shape
+    hb, wb = h // block, w // block
+    if hb < 2 or wb < 2:
+        return terrain
+
+    def mean(a: FloatArray) -> FloatArray:
+        cut = a[: hb * block, : wb * block]
+        return np.asarray(cut.reshape(hb, block, wb, block).mean(axis=(1, 3)), dtype=np.float64)
+
+    return Terrain(
+        elevation_m=mean(terrain.elevation_m),
+        valid=mean(terrain.valid.astype(np.float64)) >= 0.5,
+        x_m=mean(terrain.x_m),
+        y_m=mean(terrain.y_m),
+        georef=terrain.georef,
+    )
+
+
+def interior_vertices(
+    mesh: Mesh, topology: MeshTopology, band_m: float, *, min_hole_m: float = 0.0
+) -> BoolArray:
+    """Return (V,) bool: vertices at least `band_m` (plan distance) from the mesh boundary.
+
+    The boundary is the tile border and every no-data hole; within a band of the
+    smoothing scale the kernel sees past the edge, so lines there stray (measured up to
+    165 m off the crest on an analytic ridge field before this band existed). Holes
+    whose plan extent is under `min_hole_m` (a TIN's dropped slivers, a few missing
+    cells) barely change a surface smoothed at a larger scale, and get no band.
+    """
+    boundary = topology.boundary
+    if band_m <= 0 or not boundary.any():
+        return np.ones(mesh.n_vertices, dtype=bool)
+    xy = mesh.vertices[:, :2]
+    edges = topology.edges
+    loop_edges = edges[boundary[edges[:, 0]] & boundary[edges[:, 1]]]
+    n = mesh.n_vertices
+    graph = coo_matrix(
+        (np.ones(len(loop_edges)), (loop_edges[:, 0], loop_edges[:, 1])), shape=(n, n)
+    )
+    _, label = connected_components(graph, directed=False)
+    ids = np.flatnonzero(boundary)
+    lab = label[ids]
+    # plan extent of each boundary loop: the diagonal of its bounding box
+    lo = np.full((label.max() + 1, 2), np.inf)
+    hi = np.full((label.max() + 1, 2), -np.inf)
+    np.minimum.at(lo, lab, xy[ids])
+    np.maximum.at(hi, lab, xy[ids])
+    extent = np.hypot(*(hi - lo).T)
+    edge = ids[extent[lab] >= min_hole_m]
+    if not len(edge):
+        return np.ones(n, dtype=bool)
+    distance, _ = cKDTree(xy[edge]).query(xy, distance_upper_bound=band_m)
+    return np.asarray(~np.isfinite(distance), dtype=bool)
 
 
 def extract_features(
-    mesh: Mesh,
+    terrain: Terrain | Mesh,
     params: FeatureParams | None = None,
     *,
     progress: Progress | None = None,
 ) -> FeatureLines:
-    """Find the salient ridge and valley lines of a terrain mesh.
+    """Find the salient ridge and valley lines of a terrain at its feature scale.
 
     Parameters
     ----------
-    mesh : Mesh
-        The analysis mesh (smoothed: the smoothing length is the feature scale), local
-        ENU metres. Grids, TINs, boundaries and holes are all fine.
+    terrain : Terrain or Mesh
+        A raster tile (the lines are found on its own grid, whatever mesh the plan
+        uses, so a full grid and its TIN share them), or a TIN in local ENU metres.
     params : FeatureParams, optional
-        Salience threshold, curvature neighbourhood and fragment joining; defaults to
-        ``FeatureParams()``.
+        Feature scale, salience threshold and fragment joining; defaults to
+        ``FeatureParams()`` (the scale chosen from the terrain).
     progress : callable(stage: str, fraction: float), optional
         Called with a stage name and the fraction done (0..1) of the whole extraction.
 
     Returns
     -------
     FeatureLines
-        Ridges first, then valleys; points in local ENU metres.
+        Ridges first, then valleys; points in local ENU metres; ``scale_m`` the feature
+        scale used.
     """
     params = params or FeatureParams()
     report = progress or _no_progress
-    report("topology", 0.0)
+    report("scale", 0.0)
+    if params.feature_scale_m is not None:
+        scale_m, selected = params.feature_scale_m, False
+    else:
+        scale_m, selected = select_feature_scale(terrain).scale_m, True
+    report("smoothing", 0.05)
+    if params.presmoothed:
+        mesh = terrain if isinstance(terrain, Mesh) else build_mesh(terrain, MeshParams(smooth_m=0))
+    else:
+        mesh = analysis_mesh(terrain, scale_m)
+    report("topology", 0.1)
     topology = mesh_topology(mesh)
     rho_e = _mean_edge_length_m(mesh.vertices, topology)
-    report("curvature", 0.1)
+    report("curvature", 0.2)
     curvature = principal_curvatures(mesh, rings=params.rings, topology=topology)
-    threshold = salience_threshold(mesh, params, rho_e=rho_e)
+    threshold = salience_threshold(params, scale_m)
+    allowed = interior_vertices(mesh, topology, params.border_scales * scale_m, min_hole_m=scale_m)
     report("ridges", 0.6)
-    ridges = ridge_lines(mesh.vertices, curvature, topology, params, rho_e=rho_e)
+    ridges = ridge_lines(mesh.vertices, curvature, topology, params, rho_e=rho_e, allowed=allowed)
     ridges = ridges.select(ridges.strength >= threshold)
     report("valleys", 0.8)
     valleys = ridge_lines(
-        mesh.vertices * _MIRROR, curvature.inverted(), topology, params, rho_e=rho_e
+        mesh.vertices * _MIRROR,
+        curvature.inverted(),
+        topology,
+        params,
+        rho_e=rho_e,
+        allowed=allowed,
     )
     valleys = valleys.select(valleys.strength >= threshold)
     report("done", 1.0)
@@ -189,6 +309,9 @@ def extract_features(
         length_m=np.r_[ridges.length_m, valleys.length_m],
         ridge_vertices=ridges.vertices(),
         valley_vertices=valleys.vertices(),
+        scale_m=scale_m,
+        scale_selected=selected,
+        threshold=threshold,
     )
 
 
@@ -199,6 +322,7 @@ def ridge_lines(
     params: FeatureParams | None = None,
     *,
     rho_e: float | None = None,
+    allowed: BoolArray | None = None,
 ) -> LineSet:
     """Return every ridge line of a surface, unfiltered (valleys: pass the mirror image).
 
@@ -214,6 +338,9 @@ def ridge_lines(
         Only the joining parameters are used here.
     rho_e : float, optional
         Mean edge length in metres, if already known.
+    allowed : ndarray of shape (V,), bool, optional
+        Where lines may run: crossings whose nearer edge end is not allowed are
+        dropped, and lines split there (e.g. :func:`interior_vertices`).
 
     Returns
     -------
@@ -223,6 +350,9 @@ def ridge_lines(
     params = params or FeatureParams()
     nodes = _edge_crossings(points_m, curvature, topology)
     pos, k, near, seg = _face_segments(topology, nodes)
+    if allowed is not None and len(seg):
+        node_ok = np.where(near >= 0, allowed[np.maximum(near, 0)], True)
+        seg = seg[node_ok[seg].all(axis=1)]
     rho_e = rho_e or _mean_edge_length_m(points_m, topology)
     seg = _contract_zero_segments(pos, seg, 1e-9 * rho_e)
     bridges = _join_ends(

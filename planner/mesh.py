@@ -8,7 +8,7 @@ cells leave holes. A TIN read from a file is smoothed on the mesh itself.
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
+from scipy.ndimage import gaussian_filter, map_coordinates
 from scipy.sparse import diags
 from scipy.sparse.linalg import splu
 
@@ -146,12 +146,66 @@ def smooth_raster(terrain: Terrain, smooth_m: float | None) -> FloatArray:
         return terrain.elevation_m.copy()
     sigma_cells = (sigma_m / dy_m, sigma_m / dx_m)
     if terrain.valid.all():
-        return gaussian_filter(terrain.elevation_m, sigma_cells, mode="nearest")
-    weight = terrain.valid.astype(np.float64)
-    num = gaussian_filter(terrain.elevation_m * weight, sigma_cells, mode="nearest")
-    den = gaussian_filter(weight, sigma_cells, mode="nearest")
-    smoothed = np.divide(num, den, out=terrain.elevation_m.copy(), where=den > 1e-9)
-    return np.where(terrain.valid, smoothed, terrain.elevation_m)
+        return gaussian_mean(terrain.elevation_m, None, sigma_cells)
+    smoothed = gaussian_mean(terrain.elevation_m, terrain.valid.astype(np.float64), sigma_cells)
+    return np.where(terrain.valid & np.isfinite(smoothed), smoothed, terrain.elevation_m)
+
+
+#: Above this many cells, a Gaussian is applied on a block-averaged grid (see gaussian_mean).
+_PYRAMID_SIGMA_CELLS = 16.0
+
+
+def gaussian_mean(
+    values: FloatArray, weight: FloatArray | None, sigma_cells: tuple[float, float]
+) -> FloatArray:
+    """Return the Gaussian-weighted mean of a raster, ndarray of shape (H, W), float64.
+
+    ``G * (w v) / G * w`` (normalised convolution; `weight` None: all ones), with
+    ``mode="nearest"`` at the border; NaN where the weights vanish. A direct Gaussian
+    costs ``O(H W sigma)``; wide ones (more than ``_PYRAMID_SIGMA_CELLS`` cells, e.g. a
+    feature scale of kilometres on a 30 m tile) are applied to ``b x b`` block means,
+    ``b = sigma / 4`` cells, with the residual width ``sqrt(sigma^2 - (b^2 - 1) / 12)``
+    (a block mean is itself a kernel of that variance), and read back by bilinear
+    interpolation: ``O(H W)`` whatever the width. Measured against the direct filter
+    on a rough 1201 x 1201 raster: within 0.07 % of the height range inside, 1.3 % within
+    a few sigma of the border (where the feature stage drops lines anyway).
+    """
+    sy, sx = sigma_cells
+    w = np.ones_like(values) if weight is None else weight
+    block = int(min(sy, sx) // 4) if min(sy, sx) > _PYRAMID_SIGMA_CELLS else 1
+    if block <= 1:
+        num = gaussian_filter(values * w, sigma_cells, mode="nearest")
+        den = num if weight is None else gaussian_filter(w, sigma_cells, mode="nearest")
+        if weight is None:
+            return np.asarray(num, dtype=np.float64)
+        return np.asarray(np.where(den > 1e-9, num / np.maximum(den, 1e-300), np.nan))
+    h, ww = values.shape
+    ph, pw = -h % block, -ww % block
+    vw = np.pad(values * w, ((0, ph), (0, pw)), mode="edge")
+    wp = np.pad(w, ((0, ph), (0, pw)), mode="edge")
+    hb, wb = vw.shape[0] // block, vw.shape[1] // block
+    vw = vw.reshape(hb, block, wb, block).mean(axis=(1, 3))
+    wp = wp.reshape(hb, block, wb, block).mean(axis=(1, 3))
+    residual = tuple(
+        np.sqrt(max(s * s - (block * block - 1) / 12.0, 0.0)) / block for s in (sy, sx)
+    )
+    num = gaussian_filter(vw, residual, mode="nearest")
+    den = gaussian_filter(wp, residual, mode="nearest")
+    coarse = np.where(den > 1e-9, num / np.maximum(den, 1e-300), np.nan)
+    rows = (np.arange(h) + 0.5) / block - 0.5
+    cols = (np.arange(ww) + 0.5) / block - 0.5
+    out = map_coordinates(
+        np.nan_to_num(coarse), np.meshgrid(rows, cols, indexing="ij"), order=1, mode="nearest"
+    )
+    if weight is not None:
+        valid = map_coordinates(
+            np.isfinite(coarse).astype(np.float64),
+            np.meshgrid(rows, cols, indexing="ij"),
+            order=1,
+            mode="nearest",
+        )
+        out = np.where(valid > 0.999, out, np.nan)
+    return np.asarray(out, dtype=np.float64)
 
 
 def diagonal_split(z: FloatArray, valid: BoolArray) -> BoolArray:
@@ -221,6 +275,10 @@ def grid_faces(z: FloatArray, valid: BoolArray) -> IndexArray:
     return np.asarray(faces[ok[faces].all(axis=1)], dtype=np.int64)
 
 
+MIN_TIN_CELLS_PER_VERTEX = 400
+"""The coarsest TIN keeps one vertex per this many raster cells (see :func:`tin_faces`)."""
+
+
 def tin_faces(z: FloatArray, valid: BoolArray, max_error_m: float) -> IndexArray:
     """Return an error-bounded TIN over the grid, ndarray of shape (F, 3), int64 cell indices.
 
@@ -235,7 +293,18 @@ def tin_faces(z: FloatArray, valid: BoolArray, max_error_m: float) -> IndexArray
     h, w = z.shape
     span = float(np.ptp(z[valid])) if valid.any() else 0.0
     heights = np.where(valid, z, z[valid].min() - 10.0 * (span + max_error_m) if valid.any() else 0)
-    tin = Delatin(heights.astype(np.float64), width=w, height=h, max_error=max_error_m)
+    heights = heights.astype(np.float64)
+    # A smooth tile meets a metres-sized bound with a handful of triangles kilometres
+    # long, too coarse for the distance fields and the walk (measured: 4 vertices on a
+    # 1201 x 1201 tile of 2 m relief). Tighten the bound until the TIN keeps at least
+    # one vertex per MIN_TIN_CELLS_PER_VERTEX cells.
+    floor = max(min(h * w, 1000), h * w // MIN_TIN_CELLS_PER_VERTEX)
+    bound = max_error_m
+    for _ in range(12):
+        tin = Delatin(heights, width=w, height=h, max_error=bound)
+        if len(tin.vertices) >= floor:
+            break
+        bound /= 4.0
     cols = np.rint(tin.vertices[:, 0]).astype(np.int64)
     rows = (h - 1) - np.rint(tin.vertices[:, 1]).astype(np.int64)  # pydelatin's y runs up
     cell = rows * w + cols

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.params import SearchParams
+from planner.params import Lengths, SearchParams
 from planner.types import FloatArray
 
 
@@ -49,14 +49,15 @@ def repulsive_potential(
 
 
 def total_potential(
-    rho_goal_m: FloatArray, rho_m: FloatArray, rho_e_m: float, params: SearchParams
+    rho_goal_m: FloatArray, rho_m: FloatArray, lengths: Lengths, params: SearchParams
 ) -> FloatArray:
-    """Return ``U = U_att + U_rep`` per vertex, dimensionless (the paper's lengths in ``rho_e``)."""
-    d_m = params.transition_rho_e * rho_e_m
-    rho_o_m = params.influence_rho_e * rho_e_m
-    return attractive_potential(rho_goal_m, d_m, params.zeta) + repulsive_potential(
-        rho_m, rho_o_m, params.repulsion, clamp=params.clamp
-    )
+    """Return ``U = U_att + U_rep`` per vertex, dimensionless.
+
+    ``d`` and ``rho_o`` are `lengths` in metres (the tile's feature scale, not the mesh).
+    """
+    return attractive_potential(
+        rho_goal_m, lengths.transition_m, params.zeta
+    ) + repulsive_potential(rho_m, lengths.keep_off_m, params.repulsion, clamp=params.clamp)
 
 
 def cost_per_metre(
@@ -66,6 +67,8 @@ def cost_per_metre(
     *,
     preferred_m: FloatArray | None = None,
     preference: float = 0.0,
+    crossing_factor: FloatArray | None = None,
+    height_cost: FloatArray | None = None,
 ) -> FloatArray:
     """Return the global planner's cost per metre of travel, >= 1, per vertex.
 
@@ -90,9 +93,21 @@ def cost_per_metre(
         Geodesic distance to the sought lines, metres.
     preference : float
         Extra cost per metre at ``rho_o`` or more from the sought lines.
+    crossing_factor : ndarray of shape (V,), float64, optional
+        Multiplies the obstacle penalty per vertex (>= 1): where the avoided line stands
+        higher, crossing it costs more, so routes cross at passes.
+    height_cost : ndarray of shape (V,), float64, optional
+        Added per metre (>= 0): the same relief where no line was kept (the border
+        band, a ridge too weak to count), so a route cannot cross a ridge for free just
+        past the end of its line.
     """
     r = np.minimum(rho_m / rho_o_m, 1.0)
-    cost = 1.0 + weight * (1.0 - r) ** 2
+    penalty = weight * (1.0 - r) ** 2
+    if crossing_factor is not None:
+        penalty = penalty * crossing_factor
+    cost = 1.0 + penalty
+    if height_cost is not None:
+        cost = cost + height_cost
     if preferred_m is not None and preference > 0:
         cost = cost + preference * np.minimum(preferred_m / rho_o_m, 1.0)
     return np.asarray(cost, dtype=np.float64)

@@ -67,56 +67,68 @@ class MeshParams:
 class FeatureParams:
     """How ridge and valley lines are found and which of them count.
 
+    Every length here is in metres or in units of the feature scale ``sigma``, never in
+    mesh edges, so a full grid, its simplified TIN and the same terrain at another
+    resolution get the same lines.
+
     A line counts (is *salient*) when its strength, the integral of its curvature along
     it, reaches ``k_ref * L_min`` (``spec/algorithm.md`` section 3) with
-    ``k_ref = min_height_m / feature_scale_m**2``, the crest curvature of a Gaussian
-    ridge of that height and width, and ``L_min = min_length_edges`` mean edge lengths.
-    So the user states the smallest terrain feature that matters in metres, and the
-    same value means the same on every tile and mesh resolution.
+    ``k_ref = min_height_m / sigma**2``, the crest curvature of a Gaussian ridge of that
+    height and width, and ``L_min = min_length_scales * sigma``.
 
     Attributes
     ----------
+    feature_scale_m : float or None
+        ``sigma``: the Gaussian smoothing length (standard deviation) in metres at which
+        the lines are found; terrain features narrower than about this are smoothed
+        away. None: chosen from the terrain by automatic scale selection
+        (:func:`planner.scale.select_feature_scale`), the width of its dominant ridges.
     min_height_m : float
         Height in metres of the smallest ridge (or depth of the smallest valley) that
-        should count, at the feature scale: a crest ``min_height_m`` above flanks one
-        ``feature_scale_m`` away, followed for ``L_min``. Larger keeps fewer lines.
-    feature_scale_m : float or None
-        Width (Gaussian standard deviation) in metres of that smallest feature: pass the
-        smoothing length of :class:`MeshParams` (``smooth_m``) when it was set. None:
-        the mesh's mean edge length ``rho_e``, which matches MeshParams' default
-        smoothing of one cell.
-    min_length_edges : float
-        ``L_min`` as a multiple of the mean edge length ``rho_e`` (spec: about 5).
+        should count at the feature scale. Larger keeps fewer lines.
+    min_length_scales : float
+        ``L_min`` in units of ``sigma``: a line must be about this long at that
+        curvature to count.
+    border_scales : float
+        Lines are dropped within this many ``sigma`` of the tile border or of a no-data
+        hole, where the smoothing kernel sees the edge and the derivatives bend lines.
     rings : int
-        Neighbourhood of the curvature fit in edges (1: one-ring, 2: two-ring).
+        Neighbourhood of the curvature fit in edges (1: one-ring, 2: two-ring) where a
+        fit is used (TINs, raster borders).
     join_distance_edges : float
-        Fragments whose ends are closer than this many mean edge lengths are joined...
+        Fragments whose ends are closer than this many edges of the analysis mesh are
+        joined (a numerical repair of the mesh, not a terrain length) ...
     join_angle_deg : float
         ... when their end directions and the gap between them agree within this angle.
+    presmoothed : bool
+        The terrain given is already the analysis surface at ``feature_scale_m`` (e.g. a
+        mesh built with that smoothing): find the lines on it as it is, at its own
+        resolution. Needs ``feature_scale_m``.
     """
 
-    min_height_m: float = 5.0
     feature_scale_m: float | None = None
-    min_length_edges: float = 5.0
+    min_height_m: float = 5.0
+    min_length_scales: float = 2.0
+    border_scales: float = 2.0
     rings: int = 1
     join_distance_edges: float = 1.0
     join_angle_deg: float = 45.0
+    presmoothed: bool = False
 
     def __post_init__(self) -> None:
+        if self.presmoothed and self.feature_scale_m is None:
+            raise InvalidInputError("presmoothed needs the feature_scale_m it was smoothed at")
         if not self.min_height_m >= 0:
             raise InvalidInputError(f"min_height_m must be >= 0 metres, got {self.min_height_m}")
         if self.feature_scale_m is not None and not self.feature_scale_m > 0:
             raise InvalidInputError(
                 f"feature_scale_m must be > 0 metres, got {self.feature_scale_m}"
             )
-        if not self.min_length_edges >= 0:
-            raise InvalidInputError(f"min_length_edges must be >= 0, got {self.min_length_edges}")
+        for name in ("min_length_scales", "border_scales", "join_distance_edges"):
+            if not getattr(self, name) >= 0:
+                raise InvalidInputError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.rings not in (1, 2, 3):
             raise InvalidInputError(f"rings must be 1, 2 or 3, got {self.rings}")
-        if not self.join_distance_edges >= 0:
-            raise InvalidInputError(
-                f"join_distance_edges must be >= 0, got {self.join_distance_edges}"
-            )
         if not 0 <= self.join_angle_deg <= 90:
             raise InvalidInputError(f"join_angle_deg must be in [0, 90], got {self.join_angle_deg}")
 
@@ -125,12 +137,58 @@ class FeatureParams:
         return _fingerprint(self)
 
 
+KEEP_OFF_SCALES = 1.5
+"""Default keep-off ``rho_o`` in feature scales: a Gaussian ridge of width ``sigma`` has
+its crest line at 0 and the valley lines at its feet about ``2.4 sigma`` away, so
+``1.5 sigma`` keeps a covert route off the upper flank without walling in the floor."""
+
+TRANSITION_PER_KEEP_OFF = 2.5
+"""``d / rho_o``: the paper's ratio (``d = 10 rho_e``, ``rho_o = 4 rho_e``)."""
+
+STEP_PER_KEEP_OFF = 1.0 / 40.0
+"""``omega / rho_o``: the paper's ratio (``omega = 0.1 rho_e``, ``rho_o = 4 rho_e``)."""
+
+RELIEF_RADIUS_SCALES = 3.0
+"""Radius of the reports' relative height (TPI) in feature scales."""
+
+
+@dataclass(frozen=True)
+class Lengths:
+    """The planner's lengths on one tile, metres (from :meth:`SearchParams.lengths`).
+
+    Attributes
+    ----------
+    scale_m : float
+        The feature scale ``sigma`` the lines were found at.
+    keep_off_m : float
+        ``rho_o``: how far the avoided lines repel.
+    transition_m : float
+        ``d``: where the attractive well turns from parabolic to conic.
+    step_m : float
+        ``omega``: the descent's step.
+    relief_radius_m : float
+        Radius (Gaussian standard deviation) of the relative height, on raw heights.
+    """
+
+    scale_m: float
+    keep_off_m: float
+    transition_m: float
+    step_m: float
+    relief_radius_m: float
+
+    def as_dict(self) -> dict[str, float]:
+        """Return the lengths as a JSON-ready dict, rounded to centimetres."""
+        return {k: round(float(v), 2) for k, v in self.__dict__.items()}
+
+
 @dataclass(frozen=True, kw_only=True)
 class SearchParams:
     """Potentials, descent and vehicle limits of a plan (``spec/algorithm.md`` 5-7).
 
-    Lengths of the paper's method are multiples of the mesh's mean edge length
-    ``rho_e``, so the same values mean the same on every mesh (paper defaults).
+    Every length is in metres. Left at None, each derives from the tile's feature scale
+    ``sigma`` (:attr:`planner.types.FeatureLines.scale_m`), never from the mesh's edge
+    length, so a full grid and its simplified TIN plan with the same lengths
+    (:meth:`lengths`).
 
     Attributes
     ----------
@@ -139,13 +197,19 @@ class SearchParams:
         gap example).
     eta : float or None
         Weight of the repulsive potential; None: ``1 - zeta`` (the paper's rule).
-    transition_rho_e : float
-        ``d``: where the attractive well turns from parabolic to conic, in ``rho_e``.
-    influence_rho_e : float
-        ``rho_o``: how far the obstacle lines repel, in ``rho_e``. The path then keeps
-        about ``0.6-1.0 rho_o`` from them (:meth:`keep_off_m` gives metres).
-    step_rho_e : float
-        ``omega``: the descent's step length, in ``rho_e``.
+    keep_off_m : float or None
+        ``rho_o``: how far the avoided lines repel, metres. The descent then keeps about
+        ``0.6-1.0 rho_o`` from them. None: ``keep_off_scales * sigma``.
+    keep_off_scales : float
+        The default ``rho_o`` in feature scales.
+    transition_m : float or None
+        ``d``: where the attractive well turns from parabolic to conic, metres. None:
+        2.5 ``rho_o`` (the paper's ratio).
+    step_m : float or None
+        ``omega``: the descent's step, metres. None: ``rho_o / 40`` (the paper's ratio).
+    relief_radius_m : float or None
+        Radius of the reports' relative height (TPI on the raw heights), metres. None:
+        3 ``sigma``.
     clamp : float
         Smallest ``r = rho / rho_o`` the repulsion uses (solver distances at a line are 0).
     max_slope_deg : float
@@ -155,6 +219,12 @@ class SearchParams:
     feature_weight : float
         The global planner's penalty at an obstacle line: the cost per metre there is
         ``1 + feature_weight`` times the cost far from it, falling to 1 at ``rho_o``.
+    pass_weight : float
+        How much the height of an avoided line, relative to its surroundings, raises
+        the penalty of crossing it: crossing where the ridge stands ``sigma``-scale
+        relief ``H`` high costs ``1 + pass_weight * H / H_ref`` times the penalty, so a
+        covert route crosses a ridge at its saddle (a surveil route leaves a ridge at
+        its lowest gap). 0: every point of a line costs the same.
     preference : float
         The global planner's pull towards the lines the tactic seeks: at ``rho_o`` or
         more from them a metre costs ``1 + preference`` times more (0: only repulsion,
@@ -166,12 +236,15 @@ class SearchParams:
 
     zeta: float = 0.65
     eta: float | None = None
-    transition_rho_e: float = 10.0
-    influence_rho_e: float = 4.0
-    step_rho_e: float = 0.1
+    keep_off_m: float | None = None
+    keep_off_scales: float = KEEP_OFF_SCALES
+    transition_m: float | None = None
+    step_m: float | None = None
+    relief_radius_m: float | None = None
     clamp: float = 1e-3
     max_slope_deg: float = 25.0
     feature_weight: float = 4.0
+    pass_weight: float = 3.0
     preference: float = 0.5
     max_steps_factor: float = 8.0
 
@@ -180,26 +253,36 @@ class SearchParams:
             raise InvalidInputError(f"zeta must be in [0, 1], got {self.zeta}")
         if self.eta is not None and not 0 <= self.eta <= 1:
             raise InvalidInputError(f"eta must be in [0, 1], got {self.eta}")
-        for name in ("transition_rho_e", "influence_rho_e", "step_rho_e", "max_steps_factor"):
+        for name in ("keep_off_m", "transition_m", "step_m", "relief_radius_m"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise InvalidInputError(f"{name} must be > 0 metres, got {value}")
+        for name in ("keep_off_scales", "max_steps_factor"):
             if not getattr(self, name) > 0:
                 raise InvalidInputError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.clamp < 1:
             raise InvalidInputError(f"clamp must be in (0, 1), got {self.clamp}")
         if not 0 < self.max_slope_deg <= 90:
             raise InvalidInputError(f"max_slope_deg must be in (0, 90], got {self.max_slope_deg}")
-        if not self.feature_weight >= 0:
-            raise InvalidInputError(f"feature_weight must be >= 0, got {self.feature_weight}")
-        if not self.preference >= 0:
-            raise InvalidInputError(f"preference must be >= 0, got {self.preference}")
+        for name in ("feature_weight", "pass_weight", "preference"):
+            if not getattr(self, name) >= 0:
+                raise InvalidInputError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     @property
     def repulsion(self) -> float:
         """``eta``, defaulting to ``1 - zeta``."""
         return 1.0 - self.zeta if self.eta is None else self.eta
 
-    def keep_off_m(self, rho_e_m: float) -> float:
-        """Return ``rho_o`` in metres on a mesh of mean edge length `rho_e_m`."""
-        return self.influence_rho_e * rho_e_m
+    def lengths(self, scale_m: float) -> Lengths:
+        """Return every length of a plan on a tile of feature scale `scale_m` (metres)."""
+        keep_off = self.keep_off_m or self.keep_off_scales * scale_m
+        return Lengths(
+            scale_m=scale_m,
+            keep_off_m=keep_off,
+            transition_m=self.transition_m or TRANSITION_PER_KEEP_OFF * keep_off,
+            step_m=self.step_m or STEP_PER_KEEP_OFF * keep_off,
+            relief_radius_m=self.relief_radius_m or RELIEF_RADIUS_SCALES * scale_m,
+        )
 
     def fingerprint(self) -> str:
         """Return a short stable hash of the values (part of cache keys)."""

@@ -31,7 +31,7 @@ from planner.geodesic import GeodesicSolver
 from planner.locate import SurfaceLocator
 from planner.mesh import build_mesh
 from planner.objectives import cost_per_metre, total_potential
-from planner.params import FeatureParams, MeshParams, SearchParams
+from planner.params import FeatureParams, Lengths, MeshParams, SearchParams
 from planner.pipeline_types import (
     Method,
     ObstacleFields,
@@ -40,7 +40,12 @@ from planner.pipeline_types import (
     PlanRequest,
     Tactic,
 )
-from planner.report import RELIEF_RADIUS_RHO_E, SLOPE_WINDOW_RHO_E, local_relief_m, path_report
+from planner.report import (
+    height_above_surroundings_m,
+    local_relief_m,
+    path_report,
+    slope_window_m,
+)
 from planner.search import (
     GraphMatrix,
     SurfaceGraph,
@@ -113,10 +118,21 @@ class TerrainModel:
         """(F,) degrees: slope of each face of the source terrain (what slope limits bound)."""
         return face_slopes_deg(self.mesh)
 
+    def relief_m(self, radius_m: float) -> FloatArray:
+        """(V,) metres: raw height minus the mean around it at `radius_m` (TPI), kept per radius."""
+        cache: dict[float, FloatArray] = self.__dict__.setdefault("_relief", {})
+        if radius_m not in cache:
+            cache[radius_m] = local_relief_m(self.mesh, radius_m)
+        return cache[radius_m]
+
     @cached_property
-    def relief_m(self) -> FloatArray:
-        """(V,) metres: source height minus the mean around it (reports' relative height)."""
-        return local_relief_m(self.mesh, RELIEF_RADIUS_RHO_E * self.mesh.mean_edge_length_m)
+    def slope_window_m(self) -> float:
+        """Metres over which a path's grade is measured (the source resolution)."""
+        return slope_window_m(self.mesh)
+
+    def lengths(self, params: SearchParams) -> Lengths:
+        """Every length of a plan with `params` on this tile, metres."""
+        return params.lengths(self.features.scale_m)
 
 
 def obstacle_fields(
@@ -124,24 +140,53 @@ def obstacle_fields(
     features: FeatureLines,
     *,
     solver: GeodesicSolver | None = None,
+    locator: SurfaceLocator | None = None,
     should_stop: StopCheck = never,
 ) -> ObstacleFields:
     """Return the geodesic distance fields of the ridge and of the valley lines.
 
-    The distance is measured to the polylines themselves (points on edges), not only to
-    their nearest vertices, so it is accurate to a small fraction of an edge in the band
-    where the repulsion acts (``spec/algorithm.md`` section 4).
+    The distance is measured to the polylines themselves, not only to their nearest
+    vertices, so it is accurate to a small fraction of an edge in the band where the
+    repulsion acts (``spec/algorithm.md`` section 4). The lines were found on the
+    terrain smoothed at the feature scale: they are first laid onto this mesh (plan
+    position kept, height and sampling from the mesh), or a ridge line would float
+    tens of metres below the crest it follows.
     """
     solver = solver or GeodesicSolver(mesh)
     out = []
     for kind in ("ridge", "valley"):
         check_stop(should_stop, f"{kind} distance field")
-        lines = features.of_kind(kind).polylines
+        lines = _drape_lines(mesh, locator, features.of_kind(kind).polylines)
         if not lines:
             out.append(np.full(mesh.n_vertices, np.inf))
             continue
         out.append(solver.distance_to_polylines_m(lines, should_stop=should_stop))
-    return ObstacleFields(ridge_distance_m=out[0], valley_distance_m=out[1])
+    check_stop(should_stop, "relief")
+    above, below = height_above_surroundings_m(mesh, features.scale_m)
+    return ObstacleFields(
+        ridge_distance_m=out[0], valley_distance_m=out[1], height_above_m=above, depth_below_m=below
+    )
+
+
+def _drape_lines(
+    mesh: Mesh, locator: SurfaceLocator | None, lines: tuple[FloatArray, ...]
+) -> list[FloatArray]:
+    """Lay polylines onto `mesh`: resampled every half edge, heights from the mesh."""
+    if not lines:
+        return []
+    locator = locator or SurfaceLocator(mesh)
+    spacing = 0.5 * mesh.mean_edge_length_m
+    dense = [densify(line, spacing) for line in lines]
+    sizes = [len(d) for d in dense]
+    points = np.vstack(dense)
+    z = locator.interpolate(mesh.vertices[:, 2], points[:, :2])
+    points[:, 2] = z
+    out = []
+    for piece in np.split(points, np.cumsum(sizes)[:-1]):
+        keep = np.isfinite(piece[:, 2])  # a point over a hole of the mesh is dropped
+        if keep.sum() >= 1:
+            out.append(piece[keep])
+    return out
 
 
 def prepare_terrain(
@@ -155,7 +200,9 @@ def prepare_terrain(
     """Run the endpoint-independent stages: mesh, ridge/valley lines, distance fields.
 
     Without `mesh_params`, rasters over a million cells are planned on an error-bounded
-    TIN (:meth:`MeshParams.for_cells`).
+    TIN (:meth:`MeshParams.for_cells`). The lines are found on the source terrain itself
+    at its feature scale (:func:`planner.features.extract_features`), not on the
+    planning mesh, so the full grid and its TIN share them.
     """
     if mesh_params is None:
         cells = terrain.elevation_m.size if isinstance(terrain, Terrain) else 0
@@ -163,18 +210,20 @@ def prepare_terrain(
     progress("mesh", 0.0)
     check_stop(should_stop, "mesh")
     mesh = build_mesh(terrain, mesh_params)
-    if feature_params is None:
-        feature_params = FeatureParams(feature_scale_m=mesh_params.smooth_m or None)
     progress("features", 0.0)
     check_stop(should_stop, "features")
     features = extract_features(
-        mesh, feature_params, progress=lambda _stage, f: progress("features", f)
+        terrain, feature_params or FeatureParams(), progress=lambda _s, f: progress("features", f)
     )
     progress("distance fields", 0.0)
     solver = GeodesicSolver(mesh)
-    fields = obstacle_fields(mesh, features, solver=solver, should_stop=should_stop)
+    locator = SurfaceLocator(mesh)
+    fields = obstacle_fields(
+        mesh, features, solver=solver, locator=locator, should_stop=should_stop
+    )
     model = TerrainModel(mesh=mesh, features=features, fields=fields)
-    model.__dict__["solver"] = solver  # keep the solver already built
+    model.__dict__["solver"] = solver  # keep what is already built
+    model.__dict__["locator"] = locator
     progress("distance fields", 1.0)
     return model
 
@@ -217,7 +266,8 @@ def plan_path(
         `should_stop` returned True.
     """
     mesh, params, tactic = model.mesh, request.params, request.tactic
-    rho_e = mesh.mean_edge_length_m
+    rho_e = mesh.mean_edge_length_m  # the mesh's resolution: field accuracy, walk sampling
+    lengths = model.lengths(params)
     start, goal = _endpoints(model, request)
     blocked = blocked_vertices(mesh, request.no_go_xy_m) if request.no_go_xy_m else None
     if blocked is not None:
@@ -233,7 +283,7 @@ def plan_path(
         [goal.face],
         [goal.barycentric],
         until_reached=start.corners,
-        beyond_m=straight_m + 20.0 * rho_e,
+        beyond_m=straight_m + 2.0 * lengths.transition_m + 20.0 * rho_e,
         should_stop=should_stop,
     )
     fallback: str | None = None
@@ -285,7 +335,7 @@ def plan_path(
         except NoPathError:
             pass
     xyz = _drape(model, xy)
-    report = _report(model, xyz, tactic, params)
+    report = _report(model, xyz, tactic, lengths)
     georef = mesh.georef
     if georef is not None:
         lon, lat = georef.frame.to_lonlat(xyz[:, 0], xyz[:, 1])
@@ -300,7 +350,7 @@ def plan_path(
         method=used,
         fallback_reason=fallback,
         report=report,
-        baselines={name: _report(model, b, tactic, params) for name, b in baselines.items()},
+        baselines={name: _report(model, b, tactic, lengths) for name, b in baselines.items()},
         baseline_xyz_m=baselines,
     )
 
@@ -330,18 +380,18 @@ def _descend(
     should_stop: StopCheck,
 ) -> tuple[FloatArray, str | None]:
     """Run the paper's descent; returns the path and None, or the partial walk and why it failed."""
-    mesh = model.mesh
-    rho_e = mesh.mean_edge_length_m
-    potential = total_potential(rho_goal, obstacle, rho_e, params)
+    lengths = model.lengths(params)
+    potential = total_potential(rho_goal, obstacle, lengths, params)
     return _walk(
         model,
         potential,
         start,
         goal,
-        params.step_rho_e * rho_e,
+        lengths.step_m,
         straight_m,
         params.max_steps_factor,
         should_stop,
+        patience_m=5.0 * lengths.keep_off_m,
     )
 
 
@@ -354,7 +404,14 @@ def _walk(
     straight_m: float,
     steps_factor: float,
     should_stop: StopCheck,
+    *,
+    patience_m: float,
 ) -> tuple[FloatArray, str | None]:
+    """Descend `potential` from start to goal.
+
+    `patience_m`: give up after this much walk without progress towards the goal (the
+    paper's 20 ``rho_e`` at ``rho_o = 4 rho_e``, i.e. 5 ``rho_o``).
+    """
     mesh = model.mesh
     finite = np.isfinite(potential)
     ceiling = float(potential[finite].max()) if finite.any() else 1.0
@@ -372,7 +429,7 @@ def _walk(
         goal_faces,
         step_m=step_m,
         max_steps=max_steps,
-        patience=int(20 * mesh.mean_edge_length_m / step_m),
+        patience=int(patience_m / step_m),
         should_stop=should_stop,
     )
     if result.status == "reached":
@@ -442,13 +499,50 @@ def _global_path(
 
 def _tactical_cost(model: TerrainModel, request: PlanRequest) -> FloatArray:
     params = request.params
+    terms = _crossing_terms(
+        model, request.tactic, params.pass_weight, model.lengths(params).keep_off_m
+    )
     return cost_per_metre(
         model.fields.obstacle_m(request.tactic),
-        params.keep_off_m(model.mesh.mean_edge_length_m),
+        model.lengths(params).keep_off_m,
         params.feature_weight,
         preferred_m=model.fields.preferred_m(request.tactic),
         preference=params.preference,
+        crossing_factor=terms[0],
+        height_cost=terms[1],
     )
+
+
+def _crossing_terms(
+    model: TerrainModel, tactic: Tactic, pass_weight: float, keep_off_m: float
+) -> tuple[FloatArray | None, FloatArray | None]:
+    """Return the obstacle penalty's factor (V,) and an added height cost (V,) per metre.
+
+    ``h`` is how high a ridge stands above its surroundings for covert, how deep a
+    valley lies for surveil (:class:`ObstacleFields`), and ``h_ref`` its median over
+    the vertices within the keep-off of the avoided lines (a typical crossing). The
+    penalty of crossing a line is scaled by ``(h / h_ref) ** pass_weight`` (``h / h_ref``
+    clipped to [0.1, 3], the factor to at most 4): a saddle half as high as the ridge
+    around it costs half as much to cross at ``pass_weight = 1``, an eighth at 3, so a
+    covert route crosses a ridge at its pass, and a surveil route leaves a ridge where
+    the valley beside it is shallowest. The added cost ``0.25 * min(h / h_ref, 2)`` per
+    metre holds where no line was kept too (the border band, ridges too weak to count),
+    so crossing just past a line's end is not free.
+    """
+    if pass_weight <= 0:
+        return None, None
+    fields = model.fields
+    h = fields.height_above_m if tactic is Tactic.COVERT else fields.depth_below_m
+    near = model.fields.obstacle_m(tactic) <= keep_off_m
+    sample = h[near & (h > 0)]
+    if not sample.size:
+        sample = h[h > 0]
+    if not sample.size:
+        return None, None
+    ratio = h / (float(np.median(sample)) or 1.0)
+    factor = np.minimum(np.clip(ratio, 0.1, 3.0) ** pass_weight, 4.0)
+    extra = 0.25 * np.minimum(ratio, 2.0)
+    return np.asarray(factor, dtype=np.float64), np.asarray(extra, dtype=np.float64)
 
 
 def _baselines(
@@ -470,10 +564,11 @@ def _baselines(
         rho_goal,
         start,
         goal,
-        params.step_rho_e * rho_e,
+        model.lengths(params).step_m,
         straight_m,
         params.max_steps_factor,
         should_stop,
+        patience_m=5.0 * model.lengths(params).keep_off_m,
     )
     if problem is None:
         out["shortest"] = shortest
@@ -488,17 +583,15 @@ def _drape(model: TerrainModel, xy: FloatArray) -> FloatArray:
     return np.column_stack([xy[keep], z[keep]])
 
 
-def _report(
-    model: TerrainModel, xyz: FloatArray, tactic: Tactic, params: SearchParams
-) -> PathReport:
-    rho_e = model.mesh.mean_edge_length_m
+def _report(model: TerrainModel, xyz: FloatArray, tactic: Tactic, lengths: Lengths) -> PathReport:
     return path_report(
         xyz,
         model.locator,
         obstacle_m=model.fields.obstacle_m(tactic),
         preferred_m=model.fields.preferred_m(tactic),
-        relief_m=model.relief_m,
+        relief_m=model.relief_m(lengths.relief_radius_m),
         face_slope_deg=model.face_slope_deg,
-        near_m=params.keep_off_m(rho_e),
-        slope_window_m=SLOPE_WINDOW_RHO_E * rho_e,
+        near_m=lengths.keep_off_m,
+        slope_window_m=model.slope_window_m,
+        relief_radius_m=lengths.relief_radius_m,
     )

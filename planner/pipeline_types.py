@@ -37,16 +37,27 @@ class ObstacleFields:
     ridge_distance_m, valley_distance_m : ndarray of shape (V,), float64
         Distance over the surface in metres; ``np.inf`` where no line is reachable
         (or there are no lines of that kind).
+    height_above_m, depth_below_m : ndarray of shape (V,), float64
+        How high the terrain (smoothed at the feature scale) stands above the lowest
+        ground within 3 feature scales, and how deep it lies below the highest, metres
+        (:func:`planner.report.height_above_surroundings_m`). On a ridge, its height
+        there: what a route crossing it would show (it weights crossings, so routes
+        use passes); in a valley, its depth.
     """
 
     ridge_distance_m: FloatArray
     valley_distance_m: FloatArray
+    height_above_m: FloatArray
+    depth_below_m: FloatArray
 
     def __post_init__(self) -> None:
         ridge = frozen_copy(self.ridge_distance_m, np.float64, (None,), "ridge_distance_m")
-        valley = frozen_copy(self.valley_distance_m, np.float64, (len(ridge),), "valley_distance_m")
+        n = (len(ridge),)
+        valley = frozen_copy(self.valley_distance_m, np.float64, n, "valley_distance_m")
         object.__setattr__(self, "ridge_distance_m", ridge)
         object.__setattr__(self, "valley_distance_m", valley)
+        for name in ("height_above_m", "depth_below_m"):
+            object.__setattr__(self, name, frozen_copy(getattr(self, name), np.float64, n, name))
 
     def obstacle_m(self, tactic: Tactic) -> FloatArray:
         """Distance to the lines that repel under `tactic` (ridges for covert)."""
@@ -100,6 +111,16 @@ class PlanRequest:
 class PathReport:
     """Tactical figures of one path (all lengths in metres, along the surface).
 
+    Two kinds of figure, and only the first grades a tactic (the second holds by
+    construction, since the planner's cost is built from the same fields):
+
+    - independent of the objective (:data:`INDEPENDENT_FIGURES`): length, climbs,
+      slopes and the relative height (TPI) on the raw heights at a fixed radius;
+    - sampled from the objective's own fields (:data:`OBJECTIVE_FIGURES`): the distances
+      to the avoided and sought lines and the shares near them. They say what the
+      planner did, not whether it hid the vehicle. None where the tile has no line of
+      that kind.
+
     Attributes
     ----------
     length_m : float
@@ -109,18 +130,22 @@ class PathReport:
         Steepest terrain under the path: the largest slope of the source-terrain faces
         it crosses, degrees (what a slope limit bounds).
     max_grade_deg : float
-        Steepest climb or descent along the path over any stretch of one mean edge
-        length, degrees (at most ``max_slope_deg``: a path may cross a slope obliquely).
-    min_obstacle_distance_m, mean_obstacle_distance_m : float
-        Geodesic distance to the lines the tactic avoids (ridges for covert).
-    mean_preferred_distance_m : float
-        Geodesic distance to the lines the tactic seeks (valleys for covert).
+        Steepest climb or descent along the path over any stretch of the slope window,
+        degrees (at most ``max_slope_deg``: a path may cross a slope obliquely).
     mean_relative_height_m : float
-        Path height minus the mean terrain height around it (negative: low ground).
-    share_near_preferred, share_near_obstacle : float
+        Topographic position index: the raw source height under the path minus the
+        Gaussian-weighted mean raw height around it at ``relief_radius_m`` (negative:
+        low ground), length-weighted mean.
+    relief_radius_m : float
+        The radius of that mean, metres (the same for a path and its baselines).
+    min_obstacle_distance_m, mean_obstacle_distance_m : float or None
+        Geodesic distance to the lines the tactic avoids (ridges for covert).
+    mean_preferred_distance_m : float or None
+        Geodesic distance to the lines the tactic seeks (valleys for covert).
+    share_near_preferred, share_near_obstacle : float or None
         Fraction of the path length within ``near_m`` of the sought / avoided lines.
     near_m : float
-        The distance those shares use (``rho_o``).
+        The distance those shares use (the keep-off ``rho_o``).
     """
 
     length_m: float
@@ -128,17 +153,41 @@ class PathReport:
     elevation_loss_m: float
     max_slope_deg: float
     max_grade_deg: float
-    min_obstacle_distance_m: float
-    mean_obstacle_distance_m: float
-    mean_preferred_distance_m: float
     mean_relative_height_m: float
-    share_near_preferred: float
-    share_near_obstacle: float
+    relief_radius_m: float
+    min_obstacle_distance_m: float | None
+    mean_obstacle_distance_m: float | None
+    mean_preferred_distance_m: float | None
+    share_near_preferred: float | None
+    share_near_obstacle: float | None
     near_m: float
 
-    def as_dict(self) -> dict[str, float]:
+    def as_dict(self) -> dict[str, float | None]:
         """Return the figures as a JSON-ready dict, rounded to useful precision."""
-        return {k: round(float(v), 4) for k, v in self.__dict__.items()}
+        return {
+            k: None if v is None or not np.isfinite(v) else round(float(v), 4)
+            for k, v in self.__dict__.items()
+        }
+
+
+INDEPENDENT_FIGURES = (
+    "length_m",
+    "elevation_gain_m",
+    "elevation_loss_m",
+    "max_slope_deg",
+    "max_grade_deg",
+    "mean_relative_height_m",
+)
+"""Figures of :class:`PathReport` computed without the fields the planner optimised."""
+
+OBJECTIVE_FIGURES = (
+    "min_obstacle_distance_m",
+    "mean_obstacle_distance_m",
+    "mean_preferred_distance_m",
+    "share_near_preferred",
+    "share_near_obstacle",
+)
+"""Figures of :class:`PathReport` sampled from the planner's own line-distance fields."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,4 +236,8 @@ class PlannedPath:
             "vertical_datum": self.vertical_datum,
             "report": self.report.as_dict(),
             "baselines": {name: r.as_dict() for name, r in self.baselines.items()},
+            "figures": {
+                "independent_of_objective": list(INDEPENDENT_FIGURES),
+                "sampled_from_objective": list(OBJECTIVE_FIGURES),
+            },
         }

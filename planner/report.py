@@ -8,31 +8,25 @@ shows what the tactic bought.
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
+from scipy.ndimage import maximum_filter, minimum_filter
 
 from planner.locate import SurfaceLocator
-from planner.mesh import _smooth_tin
+from planner.mesh import _smooth_tin, gaussian_mean
 from planner.pipeline_types import PathReport
 from planner.types import FloatArray, Mesh
 
-SLOPE_WINDOW_RHO_E = 1.0
-"""A path's grade is measured over every stretch of this many ``rho_e``: shorter
-stretches measure the triangulation, not the terrain."""
 
-RELIEF_RADIUS_RHO_E = 10.0
-"""The "surrounding terrain" of the relative height: a Gaussian of this many ``rho_e``."""
+def smoothed_raw_m(mesh: Mesh, radius_m: float) -> FloatArray:
+    """Return the raw source heights smoothed by a Gaussian of `radius_m`, (V,) metres.
 
-
-def local_relief_m(mesh: Mesh, radius_m: float) -> FloatArray:
-    """Return each vertex's source height minus the mean height around it, (V,) metres.
-
-    The mean is a Gaussian of standard deviation `radius_m` over the terrain. For meshes
-    made from a raster (full grids and their simplified TINs) it is a normalised
-    convolution of the vertices' heights on the raster's cells: one Gaussian filter,
-    however many vertices (on a TIN the mean is over its vertices, which are denser
-    where the terrain is rough). Other TINs use heat diffusion over the mesh. Negative
-    values are low ground (valley floors, hollows), positive ones crests and knolls.
+    For meshes made from a raster (full grids and their simplified TINs) it is a
+    normalised convolution of the vertices' raw heights on the raster's cells
+    (:func:`planner.mesh.gaussian_mean`, whose cost does not grow with the radius); on
+    a TIN the mean is over its vertices, which are denser where the terrain is rough.
+    Other TINs use heat diffusion over the mesh.
     """
+    if radius_m <= 0:
+        return np.asarray(mesh.raw_z_m, dtype=np.float64)
     if mesh.vertex_cell is not None and mesh.grid_shape is not None:
         h, w = mesh.grid_shape
         z = np.zeros(h * w)
@@ -40,13 +34,71 @@ def local_relief_m(mesh: Mesh, radius_m: float) -> FloatArray:
         z[mesh.vertex_cell] = mesh.raw_z_m
         weight[mesh.vertex_cell] = 1.0
         sigma = radius_m / _cell_size_m(mesh)
-        num = gaussian_filter(z.reshape(h, w), sigma, mode="nearest")
-        den = gaussian_filter(weight.reshape(h, w), sigma, mode="nearest")
-        mean = (num / np.maximum(den, 1e-12)).ravel()[mesh.vertex_cell]
-        return np.asarray(mesh.raw_z_m - mean, dtype=np.float64)
+        mean = gaussian_mean(z.reshape(h, w), weight.reshape(h, w), (sigma, sigma))
+        out = mean.ravel()[mesh.vertex_cell]
+        return np.asarray(np.where(np.isfinite(out), out, mesh.raw_z_m), dtype=np.float64)
     raw = Mesh(vertices=np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m]), faces=mesh.faces)
-    smoothed = _smooth_tin(raw, radius_m)
-    return np.asarray(mesh.raw_z_m - smoothed.vertices[:, 2], dtype=np.float64)
+    return np.asarray(_smooth_tin(raw, radius_m).vertices[:, 2], dtype=np.float64)
+
+
+def height_above_surroundings_m(
+    mesh: Mesh, scale_m: float, *, radius_scales: float = 3.0
+) -> tuple[FloatArray, FloatArray]:
+    """Return how high each vertex stands above, and lies below, its surroundings, metres.
+
+    With ``z`` the raw heights smoothed at a third of the feature scale `scale_m` (enough
+    to quiet noise, not so much as to fill a saddle in): ``above = z -
+    min(z)`` and ``below = max(z) - z`` over the square of half-width ``radius_scales *
+    scale_m`` around the vertex (both (V,) float64, >= 0). On a ridge it is the height of
+    the ridge there above the valley floors beside it, so a saddle 40 m lower than the
+    peaks of an 80 m ridge stands 40 m high, half of them; ``below`` is a valley's depth.
+    The min and max run on bins of ``scale_m / 3`` (what the smoothed heights resolve)
+    with running filters, ``O(V)`` whatever the radius.
+    """
+    z = smoothed_raw_m(mesh, scale_m / 3.0)
+    xy = mesh.vertices[:, :2]
+    step = scale_m / 3.0
+    lo = xy.min(axis=0)
+    ij = np.floor((xy - lo) / step).astype(np.int64)
+    shape = tuple(int(v) for v in ij.max(axis=0) + 1)
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    low = np.full(shape[0] * shape[1], np.inf)
+    high = np.full(shape[0] * shape[1], -np.inf)
+    np.minimum.at(low, flat, z)
+    np.maximum.at(high, flat, z)
+    size = 2 * int(np.ceil(radius_scales * scale_m / step)) + 1
+    # empty bins hold +-inf, which min/max filters ignore as long as a window has data
+    low_near = minimum_filter(low.reshape(shape), size=size, mode="nearest").ravel()[flat]
+    high_near = maximum_filter(high.reshape(shape), size=size, mode="nearest").ravel()[flat]
+    return (
+        np.asarray(np.maximum(z - low_near, 0.0), dtype=np.float64),
+        np.asarray(np.maximum(high_near - z, 0.0), dtype=np.float64),
+    )
+
+
+def slope_window_m(mesh: Mesh) -> float:
+    """Return the length over which a path's grade is measured, metres.
+
+    The source resolution: the raster cell for meshes made from a raster (a full grid
+    and its TIN alike), the median edge length for other TINs. Shorter stretches
+    measure interpolation, longer ones (a feature scale of hundreds of metres) would
+    average away the walls a slope limit exists for.
+    """
+    if mesh.vertex_cell is not None and mesh.grid_shape is not None:
+        return _cell_size_m(mesh)
+    a, b = mesh.edges.T
+    return float(np.median(np.hypot(*(mesh.vertices[b, :2] - mesh.vertices[a, :2]).T)))
+
+
+def local_relief_m(mesh: Mesh, radius_m: float) -> FloatArray:
+    """Return each vertex's raw source height minus the mean around it, (V,) metres.
+
+    The topographic position index (Weiss 2001) with a Gaussian neighbourhood of
+    standard deviation `radius_m` (:func:`smoothed_raw_m`). Negative values are low
+    ground (valley floors, hollows), positive ones crests and knolls. It reads only the
+    raw heights, so it grades a route independently of the line fields a planner used.
+    """
+    return np.asarray(mesh.raw_z_m - smoothed_raw_m(mesh, radius_m), dtype=np.float64)
 
 
 def _cell_size_m(mesh: Mesh) -> float:
@@ -110,6 +162,7 @@ def path_report(
     face_slope_deg: FloatArray,
     near_m: float,
     slope_window_m: float,
+    relief_radius_m: float,
 ) -> PathReport:
     """Measure one path.
 
@@ -128,6 +181,8 @@ def path_report(
         Distance under which a stretch counts as near a line.
     slope_window_m : float
         See :func:`path_slopes_deg`.
+    relief_radius_m : float
+        The radius `relief_m` was computed at (reported with it).
     """
     xy = xyz_m[:, :2]
     seg = np.linalg.norm(np.diff(xyz_m, axis=0), axis=1)
@@ -143,8 +198,6 @@ def path_report(
         values = np.einsum("ij,ij->i", np.nan_to_num(bary), field[corners])
         return np.where(on, values, np.nan)
 
-    obstacle = sample(np.where(np.isfinite(obstacle_m), obstacle_m, 1e12))
-    preferred = sample(np.where(np.isfinite(preferred_m), preferred_m, 1e12))
     relief = sample(relief_m)
     w = np.where(on, weight, 0.0)
     wsum = float(w.sum()) or 1.0
@@ -152,6 +205,15 @@ def path_report(
     def mean(values: FloatArray) -> float:
         return float(np.nansum(values * w) / wsum)
 
+    def distance_figures(field: FloatArray) -> tuple[float | None, float | None, float | None]:
+        """(min, mean, share within near_m), or None each where no line is reachable."""
+        if not np.isfinite(field).any() or not on.any():
+            return None, None, None
+        values = sample(field)  # inf where unreachable: then so are the figures
+        return float(np.nanmin(values)), mean(values), float(np.sum(w * (values <= near_m)) / wsum)
+
+    low_obstacle, mean_obstacle, near_obstacle = distance_figures(obstacle_m)
+    _, mean_preferred, near_preferred = distance_figures(preferred_m)
     grades = path_slopes_deg(xyz_m, slope_window_m)
     return PathReport(
         length_m=total,
@@ -159,11 +221,12 @@ def path_report(
         elevation_loss_m=float(-dz[dz < 0].sum()),
         max_slope_deg=float(face_slope_deg[faces[on]].max()) if on.any() else 0.0,
         max_grade_deg=float(grades.max()) if grades.size else 0.0,
-        min_obstacle_distance_m=float(np.nanmin(obstacle)) if on.any() else float("nan"),
-        mean_obstacle_distance_m=mean(np.minimum(obstacle, 1e12)),
-        mean_preferred_distance_m=mean(np.minimum(preferred, 1e12)),
         mean_relative_height_m=mean(relief),
-        share_near_preferred=float(np.sum(w * (preferred <= near_m)) / wsum),
-        share_near_obstacle=float(np.sum(w * (obstacle <= near_m)) / wsum),
+        relief_radius_m=relief_radius_m,
+        min_obstacle_distance_m=low_obstacle,
+        mean_obstacle_distance_m=mean_obstacle,
+        mean_preferred_distance_m=mean_preferred,
+        share_near_preferred=near_preferred,
+        share_near_obstacle=near_obstacle,
         near_m=near_m,
     )

@@ -519,8 +519,16 @@ class FeatureLines:
     length_m : ndarray of shape (L,), float64
         3-D length of each line, metres.
     ridge_vertices, valley_vertices : ndarray of shape (S,), int64
-        Sorted unique indices of the mesh vertices nearest to the kept lines: the sources
-        of the ridge and valley distance fields.
+        Sorted unique indices of the vertices of the analysis mesh (the terrain smoothed
+        at ``scale_m``, :func:`planner.features.analysis_mesh`) nearest to the kept lines.
+    scale_m : float
+        The feature scale ``sigma`` the lines were found at, metres: the unit of every
+        planner length on this tile (:meth:`planner.params.SearchParams.lengths`).
+    scale_selected : bool
+        True when ``scale_m`` was chosen from the terrain (automatic scale selection),
+        False when the caller set it.
+    threshold : float
+        The strength a line needed to be kept (dimensionless).
     """
 
     points_m: FloatArray
@@ -530,6 +538,9 @@ class FeatureLines:
     length_m: FloatArray
     ridge_vertices: IndexArray
     valley_vertices: IndexArray
+    scale_m: float
+    scale_selected: bool = False
+    threshold: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(
@@ -551,6 +562,11 @@ class FeatureLines:
             object.__setattr__(
                 self, name, frozen_copy(getattr(self, name), np.int64, (None,), name)
             )
+        if not (np.isfinite(self.scale_m) and self.scale_m > 0):
+            raise InvalidInputError(f"scale_m must be > 0 metres, got {self.scale_m}")
+        object.__setattr__(self, "scale_m", float(self.scale_m))
+        object.__setattr__(self, "scale_selected", bool(self.scale_selected))
+        object.__setattr__(self, "threshold", float(self.threshold))
 
     @property
     def n_lines(self) -> int:
@@ -577,4 +593,7 @@ class FeatureLines:
             length_m=self.length_m[keep],
             ridge_vertices=self.ridge_vertices if kind == "ridge" else np.zeros(0, np.int64),
             valley_vertices=self.valley_vertices if kind == "valley" else np.zeros(0, np.int64),
+            scale_m=self.scale_m,
+            scale_selected=self.scale_selected,
+            threshold=self.threshold,
         )

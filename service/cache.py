@@ -174,20 +174,22 @@ def _check_mesh(mesh: Mesh) -> None:
 
 
 def _features_fit(mesh: Mesh) -> Callable[[FeatureLines], None]:
+    lo, hi = mesh.vertices[:, :2].min(axis=0), mesh.vertices[:, :2].max(axis=0)
+
     def check(features: FeatureLines) -> None:
-        for name in ("ridge_vertices", "valley_vertices"):
-            indices = getattr(features, name)
-            if indices.size and (indices.min() < 0 or indices.max() >= mesh.n_vertices):
-                raise ValueError(f"{name} index outside the mesh")
         if not np.isfinite(features.points_m).all():
             raise ValueError("feature points are not finite")
+        # the lines are found on the terrain, not on this mesh: they must lie over it
+        xy = features.points_m[:, :2]
+        if len(xy) and ((xy < lo - 1.0).any() or (xy > hi + 1.0).any()):
+            raise ValueError("feature lines lie outside the mesh")
 
     return check
 
 
 def _fields_fit(mesh: Mesh) -> Callable[[ObstacleFields], None]:
     def check(fields: ObstacleFields) -> None:
-        for name in ("ridge_distance_m", "valley_distance_m"):
+        for name in ("ridge_distance_m", "valley_distance_m", "height_above_m", "depth_below_m"):
             values = getattr(fields, name)
             if len(values) != mesh.n_vertices:
                 raise ValueError(f"{name} has {len(values)} values for {mesh.n_vertices} vertices")
@@ -225,10 +227,17 @@ def prepare_model_cached(
     """
     report = progress or _no_progress
     keys = StageKeys.of(tile_id, mesh_params, feature_params)
+    decoded: list[Terrain | Mesh] = []
+
+    def terrain() -> Terrain | Mesh:
+        """Decode the tile once, and only if a stage needs it."""
+        if not decoded:
+            decoded.append(load_terrain())
+        return decoded[0]
 
     def compute_mesh() -> Mesh:
         check_stop(should_stop, "mesh")
-        return build_mesh(load_terrain(), mesh_params)
+        return build_mesh(terrain(), mesh_params)
 
     report("mesh", "running", 0.0)
     mesh, outcome = cache.get_or_compute(
@@ -239,7 +248,7 @@ def prepare_model_cached(
     def compute_features() -> FeatureLines:
         check_stop(should_stop, "features")
         return extract_features(
-            mesh,
+            terrain(),
             feature_params,
             progress=lambda _s, f: report("features", "running", f),
         )

@@ -14,8 +14,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from planner.features import extract_features, features_geojson
-from planner.mesh import build_mesh
-from planner.params import FeatureParams, MeshParams
+from planner.params import FeatureParams
 from service.files import atomic_write, load_terrain
 from service.progress import TerminalProgress
 
@@ -45,7 +44,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         "--smooth-m",
         type=float,
         default=None,
-        help="smoothing length in metres = feature scale (default: one cell / mean edge)",
+        help="feature scale: the Gaussian smoothing in metres at which the lines are found "
+        "(default: chosen from the terrain, the width of its main ridges)",
     )
     parser.add_argument(
         "--strength",
@@ -55,8 +55,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         default=FeatureParams().min_height_m,
         help=(
             "salience threshold: height in metres of the smallest ridge (depth of the "
-            "smallest valley) that counts at the feature scale, followed for 5 edge "
-            "lengths; larger keeps fewer lines (default %(default)s m)"
+            "smallest valley) that counts at the feature scale, followed for two feature "
+            "scales; larger keeps fewer lines (default %(default)s m)"
         ),
     )
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
@@ -71,14 +71,13 @@ def cmd_features(args: argparse.Namespace) -> int:
     terrain = load_terrain(args.terrain, crs=args.crs, vertical_datum=args.vertical_datum)
     if terrain.georef is None:
         raise FeaturesCliError(f"{args.terrain} has no georeference: cannot write lon/lat")
-    progress("building mesh", 0.0)
-    mesh = build_mesh(terrain, MeshParams(smooth_m=args.smooth_m))
-    params = FeatureParams(min_height_m=args.min_height_m, feature_scale_m=args.smooth_m or None)
-    lines = extract_features(mesh, params, progress=progress)
+    params = FeatureParams(min_height_m=args.min_height_m, feature_scale_m=args.smooth_m)
+    lines = extract_features(terrain, params, progress=progress)
     document = features_geojson(lines, terrain.georef.frame.to_lonlat)
     document["properties"] = {
         "source": Path(str(args.terrain)).name,
-        "smooth_m": args.smooth_m,
+        "feature_scale_m": round(lines.scale_m, 2),
+        "feature_scale": "chosen from the terrain" if lines.scale_selected else "given",
         "min_height_m": args.min_height_m,
         "ridges": int((lines.kind == "ridge").sum()),
         "valleys": int((lines.kind == "valley").sum()),

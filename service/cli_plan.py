@@ -12,7 +12,7 @@ import numpy as np
 
 import mavlink
 from mavlink import PROFILES, MissionOptions, get_profile
-from planner import Mesh, Terrain
+from planner import FeatureLines, Mesh, Terrain
 from planner.export import plan_geojson
 from planner.geo import parse_crs
 from planner.params import FeatureParams, MeshParams, SearchParams
@@ -123,12 +123,13 @@ def run_plan(
         "tactic": request.tactic.value,
         "requested_method": request.method.value,
         **path.summary(),
-        "keep_off_m": round(request.params.keep_off_m(model.mesh.mean_edge_length_m), 2),
-        "mean_edge_length_m": round(model.mesh.mean_edge_length_m, 3),
-        "feature_lines": {
-            "ridges": int(np.sum(model.features.kind == "ridge")),
-            "valleys": int(np.sum(model.features.kind == "valley")),
+        "lengths_m": model.lengths(request.params).as_dict(),
+        "feature_scale": {
+            "scale_m": round(model.features.scale_m, 2),
+            "how": "chosen from the terrain" if model.features.scale_selected else "given",
         },
+        "mean_edge_length_m": round(model.mesh.mean_edge_length_m, 3),
+        "feature_lines": feature_line_summary(model.features),
     }
     mission_files: list[Path] = []
     if vehicle is not None:
@@ -194,7 +195,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         zeta=args.zeta,
         eta=args.eta,
         max_slope_deg=max_slope_deg,
-        influence_rho_e=args.keep_off_rho_e,
+        keep_off_m=args.keep_off_m,
+        pass_weight=args.pass_weight,
     )
     request = PlanRequest(
         start_xy_m=start,
@@ -206,12 +208,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     )
     if args.simplify_m is None:  # not given: a TIN for large rasters
         cells = terrain.elevation_m.size if isinstance(terrain, Terrain) else 0
-        mesh_params = MeshParams.for_cells(cells, smooth_m=args.smooth_m)
+        mesh_params = MeshParams.for_cells(cells)
     else:  # 0 keeps the full grid
-        mesh_params = MeshParams(smooth_m=args.smooth_m, simplify_m=args.simplify_m or None)
-    feature_params = FeatureParams(
-        min_height_m=args.min_feature_m, feature_scale_m=args.smooth_m or None
-    )
+        mesh_params = MeshParams(simplify_m=args.simplify_m or None)
+    feature_params = FeatureParams(min_height_m=args.strength_m, feature_scale_m=args.smooth_m)
     model = prepare_terrain(
         terrain, mesh_params=mesh_params, feature_params=feature_params, progress=progress
     )
@@ -230,27 +230,44 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def feature_line_summary(features: FeatureLines) -> dict[str, dict[str, float]]:
+    """Count and total length (km) of the tile's ridge and valley lines."""
+    out = {}
+    for kind in ("ridge", "valley"):
+        keep = features.kind == kind
+        out[kind + "s"] = {
+            "lines": int(keep.sum()),
+            "length_km": round(float(features.length_m[keep].sum()) / 1000, 2),
+        }
+    return out
+
+
+def _metres(value: float | None) -> str:
+    return "none (no such line)" if value is None else f"{value:.0f} m"
+
+
 def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
     """Tell the user what was planned and where the files are."""
     r = path.report
-    how = path.method.value + (
-        f" (fell back: {path.fallback_reason})" if path.fallback_reason else ""
+    how = (
+        "the paper's potential descent"
+        if path.method.value == "potential"
+        else "the global least-cost planner"
+        + (f" (the descent was trapped: {path.fallback_reason})" if path.fallback_reason else "")
     )
-    print(f"path: {r.length_m / 1000:.2f} km by the {how} method, {len(path.xyz_m):,} points")
+    print(f"path: {r.length_m / 1000:.2f} km by {how}, {len(path.xyz_m):,} points")
     print(
         f"  climbs {r.elevation_gain_m:.0f} m, descends {r.elevation_loss_m:.0f} m, "
-        f"steepest {r.max_slope_deg:.1f} deg; relative height {r.mean_relative_height_m:+.1f} m"
+        f"steepest {r.max_slope_deg:.1f} deg"
     )
-    print(
-        f"  distance to avoided lines: min {r.min_obstacle_distance_m:.0f} m, "
-        f"mean {r.mean_obstacle_distance_m:.0f} m"
-    )
+    print(f"  independent of the objective: relative height (TPI at {r.relief_radius_m:.0f} m)")
+    print(f"    {'this path':22s} {r.mean_relative_height_m:+7.1f} m")
     for name, b in path.baselines.items():
-        print(
-            f"  {name:8s}: {b.length_m / 1000:.2f} km, relative height "
-            f"{b.mean_relative_height_m:+.1f} m, mean distance to avoided lines "
-            f"{b.mean_obstacle_distance_m:.0f} m"
-        )
+        print(f"    {name:22s} {b.mean_relative_height_m:+7.1f} m, {b.length_m / 1000:.2f} km")
+    print(
+        "  from the planner's own fields: distance to avoided lines min "
+        f"{_metres(r.min_obstacle_distance_m)}, mean {_metres(r.mean_obstacle_distance_m)}"
+    )
     files = [outputs.path_geojson, outputs.report_json, outputs.preview_png, *outputs.mission_files]
     print(f"results in {out.resolve()}/: " + ", ".join(p.name for p in files))
 
@@ -272,10 +289,18 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zeta", type=float, default=0.65, help="attraction weight (0..1)")
     parser.add_argument("--eta", type=float, default=None, help="repulsion weight (default 1-zeta)")
     parser.add_argument(
-        "--keep-off-rho-e",
+        "--keep-off-m",
         type=float,
-        default=4.0,
-        help="reach of the repulsion in mean edge lengths (paper: 4)",
+        default=None,
+        help="reach of the repulsion from the avoided lines, metres "
+        f"(default {SearchParams().keep_off_scales:g} x the feature scale)",
+    )
+    parser.add_argument(
+        "--pass-weight",
+        type=float,
+        default=SearchParams().pass_weight,
+        help="how much more crossing a line costs where it stands high: routes cross "
+        f"ridges at saddles (default {SearchParams().pass_weight:g}; 0: anywhere)",
     )
     parser.add_argument(
         "--max-slope-deg",
@@ -289,7 +314,8 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         "--smooth-m",
         type=float,
         default=None,
-        help="feature scale: Gaussian smoothing in metres (default one cell)",
+        help="feature scale: the Gaussian smoothing in metres at which ridge and valley "
+        "lines are found (default: chosen from the terrain, the width of its main ridges)",
     )
     parser.add_argument(
         "--simplify-m",
@@ -299,10 +325,13 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         "(default: 5 for rasters over a million cells; 0: the full grid)",
     )
     parser.add_argument(
+        "--strength",
         "--min-feature-m",
+        dest="strength_m",
         type=float,
-        default=5.0,
-        help="height of the smallest ridge/valley that counts, metres",
+        default=FeatureParams().min_height_m,
+        help="salience: height in metres of the smallest ridge/valley that counts at the "
+        f"feature scale (default {FeatureParams().min_height_m:g})",
     )
     parser.add_argument(
         "--vehicle",

@@ -500,7 +500,7 @@ def _features(spec: FeatureSpec) -> str:
                 keys.features,
                 tile.id,
                 FeatureLines,
-                lambda: extract_features(mesh, feature_params),
+                lambda: extract_features(load(), feature_params),
             )
         georef = mesh.georef
         if georef is None:

@@ -261,21 +261,23 @@ def _figures_text(path: PlannedPath, request: PlanRequest) -> str:
     covert = request.tactic is Tactic.COVERT
     avoided, sought = ("ridges", "valleys") if covert else ("valleys", "ridges")
 
-    def dist(v: float) -> str:
-        return f"{v:,.0f} m" if np.isfinite(v) else "n/a"
+    def dist(v: float | None) -> str:
+        return f"{v:,.0f} m" if v is not None and np.isfinite(v) else f"no {avoided}"
 
+    near = r.share_near_preferred
     rows = [
         ("length", f"{r.length_m / 1000:.2f} km"),
         ("climb / descent", f"{r.elevation_gain_m:,.0f} / {r.elevation_loss_m:,.0f} m"),
         ("steepest", f"{r.max_slope_deg:.1f}°"),
-        ("relative height", f"{r.mean_relative_height_m:+.0f} m"),
-        (f"to {avoided}: min", dist(r.min_obstacle_distance_m)),
-        (f"to {avoided}: mean", dist(r.mean_obstacle_distance_m)),
-        (f"near {sought}", f"{100 * r.share_near_preferred:.0f} % of length"),
+        (f"TPI {r.relief_radius_m:,.0f} m", f"{r.mean_relative_height_m:+.0f} m"),
+        ("planner's fields:", ""),
+        (f" to {avoided}: min", dist(r.min_obstacle_distance_m)),
+        (f" to {avoided}: mean", dist(r.mean_obstacle_distance_m)),
+        (f" near {sought}", f"{100 * near:.0f} % of length" if near is not None else "n/a"),
     ]
     lines = [f"{k:<17}{v}" for k, v in rows]
     lines.append("")
-    lines.append(f"{'compared with':<17}{'length':>8} {'rel. h':>7}")
+    lines.append(f"{'compared with':<17}{'length':>8} {'TPI':>7}")
     lines.append(
         f"{'  this path':<17}{r.length_m / 1000:>6.2f}km {r.mean_relative_height_m:>+6.0f}m"
     )

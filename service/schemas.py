@@ -26,6 +26,9 @@ from planner.params import FeatureParams, MeshParams, SearchParams
 from planner.pipeline_types import Method, PlanRequest, Tactic
 from service.store import PlanRecord, PlanResult, TileRecord
 
+_FEATURES = FeatureParams()  # defaults the wire models repeat by reference, not by hand
+_SEARCH = SearchParams()
+
 
 class _Wire(BaseModel):
     """Base of request models: unknown fields are errors, NaN and infinity are refused."""
@@ -130,7 +133,11 @@ class MeshParamsIn(_Wire):
     """How the terrain becomes the analysis mesh (see ``planner.params.MeshParams``)."""
 
     smooth_m: float | None = Field(
-        default=None, ge=0, le=10_000, description="Gaussian smoothing length; null: one cell"
+        default=None,
+        ge=0,
+        le=10_000,
+        description="Gaussian smoothing of the planning mesh, metres; null: one cell "
+        "(the lines' feature scale is features.feature_scale_m)",
     )
     simplify_m: float | None = Field(
         default=None, gt=0, le=1_000, description="TIN vertical error bound; null: full grid"
@@ -140,11 +147,21 @@ class MeshParamsIn(_Wire):
 class FeatureParamsIn(_Wire):
     """Which ridge and valley lines count (see ``planner.params.FeatureParams``)."""
 
-    min_height_m: float = Field(default=5.0, ge=0, le=10_000)
     feature_scale_m: float | None = Field(
-        default=None, gt=0, le=100_000, description="null: the mesh smoothing length"
+        default=None,
+        gt=0,
+        le=100_000,
+        description="Gaussian smoothing in metres at which the lines are found; null: "
+        "chosen from the terrain (automatic scale selection: the width of its main ridges)",
     )
-    min_length_edges: float = Field(default=5.0, ge=0, le=10_000)
+    min_height_m: float = Field(
+        default=_FEATURES.min_height_m,
+        ge=0,
+        le=10_000,
+        description="salience: height of the smallest ridge/valley that counts, metres",
+    )
+    min_length_scales: float = Field(default=_FEATURES.min_length_scales, ge=0, le=1_000)
+    border_scales: float = Field(default=_FEATURES.border_scales, ge=0, le=100)
     rings: int = Field(default=1, ge=1, le=3)
     join_distance_edges: float = Field(default=1.0, ge=0, le=1_000)
     join_angle_deg: float = Field(default=45.0, ge=0, le=90)
@@ -155,9 +172,26 @@ class SearchParamsIn(_Wire):
 
     zeta: float = Field(default=0.65, ge=0, le=1)
     eta: float | None = Field(default=None, ge=0, le=1)
-    transition_rho_e: float = Field(default=10.0, gt=0, le=10_000)
-    influence_rho_e: float = Field(default=4.0, gt=0, le=10_000)
-    step_rho_e: float = Field(default=0.1, gt=0, le=100)
+    keep_off_m: float | None = Field(
+        default=None,
+        gt=0,
+        le=1_000_000,
+        description="reach of the repulsion from the avoided lines, metres; null: "
+        "keep_off_scales x the tile's feature scale",
+    )
+    keep_off_scales: float = Field(default=_SEARCH.keep_off_scales, gt=0, le=100)
+    transition_m: float | None = Field(
+        default=None, gt=0, le=1_000_000, description="d, metres; null: 2.5 keep-off"
+    )
+    step_m: float | None = Field(
+        default=None, gt=0, le=100_000, description="descent step, metres; null: keep-off / 40"
+    )
+    relief_radius_m: float | None = Field(
+        default=None,
+        gt=0,
+        le=1_000_000,
+        description="radius of the report's relative height (TPI), metres; null: 3 feature scales",
+    )
     clamp: float = Field(default=1e-3, gt=0, lt=1)
     max_slope_deg: float | None = Field(
         default=None,
@@ -167,6 +201,14 @@ class SearchParamsIn(_Wire):
         "90 (no limit) for aircraft profiles",
     )
     feature_weight: float = Field(default=4.0, ge=0, le=10_000)
+    pass_weight: float = Field(
+        default=_SEARCH.pass_weight,
+        ge=0,
+        le=1_000,
+        description="how much more crossing an avoided line costs where it stands high "
+        "(routes cross ridges at saddles); 0: the same everywhere",
+    )
+    preference: float = Field(default=_SEARCH.preference, ge=0, le=1_000)
     max_steps_factor: float = Field(default=8.0, gt=0, le=1_000)
 
 
@@ -462,15 +504,8 @@ def mesh_params(create: PlanCreate) -> MeshParams:
 
 
 def feature_params(create: PlanCreate) -> FeatureParams:
-    """Return the request's :class:`FeatureParams` (feature scale: the smoothing length).
-
-    That default is the one ``planner.pipeline.prepare_terrain`` applies, written out
-    here so that the cache key carries the value actually used.
-    """
-    values = create.features.model_dump()
-    if values["feature_scale_m"] is None:
-        values["feature_scale_m"] = create.mesh.smooth_m or None
-    return FeatureParams(**values)
+    """Return the request's :class:`FeatureParams` (null feature scale: chosen from the terrain)."""
+    return FeatureParams(**create.features.model_dump())
 
 
 def _frame(tile: TileRecord) -> LocalFrame:

@@ -17,6 +17,10 @@ GAP_START = (100.0, 60.0)
 GAP_GOAL = (1100.0, 740.0)
 GAP = (800.0, 960.0)
 RIDGE_Y = 400.0
+# The crest lines end where the tapering ridge still stands half its height (its flank
+# falls off as a 30 m Gaussian from the gap's edges): the lines lie on the surface, and
+# are draped onto it like any feature line.
+CREST_END = 35.0
 
 
 def _lines(
@@ -37,6 +41,7 @@ def _lines(
         length_m=np.array([np.linalg.norm(p[-1] - p[0]) for p in polylines]),
         ridge_vertices=np.zeros(1, dtype=np.int64),
         valley_vertices=np.zeros(0, dtype=np.int64),
+        scale_m=40.0,  # the ridges' own Gaussian width
     )
 
 
@@ -54,7 +59,8 @@ def gap_model() -> TerrainModel:
     solid = np.where(outside > 0, 1.0 - np.exp(-0.5 * (outside / 30.0) ** 2), 0.0)
     z = 25.0 * np.exp(-0.5 * ((y - RIDGE_Y) / 40.0) ** 2) * solid
     lines = _lines(
-        ((0.0, RIDGE_Y), (GAP[0] - 20, RIDGE_Y)), ((GAP[1] + 20, RIDGE_Y), (1200.0, RIDGE_Y))
+        ((0.0, RIDGE_Y), (GAP[0] - CREST_END, RIDGE_Y)),
+        ((GAP[1] + CREST_END, RIDGE_Y), (1200.0, RIDGE_Y)),
     )
     return _model(z, s, lines)
 
@@ -95,6 +101,7 @@ def wall_model() -> TerrainModel:
     x, y = cols * s, (ny - 1 - rows) * s
     z = np.where((np.abs(y - RIDGE_Y) < 1.0) & ((x < GAP[0]) | (x > GAP[1])), 25.0, 0.0)
     lines = _lines(
-        ((0.0, RIDGE_Y), (GAP[0] - 20, RIDGE_Y)), ((GAP[1] + 20, RIDGE_Y), (1200.0, RIDGE_Y))
+        ((0.0, RIDGE_Y), (GAP[0] - CREST_END, RIDGE_Y)),
+        ((GAP[1] + CREST_END, RIDGE_Y), (1200.0, RIDGE_Y)),
     )
     return _model(z, s, lines)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -27,6 +28,25 @@ from tests.planner.test_curvature import grid_mesh, jittered_mesh
 
 Surface = Callable[[FloatArray, FloatArray], FloatArray]
 ALL = FeatureParams(min_height_m=0.0)  # keep every line
+
+
+def on_mesh(mesh, params: FeatureParams | None = None, **kwargs):
+    """The line finder on a mesh as given, at the scale of one edge (no border band).
+
+    These oracles test the detection itself (Ohtake's conditions, joining, salience) on
+    surfaces that are their own analysis surface; the feature-scale and border
+    behaviour are tested on terrains below.
+    """
+    params = dataclasses.replace(
+        params or FeatureParams(),
+        feature_scale_m=mesh.mean_edge_length_m,
+        border_scales=0.0,
+        min_length_scales=5.0,
+        presmoothed=True,
+    )
+    return extract_features(mesh, params, **kwargs)
+
+
 H = 0.05  # cell size of the parabola meshes, metres
 CENTRE = 1.5
 
@@ -69,10 +89,10 @@ def test_one_line_exactly_on_the_parabola_axis(
 ) -> None:
     mesh, across = parabola_meshes(sign, theta_deg)[mesh_kind]
     # Unfiltered, every extra fragment is a scrap under two cells at the boundary...
-    scraps = np.sort(extract_features(mesh, ALL).length_m)[:-1]
+    scraps = np.sort(on_mesh(mesh, ALL).length_m)[:-1]
     assert (scraps < 2 * H).all()
     # ...which any salience threshold removes: 2 mm crests over one 5 cm cell, 5 edges.
-    features = extract_features(mesh, FeatureParams(min_height_m=0.002))
+    features = on_mesh(mesh, FeatureParams(min_height_m=0.002))
     lines = features.of_kind(kind)
     other = features.of_kind("valley" if kind == "ridge" else "ridge")
     assert lines.n_lines == 1
@@ -94,7 +114,7 @@ def test_gaussian_ridge_crest_and_feet() -> None:
     x, _ = np.meshgrid(xs, xs[::-1])
     z = height * np.exp(-((x - 600.0) ** 2) / (2 * sigma**2))
     mesh = build_mesh(Terrain.from_grid(z, cell), MeshParams(smooth_m=0))
-    features = extract_features(mesh, ALL)
+    features = on_mesh(mesh, ALL)
     ridges, valleys = features.of_kind("ridge"), features.of_kind("valley")
     assert ridges.n_lines == 1
     assert np.abs(ridges.points_m[:, 0] - 600.0).max() < 0.01 * cell
@@ -114,8 +134,8 @@ def test_valleys_are_ridges_of_the_inverted_terrain() -> None:
         z += amp * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * width**2))
     mesh = build_mesh(Terrain.from_grid(z, 10.0), MeshParams())
     params = FeatureParams(min_height_m=0.2)
-    valleys = extract_features(mesh, params).of_kind("valley")
-    ridges_of_inverse = extract_features(invert_mesh(mesh), params).of_kind("ridge")
+    valleys = on_mesh(mesh, params).of_kind("valley")
+    ridges_of_inverse = on_mesh(invert_mesh(mesh), params).of_kind("ridge")
     assert valleys.n_lines >= 3
     assert valleys.n_lines == ridges_of_inverse.n_lines
     assert np.allclose(valleys.points_m, ridges_of_inverse.points_m * [1, 1, -1], atol=1e-6)
@@ -125,7 +145,7 @@ def test_valleys_are_ridges_of_the_inverted_terrain() -> None:
 
 def test_flat_plain_has_no_features() -> None:
     mesh = grid_mesh(lambda x, y: 0 * x + 120.0, 40, 30.0)
-    features = extract_features(mesh, ALL)
+    features = on_mesh(mesh, ALL)
     assert features.n_lines == 0
     assert len(features.ridge_vertices) == len(features.valley_vertices) == 0
 
@@ -144,13 +164,15 @@ def test_noise_below_the_smoothing_scale_yields_no_salient_lines() -> None:
     topology = mesh_topology(mesh)
     raw = ridge_lines(mesh.vertices, principal_curvatures(mesh), topology)
     assert raw.n_lines > 100  # noise does make (weak) lines...
-    assert extract_features(mesh).n_lines == 0  # ...none salient at the default 5 m
-    assert raw.strength.max() < 0.5 * salience_threshold(mesh, FeatureParams())
+    assert on_mesh(mesh).n_lines == 0  # ...none salient at the default 5 m
+    assert raw.strength.max() < 0.5 * salience_threshold(
+        FeatureParams(min_length_scales=5), mesh.mean_edge_length_m
+    )
 
 
 def test_a_real_feature_in_the_same_noise_survives() -> None:
     mesh = _noisy_plain(noise_m=1.0, ridge_m=10.0)  # a 10 m ridge, 60 m wide
-    ridges = extract_features(mesh).of_kind("ridge")
+    ridges = on_mesh(mesh).of_kind("ridge")
     assert ridges.n_lines >= 1
     main = int(np.argmax(ridges.length_m))
     extent = np.ptp(ridges.polylines[main][:, 1])
@@ -159,12 +181,12 @@ def test_a_real_feature_in_the_same_noise_survives() -> None:
     # The threshold speaks metres, integrated along the line: this 4.5 km-long 10 m
     # ridge (crest curvature 2e-3 /m after smoothing, strength 9) counts like a 40 m one
     # over ~1 km; asking for 100 m features (threshold 15) drops it.
-    assert extract_features(mesh, FeatureParams(min_height_m=100.0)).of_kind("ridge").n_lines == 0
+    assert on_mesh(mesh, FeatureParams(min_height_m=100.0)).of_kind("ridge").n_lines == 0
 
 
 def test_line_sources_are_the_nearest_vertices() -> None:
     mesh, _ = parabola_meshes(-1.0, 23.7)["jittered"]
-    features = extract_features(mesh, ALL)
+    features = on_mesh(mesh, ALL)
     sources = features.ridge_vertices
     assert sources.dtype == np.int64
     assert np.array_equal(sources, np.unique(sources))
@@ -185,7 +207,7 @@ def test_fragments_joined_across_branch_points() -> None:
     spur = 20.0 * np.exp(-((y - 400.0) ** 2) / (2 * 40.0**2)) * (x > 400.0)
     z = np.maximum(main, spur)
     mesh = build_mesh(Terrain.from_grid(z, 10.0), MeshParams(smooth_m=10.0))
-    ridges = extract_features(mesh, FeatureParams(min_height_m=2.0)).of_kind("ridge")
+    ridges = on_mesh(mesh, FeatureParams(min_height_m=2.0)).of_kind("ridge")
     longest = ridges.polylines[int(np.argmax(ridges.length_m))]
     # The main crest runs the whole tile as one line, through the junction.
     assert np.ptp(longest[:, 1]) > 0.9 * 790.0
@@ -194,7 +216,7 @@ def test_fragments_joined_across_branch_points() -> None:
 
 def test_progress_is_reported_in_order() -> None:
     seen: list[tuple[str, float]] = []
-    extract_features(
+    on_mesh(
         grid_mesh(lambda x, y: -((x - 5) ** 2) + 0 * y, 21, 0.5),
         ALL,
         progress=lambda stage, f: seen.append((stage, f)),
@@ -206,7 +228,7 @@ def test_progress_is_reported_in_order() -> None:
 
 def test_feature_lines_arrays_are_consistent() -> None:
     mesh, _ = parabola_meshes(-1.0, 0.0)["grid"]
-    features = extract_features(mesh, ALL)
+    features = on_mesh(mesh, ALL)
     assert features.offsets[0] == 0
     assert features.offsets[-1] == len(features.points_m)
     assert (np.diff(features.offsets) >= 2).all()
@@ -233,7 +255,7 @@ def test_salience_params_are_validated() -> None:
 
 def test_geojson_is_rfc7946_lon_lat_with_properties() -> None:
     mesh, _ = parabola_meshes(1.0, 23.7)["grid"]
-    features = extract_features(mesh, ALL)
+    features = on_mesh(mesh, ALL)
     frame = LocalFrame(lon0_deg=10.5, lat0_deg=0.5)
     doc = features_geojson(features, frame.to_lonlat)
     json.dumps(doc)  # JSON-ready
@@ -296,11 +318,9 @@ def test_real_ridges_lie_high_and_valleys_low(
     path = shared_dem(name)
     terrain = read_terrain(path.read_bytes(), name=name, crs=crs)
     mesh = build_mesh(terrain, MeshParams())
-    features = extract_features(mesh)
-    assert features.n_lines > 100
+    features = extract_features(terrain)  # at the terrain's own feature scale
+    assert features.n_lines > 20
     assert isinstance(terrain, Terrain)
-    shares = _relief_share(terrain, mesh, features, 4 * mesh.mean_edge_length_m)
-    # Measured with a disk mean (radius 4 rho_e = 140-420 m): Big Tujunga 97.3 / 97.9 %,
-    # Boulder 96.9 / 96.9 %, N00E010 ~97 % of ridge / valley length.
+    shares = _relief_share(terrain, mesh, features, 3 * features.scale_m)
     assert shares["ridge"] > 0.9, shares
     assert shares["valley"] > 0.9, shares

@@ -93,7 +93,14 @@ def _corrupt(store: Store, stage: str, how: str) -> None:
     elif how == "stale":
         conn.execute("UPDATE stage_cache SET algorithm_version = 'old' WHERE key = ?", (key,))
     elif how == "wrong_shape":  # decodes fine, but does not fit the mesh
-        wrong = encode(ObstacleFields(ridge_distance_m=np.zeros(5), valley_distance_m=np.zeros(5)))
+        wrong = encode(
+            ObstacleFields(
+                ridge_distance_m=np.zeros(5),
+                valley_distance_m=np.zeros(5),
+                height_above_m=np.zeros(5),
+                depth_below_m=np.zeros(5),
+            )
+        )
         conn.execute(
             "UPDATE stage_cache SET payload = ?, checksum = ? WHERE key = ?",
             (wrong, hashlib.sha256(wrong).hexdigest(), key),

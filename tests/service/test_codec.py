@@ -40,9 +40,11 @@ def test_feature_lines_round_trip() -> None:
         points_m=np.arange(12, dtype=float).reshape(4, 3), offsets=np.array([0, 2, 4]),
         kind=np.array(["ridge", "valley"]), strength=np.array([1.5, 2.5]),
         length_m=np.array([3.0, 4.0]), ridge_vertices=np.array([1, 2]),
-        valley_vertices=np.array([], dtype=np.int64),
+        valley_vertices=np.array([], dtype=np.int64), scale_m=373.5, scale_selected=True,
+        threshold=0.25,
     )  # fmt: skip
     again = decode(encode(lines), FeatureLines)
+    assert (again.scale_m, again.scale_selected, again.threshold) == (373.5, True, 0.25)
     assert list(again.kind) == ["ridge", "valley"] and again.kind.dtype == np.dtype("<U6")
     assert np.array_equal(again.points_m, lines.points_m)
     assert again.valley_vertices.dtype == np.int64 and again.valley_vertices.size == 0
@@ -51,7 +53,12 @@ def test_feature_lines_round_trip() -> None:
 @settings(max_examples=40, deadline=None)
 @given(hnp.arrays(np.float64, st.integers(0, 50), elements=st.floats(0, 1e6) | st.just(np.inf)))
 def test_fields_round_trip_exactly(values: np.ndarray) -> None:
-    fields = ObstacleFields(ridge_distance_m=values, valley_distance_m=values[::-1])
+    fields = ObstacleFields(
+        ridge_distance_m=values,
+        valley_distance_m=values[::-1],
+        height_above_m=values * 2,
+        depth_below_m=values * 3,
+    )
     again = decode(encode(fields), ObstacleFields)
     assert np.array_equal(again.ridge_distance_m, values)
     assert np.array_equal(again.valley_distance_m, values[::-1])
@@ -71,7 +78,12 @@ def test_pickled_members_are_never_loaded() -> None:
     np.savez(buffer, __doc__=np.array("{}"), a0=np.array([object()], dtype=object))
     with pytest.raises(CodecError):
         decode(buffer.getvalue(), ObstacleFields)
-    fields = ObstacleFields(ridge_distance_m=np.zeros(1), valley_distance_m=np.zeros(1))
+    fields = ObstacleFields(
+        ridge_distance_m=np.zeros(1),
+        valley_distance_m=np.zeros(1),
+        height_above_m=np.zeros(1),
+        depth_below_m=np.zeros(1),
+    )
     object.__setattr__(fields, "ridge_distance_m", np.array([object()], dtype=object))
     with pytest.raises(CodecError, match="object arrays"):
         encode(fields)
@@ -87,7 +99,14 @@ def test_unknown_types_are_refused() -> None:
 
 
 def test_a_payload_naming_a_foreign_type_is_refused(mesh: Mesh) -> None:
-    payload = encode(ObstacleFields(ridge_distance_m=np.zeros(2), valley_distance_m=np.zeros(2)))
+    payload = encode(
+        ObstacleFields(
+            ridge_distance_m=np.zeros(2),
+            valley_distance_m=np.zeros(2),
+            height_above_m=np.zeros(2),
+            depth_below_m=np.zeros(2),
+        )
+    )
     with zipfile.ZipFile(io.BytesIO(payload)) as archive:
         members = {name: archive.read(name) for name in archive.namelist()}
     doc = np.load(io.BytesIO(members["__doc__.npy"]))
@@ -104,7 +123,14 @@ def test_a_payload_naming_a_foreign_type_is_refused(mesh: Mesh) -> None:
 def test_validation_runs_on_decode() -> None:
     # Equal-length arrays are required by ObstacleFields: a forged payload with unequal
     # lengths must fail in the constructor, not come out of the cache.
-    good = encode(ObstacleFields(ridge_distance_m=np.zeros(3), valley_distance_m=np.zeros(3)))
+    good = encode(
+        ObstacleFields(
+            ridge_distance_m=np.zeros(3),
+            valley_distance_m=np.zeros(3),
+            height_above_m=np.zeros(3),
+            depth_below_m=np.zeros(3),
+        )
+    )
     with zipfile.ZipFile(io.BytesIO(good)) as archive:
         members = {n[:-4]: np.load(io.BytesIO(archive.read(n))) for n in archive.namelist()}
     members["a1"] = np.zeros(2)

@@ -169,7 +169,7 @@ def _stored_path(
     x, y = frame.from_lonlat(coords[:, 0], coords[:, 1])
     stored = result.summary.get("report") or {}
     values = {
-        f.name: float("nan") if stored.get(f.name) is None else float(stored[f.name])
+        f.name: None if stored.get(f.name) is None else float(stored[f.name])
         for f in dataclasses.fields(PathReport)
     }
     return dataclasses.replace(
@@ -177,7 +177,7 @@ def _stored_path(
         xyz_m=np.column_stack([x, y, coords[:, 2]]),
         lon_deg=coords[:, 0],
         lat_deg=coords[:, 1],
-        report=PathReport(**values),
+        report=PathReport(**values),  # type: ignore[arg-type]  # stored floats, None where absent
     )
 
 

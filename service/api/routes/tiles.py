@@ -214,8 +214,11 @@ async def features(
     smooth_m: Annotated[float | None, Query(ge=0, le=10_000)] = None,
     simplify_m: Annotated[float | None, Query(gt=0, le=1_000)] = None,
     min_height_m: Annotated[float, Query(ge=0, le=10_000)] = 5.0,
-    feature_scale_m: Annotated[float | None, Query(gt=0, le=100_000)] = None,
-    min_length_edges: Annotated[float, Query(ge=0, le=10_000)] = 5.0,
+    feature_scale_m: Annotated[
+        float | None,
+        Query(gt=0, le=100_000, description="metres; null: chosen from the terrain"),
+    ] = None,
+    min_length_scales: Annotated[float, Query(ge=0, le=1_000)] = 2.0,
     rings: Annotated[int, Query(ge=1, le=3)] = 1,
 ) -> Response:
     """Return the tile's ridge and valley lines (computed in a worker, cached)."""
@@ -228,7 +231,7 @@ async def features(
         features={
             "min_height_m": min_height_m,
             "feature_scale_m": feature_scale_m,
-            "min_length_edges": min_length_edges,
+            "min_length_scales": min_length_scales,
             "rings": rings,
         },
     )
