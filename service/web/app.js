@@ -456,9 +456,9 @@
     row(table, "length", `${(r.length_m / 1000).toFixed(2)} km`);
     row(table, "climb / descent", `${m(r.elevation_gain_m)} / ${m(r.elevation_loss_m)}`);
     row(table, "steepest", `${r.max_slope_deg.toFixed(1)}°`);
-    row(table, "relative height", `${r.mean_relative_height_m >= 0 ? "+" : ""}${r.mean_relative_height_m.toFixed(0)} m`);
-    row(table, `to ${avoided} (min / mean)`, `${m(r.min_obstacle_distance_m)} / ${m(r.mean_obstacle_distance_m)}`);
-    row(table, `near ${sought}`, `${(100 * r.share_near_preferred).toFixed(0)} % of length`);
+    row(table, `TPI at ${m(r.relief_radius_m)}`, `${r.mean_relative_height_m >= 0 ? "+" : ""}${r.mean_relative_height_m.toFixed(0)} m`);
+    row(table, `to ${avoided} (min / mean)`, `${m(r.min_obstacle_distance_m)} / ${m(r.mean_obstacle_distance_m)} (planner's field)`);
+    row(table, `near ${sought}`, r.share_near_preferred == null ? `no ${sought}` : `${(100 * r.share_near_preferred).toFixed(0)} % of length`);
     row(table, "compared with", "length · rel. height", "sep");
     for (const [name, b] of Object.entries(result.baselines)) {
       row(table, name, `${(b.length_m / 1000).toFixed(2)} km · ${b.mean_relative_height_m >= 0 ? "+" : ""}${b.mean_relative_height_m.toFixed(0)} m`);

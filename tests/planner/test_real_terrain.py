@@ -19,7 +19,7 @@ from planner import read_terrain
 from planner.errors import NoPathError
 from planner.params import SearchParams
 from planner.pipeline import plan_path, prepare_terrain
-from planner.pipeline_types import PlanRequest, Tactic
+from planner.pipeline_types import Method, PlanRequest, Tactic
 from planner.types import Terrain
 
 pytestmark = pytest.mark.slow
@@ -80,7 +80,7 @@ def test_tactics_buy_what_they_promise(model, tactic):
     name, prepared = model
     rho_e = prepared.mesh.mean_edge_length_m
     params = SearchParams(max_slope_deg=SLOPE_LIMIT_DEG)
-    lower, farther, ratios, tried = [], [], [], 0
+    lower, farther, ratios, methods, tried = [], [], [], [], 0
     for start, goal in _pairs(prepared):
         if len(ratios) == PAIRS or tried > 4 * PAIRS:
             break
@@ -95,6 +95,10 @@ def test_tactics_buy_what_they_promise(model, tactic):
         np.testing.assert_allclose(path.xyz_m[0, :2], start, atol=1e-6)
         np.testing.assert_allclose(path.xyz_m[-1, :2], goal, atol=1e-6)
         assert path.report.max_slope_deg <= SLOPE_LIMIT_DEG + 1e-9
+        # which method ran is recorded, and a fallback always says why
+        assert path.method in (Method.POTENTIAL, Method.GLOBAL)
+        assert (path.method is Method.GLOBAL) == (path.fallback_reason is not None)
+        methods.append(path.method)
         shortest = path.baselines["shortest_within_limits"]  # the same limits: a fair yardstick
         lower.append(path.report.mean_relative_height_m < shortest.mean_relative_height_m)
         farther.append(path.report.mean_obstacle_distance_m > shortest.mean_obstacle_distance_m)
@@ -115,3 +119,8 @@ def test_tactics_buy_what_they_promise(model, tactic):
         f"{name}: farther from the avoided lines in {np.mean(farther):.0%}"
     )
     assert max(ratios) <= LENGTH_FACTOR
+    # Measured: the paper's descent is trapped on nearly every pair of these tiles (lines
+    # across the way that its repulsion never lets a route cross): 0 of 60 pairs in
+    # bench_tactical.py, 1 of these 60 (a Jacksboro covert pair). Asserted so that a
+    # change is seen and the README's figure is updated with it.
+    assert methods.count(Method.POTENTIAL) <= 2, f"{name}: {methods}"

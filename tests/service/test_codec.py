@@ -35,6 +35,14 @@ def test_mesh_round_trip_keeps_every_constructor_field(mesh: Mesh) -> None:
     assert "edges" not in again.__dict__
 
 
+def zero_fields(n: int) -> ObstacleFields:
+    """ObstacleFields of n vertices, all zero."""
+    zeros = np.zeros(n)
+    return ObstacleFields(
+        ridge_distance_m=zeros, valley_distance_m=zeros, height_above_m=zeros, depth_below_m=zeros
+    )
+
+
 def test_feature_lines_round_trip() -> None:
     lines = FeatureLines(
         points_m=np.arange(12, dtype=float).reshape(4, 3), offsets=np.array([0, 2, 4]),
@@ -78,12 +86,7 @@ def test_pickled_members_are_never_loaded() -> None:
     np.savez(buffer, __doc__=np.array("{}"), a0=np.array([object()], dtype=object))
     with pytest.raises(CodecError):
         decode(buffer.getvalue(), ObstacleFields)
-    fields = ObstacleFields(
-        ridge_distance_m=np.zeros(1),
-        valley_distance_m=np.zeros(1),
-        height_above_m=np.zeros(1),
-        depth_below_m=np.zeros(1),
-    )
+    fields = zero_fields(1)
     object.__setattr__(fields, "ridge_distance_m", np.array([object()], dtype=object))
     with pytest.raises(CodecError, match="object arrays"):
         encode(fields)
@@ -99,14 +102,7 @@ def test_unknown_types_are_refused() -> None:
 
 
 def test_a_payload_naming_a_foreign_type_is_refused(mesh: Mesh) -> None:
-    payload = encode(
-        ObstacleFields(
-            ridge_distance_m=np.zeros(2),
-            valley_distance_m=np.zeros(2),
-            height_above_m=np.zeros(2),
-            depth_below_m=np.zeros(2),
-        )
-    )
+    payload = encode(zero_fields(2))
     with zipfile.ZipFile(io.BytesIO(payload)) as archive:
         members = {name: archive.read(name) for name in archive.namelist()}
     doc = np.load(io.BytesIO(members["__doc__.npy"]))
@@ -123,14 +119,7 @@ def test_a_payload_naming_a_foreign_type_is_refused(mesh: Mesh) -> None:
 def test_validation_runs_on_decode() -> None:
     # Equal-length arrays are required by ObstacleFields: a forged payload with unequal
     # lengths must fail in the constructor, not come out of the cache.
-    good = encode(
-        ObstacleFields(
-            ridge_distance_m=np.zeros(3),
-            valley_distance_m=np.zeros(3),
-            height_above_m=np.zeros(3),
-            depth_below_m=np.zeros(3),
-        )
-    )
+    good = encode(zero_fields(3))
     with zipfile.ZipFile(io.BytesIO(good)) as archive:
         members = {n[:-4]: np.load(io.BytesIO(archive.read(n))) for n in archive.namelist()}
     members["a1"] = np.zeros(2)
