@@ -35,7 +35,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from planner.curvature import MeshTopology, mesh_topology, principal_curvatures
-from planner.mesh import _smooth_tin, build_mesh
+from planner.mesh import _smooth_tin, block_mean, build_mesh
 from planner.params import FeatureParams, MeshParams
 from planner.scale import select_feature_scale
 from planner.types import (
@@ -51,7 +51,6 @@ from planner.types import (
 __all__ = [
     "LineSet",
     "analysis_mesh",
-    "block_mean",
     "extract_features",
     "features_geojson",
     "interior_vertices",
@@ -144,8 +143,9 @@ def _mean_edge_length_m(points_m: FloatArray, topology: MeshTopology) -> float:
 
 SAMPLES_PER_SCALE = 3.0
 """Lines are found on a grid of at most ``sigma / 3`` spacing: after a Gaussian of width
-``sigma`` the heights hold nothing finer (a wave of that spacing's Nyquist is damped to
-``exp(-9 pi^2 / 2)``), and central differences there are within 3 % of exact."""
+``sigma`` the heights hold nothing finer (a wave at that spacing's Nyquist is damped to
+``exp(-9 pi^2 / 2)``), and a central second difference of a wave of number ``1 / sigma``
+is within 0.5 % of exact there (``sinc^2(1/6)``)."""
 
 
 def salience_threshold(params: FeatureParams, scale_m: float) -> float:
@@ -162,48 +162,19 @@ def analysis_mesh(terrain: Terrain | Mesh, scale_m: float) -> Mesh:
 
     A raster is block-averaged to a spacing of at most ``scale_m / 3`` and smoothed by the
     remaining width on that grid, so the cost follows the feature scale, not the cell
-    count (a 1201 x 1201 tile at a 220 m scale is analysed on 400 x 400 cells). A TIN is
-    smoothed on itself by heat diffusion of its raw heights.
+    count (Big Tujunga, 643 x 1197 cells of 30 m at its 642 m scale, is analysed on
+    91 x 171 blocks of 7 cells). A TIN is smoothed on itself by heat diffusion of its raw
+    heights.
     """
     if isinstance(terrain, Mesh):
-        raw = Mesh(
-            vertices=np.column_stack([terrain.vertices[:, :2], terrain.raw_z_m]),
-            faces=terrain.faces,
-            raw_z_m=terrain.raw_z_m,
-            georef=terrain.georef,
-        )
-        return _smooth_tin(raw, scale_m)
+        return _smooth_tin(terrain, scale_m)  # diffuses the raw heights, not the mesh's z
     dy_m, dx_m = terrain.spacing_m
     cell_m = float(np.sqrt(dx_m * dy_m))
     block = max(1, int(scale_m / (SAMPLES_PER_SCALE * cell_m)))
-    coarse = block_mean(terrain, block) if block > 1 else terrain
+    coarse = block_mean(terrain, block)
     # a b x b block mean is a kernel of variance (b^2 - 1) / 12 cells^2: smooth the rest
     residual = np.sqrt(max(scale_m**2 - (block * block - 1) / 12.0 * cell_m**2, 0.0))
     return build_mesh(coarse, MeshParams(smooth_m=residual))
-
-
-def block_mean(terrain: Terrain, block: int) -> Terrain:
-    """Return the raster averaged over `block` x `block` cells (trailing partial blocks dropped).
-
-    A block is valid when at least half its cells are; positions are the blocks' mean
-    positions, so curvilinear (lon/lat) grids stay exact.
-    """
-    h, w = terrain.shape
-    hb, wb = h // block, w // block
-    if hb < 2 or wb < 2:
-        return terrain
-
-    def mean(a: FloatArray) -> FloatArray:
-        cut = a[: hb * block, : wb * block]
-        return np.asarray(cut.reshape(hb, block, wb, block).mean(axis=(1, 3)), dtype=np.float64)
-
-    return Terrain(
-        elevation_m=mean(terrain.elevation_m),
-        valid=mean(terrain.valid.astype(np.float64)) >= 0.5,
-        x_m=mean(terrain.x_m),
-        y_m=mean(terrain.y_m),
-        georef=terrain.georef,
-    )
 
 
 def interior_vertices(
@@ -212,8 +183,8 @@ def interior_vertices(
     """Return (V,) bool: vertices at least `band_m` (plan distance) from the mesh boundary.
 
     The boundary is the tile border and every no-data hole; within a band of the
-    smoothing scale the kernel sees past the edge, so lines there stray (measured up to
-    165 m off the crest on an analytic ridge field before this band existed). Holes
+    smoothing scale the kernel sees past the edge, so lines there stray (issue 11 reported
+    up to 165 m off the crest on an analytic ridge field before this band existed). Holes
     whose plan extent is under `min_hole_m` (a TIN's dropped slivers, a few missing
     cells) barely change a surface smoothed at a larger scale, and get no band.
     """

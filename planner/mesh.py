@@ -151,6 +151,41 @@ def smooth_raster(terrain: Terrain, smooth_m: float | None) -> FloatArray:
     return np.where(terrain.valid & np.isfinite(smoothed), smoothed, terrain.elevation_m)
 
 
+def block_average(values: FloatArray, block: int) -> FloatArray:
+    """Return the means of `block` x `block` tiles of an (H, W) array whose sides divide by it.
+
+    A block mean is a box kernel of variance ``(block^2 - 1) / 12`` cells^2 along each
+    axis, which the callers subtract from the width they still have to smooth.
+    """
+    h, w = values.shape
+    tiles = values.reshape(h // block, block, w // block, block)
+    return np.asarray(tiles.mean(axis=(1, 3)), dtype=np.float64)
+
+
+def block_mean(terrain: Terrain, block: int) -> Terrain:
+    """Return the raster averaged over `block` x `block` cells (trailing partial blocks dropped).
+
+    A block is valid when at least half its cells are; positions are the blocks' mean
+    positions, so curvilinear (lon/lat) grids stay exact. Rasters too small for two
+    blocks each way are returned as they are.
+    """
+    h, w = terrain.shape
+    hb, wb = h // block, w // block
+    if block <= 1 or hb < 2 or wb < 2:
+        return terrain
+
+    def mean(a: FloatArray) -> FloatArray:
+        return block_average(a[: hb * block, : wb * block], block)
+
+    return Terrain(
+        elevation_m=mean(terrain.elevation_m),
+        valid=mean(terrain.valid.astype(np.float64)) >= 0.5,
+        x_m=mean(terrain.x_m),
+        y_m=mean(terrain.y_m),
+        georef=terrain.georef,
+    )
+
+
 #: Above this many cells, a Gaussian is applied on a block-averaged grid (see gaussian_mean).
 _PYRAMID_SIGMA_CELLS = 16.0
 
@@ -171,21 +206,18 @@ def gaussian_mean(
     a few sigma of the border (where the feature stage drops lines anyway).
     """
     sy, sx = sigma_cells
-    w = np.ones_like(values) if weight is None else weight
     block = int(min(sy, sx) // 4) if min(sy, sx) > _PYRAMID_SIGMA_CELLS else 1
     if block <= 1:
-        num = gaussian_filter(values * w, sigma_cells, mode="nearest")
-        den = num if weight is None else gaussian_filter(w, sigma_cells, mode="nearest")
         if weight is None:
-            return np.asarray(num, dtype=np.float64)
+            return np.asarray(gaussian_filter(values, sigma_cells, mode="nearest"), np.float64)
+        num = gaussian_filter(values * weight, sigma_cells, mode="nearest")
+        den = gaussian_filter(weight, sigma_cells, mode="nearest")
         return np.asarray(np.where(den > 1e-9, num / np.maximum(den, 1e-300), np.nan))
+    w = np.ones_like(values) if weight is None else weight
     h, ww = values.shape
-    ph, pw = -h % block, -ww % block
-    vw = np.pad(values * w, ((0, ph), (0, pw)), mode="edge")
-    wp = np.pad(w, ((0, ph), (0, pw)), mode="edge")
-    hb, wb = vw.shape[0] // block, vw.shape[1] // block
-    vw = vw.reshape(hb, block, wb, block).mean(axis=(1, 3))
-    wp = wp.reshape(hb, block, wb, block).mean(axis=(1, 3))
+    pad = ((0, -h % block), (0, -ww % block))  # edge padding: the "nearest" border rule
+    vw = block_average(np.pad(values * w, pad, mode="edge"), block)
+    wp = block_average(np.pad(w, pad, mode="edge"), block)
     residual = tuple(
         np.sqrt(max(s * s - (block * block - 1) / 12.0, 0.0)) / block for s in (sy, sx)
     )
@@ -294,17 +326,15 @@ def tin_faces(z: FloatArray, valid: BoolArray, max_error_m: float) -> IndexArray
     span = float(np.ptp(z[valid])) if valid.any() else 0.0
     heights = np.where(valid, z, z[valid].min() - 10.0 * (span + max_error_m) if valid.any() else 0)
     heights = heights.astype(np.float64)
+    tin = Delatin(heights, width=w, height=h, max_error=max_error_m)
     # A smooth tile meets a metres-sized bound with a handful of triangles kilometres
     # long, too coarse for the distance fields and the walk (measured: 4 vertices on a
-    # 1201 x 1201 tile of 2 m relief). Tighten the bound until the TIN keeps at least
-    # one vertex per MIN_TIN_CELLS_PER_VERTEX cells.
+    # 1201 x 1201 tile of 2 m relief). Then the greedy insertion runs on, past the bound,
+    # to one vertex per MIN_TIN_CELLS_PER_VERTEX cells: the points it adds are those of
+    # largest error, so the TIN is the best of that size.
     floor = max(min(h * w, 1000), h * w // MIN_TIN_CELLS_PER_VERTEX)
-    bound = max_error_m
-    for _ in range(12):
-        tin = Delatin(heights, width=w, height=h, max_error=bound)
-        if len(tin.vertices) >= floor:
-            break
-        bound /= 4.0
+    if len(tin.vertices) < floor:
+        tin = Delatin(heights, width=w, height=h, max_error=0.0, max_points=floor)
     cols = np.rint(tin.vertices[:, 0]).astype(np.int64)
     rows = (h - 1) - np.rint(tin.vertices[:, 1]).astype(np.int64)  # pydelatin's y runs up
     cell = rows * w + cols

@@ -306,7 +306,7 @@ def plan_path(
     used = Method.POTENTIAL
     if request.method in (Method.AUTO, Method.POTENTIAL):
         progress("potential descent", 0.0)
-        result = _descend(model, rho_goal, obstacle, start, goal, params, straight_m, should_stop)
+        result = _descend(model, rho_goal, obstacle, start, goal, params, lengths, should_stop)
         problem = result[1] or _limit_violation(model, result[0], params, blocked)
         if problem is None:
             xy = result[0]
@@ -318,13 +318,15 @@ def plan_path(
         used = Method.GLOBAL
         progress("global least-cost path", 0.0)
         check_stop(should_stop, "global least-cost path")
-        cost = _tactical_cost(model, request)
+        cost = _tactical_cost(model, request, lengths)
         xy = _global_path(model, cost, allowed(), start, goal, params, blocked)
     progress("report", 0.0)
     check_stop(should_stop, "report")
     baselines = {
         name: _drape(model, b)
-        for name, b in _baselines(model, rho_goal, start, goal, params, should_stop).items()
+        for name, b in _baselines(
+            model, rho_goal, start, goal, params, lengths, should_stop
+        ).items()
     }
     if params.max_slope_deg < 90 or request.no_go_xy_m:
         # the fair yardstick of a limited vehicle: the shortest path it could drive
@@ -376,23 +378,12 @@ def _descend(
     start: _Endpoint,
     goal: _Endpoint,
     params: SearchParams,
-    straight_m: float,
+    lengths: Lengths,
     should_stop: StopCheck,
 ) -> tuple[FloatArray, str | None]:
     """Run the paper's descent; returns the path and None, or the partial walk and why it failed."""
-    lengths = model.lengths(params)
     potential = total_potential(rho_goal, obstacle, lengths, params)
-    return _walk(
-        model,
-        potential,
-        start,
-        goal,
-        lengths.step_m,
-        straight_m,
-        params.max_steps_factor,
-        should_stop,
-        patience_m=5.0 * lengths.keep_off_m,
-    )
+    return _walk(model, potential, start, goal, lengths, params.max_steps_factor, should_stop)
 
 
 def _walk(
@@ -400,19 +391,18 @@ def _walk(
     potential: FloatArray,
     start: _Endpoint,
     goal: _Endpoint,
-    step_m: float,
-    straight_m: float,
+    lengths: Lengths,
     steps_factor: float,
     should_stop: StopCheck,
-    *,
-    patience_m: float,
 ) -> tuple[FloatArray, str | None]:
-    """Descend `potential` from start to goal.
+    """Descend `potential` from start to goal in steps of ``lengths.step_m``.
 
-    `patience_m`: give up after this much walk without progress towards the goal (the
-    paper's 20 ``rho_e`` at ``rho_o = 4 rho_e``, i.e. 5 ``rho_o``).
+    The walk gives up after ``5 rho_o`` without progress towards the goal (the paper's
+    20 ``rho_e`` at ``rho_o = 4 rho_e``).
     """
     mesh = model.mesh
+    step_m = lengths.step_m
+    straight_m = float(np.hypot(*np.subtract(goal.xy_m, start.xy_m)))
     finite = np.isfinite(potential)
     ceiling = float(potential[finite].max()) if finite.any() else 1.0
     # unreached vertices are far: make them the highest ground of the potential
@@ -429,7 +419,7 @@ def _walk(
         goal_faces,
         step_m=step_m,
         max_steps=max_steps,
-        patience=int(patience_m / step_m),
+        patience=int(5.0 * lengths.keep_off_m / step_m),
         should_stop=should_stop,
     )
     if result.status == "reached":
@@ -497,14 +487,12 @@ def _global_path(
     return relaxed
 
 
-def _tactical_cost(model: TerrainModel, request: PlanRequest) -> FloatArray:
+def _tactical_cost(model: TerrainModel, request: PlanRequest, lengths: Lengths) -> FloatArray:
     params = request.params
-    terms = _crossing_terms(
-        model, request.tactic, params.pass_weight, model.lengths(params).keep_off_m
-    )
+    terms = _crossing_terms(model, request.tactic, params.pass_weight, lengths.keep_off_m)
     return cost_per_metre(
         model.fields.obstacle_m(request.tactic),
-        model.lengths(params).keep_off_m,
+        lengths.keep_off_m,
         params.feature_weight,
         preferred_m=model.fields.preferred_m(request.tactic),
         preference=params.preference,
@@ -533,7 +521,7 @@ def _crossing_terms(
         return None, None
     fields = model.fields
     h = fields.height_above_m if tactic is Tactic.COVERT else fields.depth_below_m
-    near = model.fields.obstacle_m(tactic) <= keep_off_m
+    near = fields.obstacle_m(tactic) <= keep_off_m
     sample = h[near & (h > 0)]
     if not sample.size:
         sample = h[h > 0]
@@ -551,6 +539,7 @@ def _baselines(
     start: _Endpoint,
     goal: _Endpoint,
     params: SearchParams,
+    lengths: Lengths,
     should_stop: StopCheck,
 ) -> dict[str, FloatArray]:
     """Return the straight line and the shortest path over the surface (descent of rho_goal)."""
@@ -558,17 +547,8 @@ def _baselines(
     line = densify(np.array([start.xy_m, goal.xy_m]), 0.5 * rho_e)
     faces, _ = model.locator.locate(line)
     out = {"straight": line[faces >= 0]}
-    straight_m = float(np.hypot(*(np.subtract(goal.xy_m, start.xy_m))))
     shortest, problem = _walk(
-        model,
-        rho_goal,
-        start,
-        goal,
-        model.lengths(params).step_m,
-        straight_m,
-        params.max_steps_factor,
-        should_stop,
-        patience_m=5.0 * model.lengths(params).keep_off_m,
+        model, rho_goal, start, goal, lengths, params.max_steps_factor, should_stop
     )
     if problem is None:
         out["shortest"] = shortest

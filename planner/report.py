@@ -37,8 +37,7 @@ def smoothed_raw_m(mesh: Mesh, radius_m: float) -> FloatArray:
         mean = gaussian_mean(z.reshape(h, w), weight.reshape(h, w), (sigma, sigma))
         out = mean.ravel()[mesh.vertex_cell]
         return np.asarray(np.where(np.isfinite(out), out, mesh.raw_z_m), dtype=np.float64)
-    raw = Mesh(vertices=np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m]), faces=mesh.faces)
-    return np.asarray(_smooth_tin(raw, radius_m).vertices[:, 2], dtype=np.float64)
+    return np.asarray(_smooth_tin(mesh, radius_m).vertices[:, 2], dtype=np.float64)
 
 
 def height_above_surroundings_m(
@@ -86,8 +85,7 @@ def slope_window_m(mesh: Mesh) -> float:
     """
     if mesh.vertex_cell is not None and mesh.grid_shape is not None:
         return _cell_size_m(mesh)
-    a, b = mesh.edges.T
-    return float(np.median(np.hypot(*(mesh.vertices[b, :2] - mesh.vertices[a, :2]).T)))
+    return mesh.median_plan_edge_m
 
 
 def local_relief_m(mesh: Mesh, radius_m: float) -> FloatArray:

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.errors import InvalidTerrainError
+from planner.locate import SurfaceLocator
 from planner.types import FloatArray, Mesh, Terrain
 
 __all__ = ["GAMMA", "ScaleSelection", "select_feature_scale"]
@@ -142,11 +143,8 @@ def _regular_heights(terrain: Terrain | Mesh) -> tuple[FloatArray, np.ndarray, t
     """Heights on a regular grid: the raster itself, or a TIN sampled at its median edge."""
     if isinstance(terrain, Terrain):
         return terrain.elevation_m, terrain.valid, terrain.spacing_m
-    from planner.locate import SurfaceLocator
-
     mesh = terrain
-    a, b = mesh.edges.T
-    step = float(np.median(np.hypot(*(mesh.vertices[b, :2] - mesh.vertices[a, :2]).T)))
+    step = mesh.median_plan_edge_m
     lo, hi = mesh.vertices[:, :2].min(axis=0), mesh.vertices[:, :2].max(axis=0)
     # at most ~512 x 512 samples: the scale is far coarser than that on any real TIN
     step = max(step, float((hi - lo).max()) / 512.0)

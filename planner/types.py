@@ -370,6 +370,13 @@ class Mesh:
         return float(self.edge_lengths_m.mean())
 
     @cached_property
+    def median_plan_edge_m(self) -> float:
+        """Median plan-view (x, y) edge length, metres: a TIN's typical resolution."""
+        a, b = self.edges.T
+        v = self.vertices
+        return float(np.median(np.hypot(v[b, 0] - v[a, 0], v[b, 1] - v[a, 1])))
+
+    @cached_property
     def boundary_edges(self) -> IndexArray:
         """Ndarray of shape (B, 2), int64: edges used by exactly one face, rows sorted."""
         return _readonly(self.edges[self.edge_face_counts == 1])

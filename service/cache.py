@@ -28,6 +28,7 @@ import numpy as np
 from planner import ALGORITHM_VERSION, Mesh, Terrain, build_mesh
 from planner.features import extract_features
 from planner.geodesic import GeodesicSolver
+from planner.locate import SurfaceLocator
 from planner.params import FeatureParams, MeshParams
 from planner.pipeline import TerrainModel, check_stop, never, obstacle_fields
 from planner.pipeline_types import ObstacleFields
@@ -259,13 +260,12 @@ def prepare_model_cached(
     )
     report("features", "cached" if outcome == "hit" else "done", 1.0)
 
-    solver: GeodesicSolver | None = None
+    built: dict[str, Any] = {}  # what computing the fields built, kept for the plan
 
     def compute_fields() -> ObstacleFields:
-        nonlocal solver
         check_stop(should_stop, "distance fields")
-        solver = GeodesicSolver(mesh)
-        return obstacle_fields(mesh, features, solver=solver, should_stop=should_stop)
+        built["solver"], built["locator"] = GeodesicSolver(mesh), SurfaceLocator(mesh)
+        return obstacle_fields(mesh, features, **built, should_stop=should_stop)
 
     report("fields", "running", 0.0)
     fields, outcome = cache.get_or_compute(
@@ -273,8 +273,7 @@ def prepare_model_cached(
     )
     report("fields", "cached" if outcome == "hit" else "done", 1.0)
     model = TerrainModel(mesh=mesh, features=features, fields=fields)
-    if solver is not None:
-        model.__dict__["solver"] = solver  # keep the factorisation already built
+    model.__dict__.update(built)  # the factorisation and point location, not built twice
     return model
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import gc
 import json
 import logging
@@ -485,7 +486,8 @@ def _features(spec: FeatureSpec) -> str:
             mesh, features = cached.mesh, cached.features
         else:
             cache = StageCache(store)
-            load = _load_terrain(store, tile, spec.max_dem_cells)
+            # decoded at most once, though both stages below may need it
+            load = functools.cache(_load_terrain(store, tile, spec.max_dem_cells))
             from planner import build_mesh
             from planner.features import extract_features
             from planner.types import FeatureLines

@@ -18,7 +18,8 @@ import pytest
 
 from planner import read_terrain
 from planner.errors import NoPathError
-from planner.features import block_mean, extract_features
+from planner.features import extract_features
+from planner.mesh import block_mean
 from planner.params import SearchParams
 from planner.pipeline import plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest, Tactic

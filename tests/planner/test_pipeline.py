@@ -299,7 +299,12 @@ def test_a_smooth_full_tile_plans_in_seconds_along_the_geodesic() -> None:
     # "no line of this kind" is None, never a sentinel number
     assert path.report.min_obstacle_distance_m is None
     assert path.report.as_dict()["mean_preferred_distance_m"] is None
-    assert path.summary()["figures"]["independent_of_objective"][-1] == "mean_relative_height_m"
+    # every figure of the report is classed as independent of the objective or not
+    figures = path.summary()["figures"]
+    classed = set(figures["independent_of_objective"]) | set(figures["sampled_from_objective"])
+    context = {"relief_radius_m", "near_m"}  # the radii the figures were measured with
+    assert classed | context == set(path.report.as_dict())
+    assert not set(figures["independent_of_objective"]) & set(figures["sampled_from_objective"])
 
 
 def test_lengths_are_metres_from_the_feature_scale() -> None:

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from planner.errors import InvalidTerrainError
-from planner.features import block_mean, extract_features
+from planner.features import extract_features
+from planner.mesh import block_mean
 from planner.params import FeatureParams, MeshParams
 from planner.pipeline import prepare_terrain
 from planner.scale import select_feature_scale
