@@ -226,7 +226,9 @@ def extract_features(
     ----------
     terrain : Terrain or Mesh
         A raster tile (the lines are found on its own grid, whatever mesh the plan
-        uses, so a full grid and its TIN share them), or a TIN in local ENU metres.
+        uses, so a full grid and its TIN share them), or a TIN in local ENU metres. Pass
+        a raster as the Terrain, not as a mesh made from it: a mesh is smoothed by heat
+        diffusion over its vertices, which takes minutes at a million of them.
     params : FeatureParams, optional
         Feature scale, salience threshold and fragment joining; defaults to
         ``FeatureParams()`` (the scale chosen from the terrain).

@@ -162,15 +162,15 @@ class FeatureParamsIn(_Wire):
     )
     min_length_scales: float = Field(default=_FEATURES.min_length_scales, ge=0, le=1_000)
     border_scales: float = Field(default=_FEATURES.border_scales, ge=0, le=100)
-    rings: int = Field(default=1, ge=1, le=3)
-    join_distance_edges: float = Field(default=1.0, ge=0, le=1_000)
-    join_angle_deg: float = Field(default=45.0, ge=0, le=90)
+    rings: int = Field(default=_FEATURES.rings, ge=1, le=3)
+    join_distance_edges: float = Field(default=_FEATURES.join_distance_edges, ge=0, le=1_000)
+    join_angle_deg: float = Field(default=_FEATURES.join_angle_deg, ge=0, le=90)
 
 
 class SearchParamsIn(_Wire):
     """Potentials, descent and vehicle limits (see ``planner.params.SearchParams``)."""
 
-    zeta: float = Field(default=0.65, ge=0, le=1)
+    zeta: float = Field(default=_SEARCH.zeta, ge=0, le=1)
     eta: float | None = Field(default=None, ge=0, le=1)
     keep_off_m: float | None = Field(
         default=None,
@@ -192,7 +192,7 @@ class SearchParamsIn(_Wire):
         le=1_000_000,
         description="radius of the report's relative height (TPI), metres; null: 3 feature scales",
     )
-    clamp: float = Field(default=1e-3, gt=0, lt=1)
+    clamp: float = Field(default=_SEARCH.clamp, gt=0, lt=1)
     max_slope_deg: float | None = Field(
         default=None,
         gt=0,
@@ -200,7 +200,7 @@ class SearchParamsIn(_Wire):
         description="steepest ground along the path, degrees; null: 25 for ground vehicles, "
         "90 (no limit) for aircraft profiles",
     )
-    feature_weight: float = Field(default=4.0, ge=0, le=10_000)
+    feature_weight: float = Field(default=_SEARCH.feature_weight, ge=0, le=10_000)
     pass_weight: float = Field(
         default=_SEARCH.pass_weight,
         ge=0,
@@ -209,7 +209,7 @@ class SearchParamsIn(_Wire):
         "(routes cross ridges at saddles); 0: the same everywhere",
     )
     preference: float = Field(default=_SEARCH.preference, ge=0, le=1_000)
-    max_steps_factor: float = Field(default=8.0, gt=0, le=1_000)
+    max_steps_factor: float = Field(default=_SEARCH.max_steps_factor, gt=0, le=1_000)
 
 
 class MissionOptionsIn(_Wire):

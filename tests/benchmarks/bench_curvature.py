@@ -109,18 +109,20 @@ def test_accuracy_against_libigl() -> None:
 
 def test_srtm_tile_curvature_and_lines(shared_dem: Callable[[str], Path]) -> None:
     path = shared_dem("N00E010.hgt")
-    mesh = build_mesh(read_terrain(path.read_bytes(), name=path.name), MeshParams())
+    terrain = read_terrain(path.read_bytes(), name=path.name)
+    mesh = build_mesh(terrain, MeshParams())  # the planning mesh, for its size only
     seconds = []
     for _ in range(3):
         stamps: list[tuple[str, float]] = []
         start = time.perf_counter()
+        # the lines are found on the raster at its feature scale, not on the mesh
         lines = extract_features(
-            mesh, progress=lambda s, f, log=stamps: log.append((s, time.perf_counter()))
+            terrain, progress=lambda s, f, log=stamps: log.append((s, time.perf_counter()))
         )
         seconds.append(time.perf_counter() - start)
         stages = {s: round(t - start, 2) for s, t in stamps}
     text = (
-        f"\nN00E010.hgt ({mesh.n_vertices} vertices): curvature + derivatives + lines "
+        f"\nN00E010.hgt ({mesh.n_vertices} cells): scale, curvature + derivatives + lines "
         f"median {np.median(seconds):.2f} s of {np.round(seconds, 2).tolist()}; last run's "
         f"stage starts {stages}; {lines.n_lines} lines"
     )
