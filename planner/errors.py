@@ -75,13 +75,11 @@ class TerrainTooLargeError(InvalidTerrainError):
 
 
 class PointOffTerrainError(InvalidInputError):
-    """Start or goal outside the tile or in a no-data hole."""
+    """Start, goal or an observer outside the tile or in a no-data hole."""
 
     code = "point_off_terrain"
 
-    def __init__(
-        self, which: Literal["start", "goal"], x_m: float, y_m: float, *, where: str = ""
-    ) -> None:
+    def __init__(self, which: str, x_m: float, y_m: float, *, where: str = "") -> None:
         where = where or "outside the terrain (or in a no-data hole)"
         super().__init__(f"{which} ({x_m:.1f} m, {y_m:.1f} m) lies {where}")
         self.which = which

@@ -287,3 +287,75 @@ class SearchParams:
     def fingerprint(self) -> str:
         """Return a short stable hash of the values (part of cache keys)."""
         return _fingerprint(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExposureParams:
+    """How exposure is measured and, with observers given, how much it costs.
+
+    Every report grades a route by the exposure to a seeded set of random observers
+    (:func:`planner.exposure.random_observers`): computed by line of sight on the raw
+    heights, independently of the fields the planner optimised, so it is the figure
+    that says whether a covert route hides. Observers given with a request are graded
+    too, and the covert cost avoids their sight.
+
+    Attributes
+    ----------
+    target_m : float
+        Height of the vehicle above the ground, metres (what observers must see).
+    curvature_coefficient : float
+        GDAL's ``1 - k`` curvature and refraction coefficient (0: off; 0.85714 for
+        visible light over long ranges).
+    random_count : int
+        Random observers of the grade (0: no exposure grade).
+    random_seed : int
+        Seed of their positions: the same endpoints get the same observers every run.
+    random_eye_m : float
+        Their eye height above the ground, metres (a person standing, a small mast).
+    random_range_m : float
+        How far they see a vehicle, metres (about the range at which an observer with
+        the naked eye picks out a vehicle-sized target).
+    random_spread : float
+        They stand uniformly within ``random_spread x`` the straight distance of the
+        straight line between the endpoints (on the tile's valid cells).
+    weight : float
+        Extra cost per metre of a covert route where every given observer sees it
+        (in proportion to the share that does); 0: given observers are only graded.
+    margin_cells : int
+        The cost treats cells within this many cells of a seen cell as seen, so the
+        straightened route keeps off the edge of a viewshed.
+    """
+
+    target_m: float = 2.0
+    curvature_coefficient: float = 0.0
+    random_count: int = 32
+    random_seed: int = 2006
+    random_eye_m: float = 2.0
+    random_range_m: float = 5_000.0
+    random_spread: float = 0.5
+    weight: float = 12.0
+    margin_cells: int = 1
+    visibility_weight: float = 16.0
+
+    def __post_init__(self) -> None:
+        for name in ("target_m", "random_eye_m"):
+            if not 0 <= getattr(self, name) <= 10_000:
+                raise InvalidInputError(f"{name} must be 0-10000 m, got {getattr(self, name)}")
+        if not 0 <= self.curvature_coefficient <= 1:
+            raise InvalidInputError(
+                f"curvature_coefficient must be in [0, 1], got {self.curvature_coefficient}"
+            )
+        if not 0 <= self.random_count <= 1000:
+            raise InvalidInputError(f"random_count must be 0-1000, got {self.random_count}")
+        if not self.random_range_m > 0:
+            raise InvalidInputError(f"random_range_m must be > 0, got {self.random_range_m}")
+        if not 0 < self.random_spread <= 10:
+            raise InvalidInputError(f"random_spread must be in (0, 10], got {self.random_spread}")
+        if not 0 <= self.weight <= 10_000:
+            raise InvalidInputError(f"weight must be 0-10000, got {self.weight}")
+        if not 0 <= self.margin_cells <= 50:
+            raise InvalidInputError(f"margin_cells must be 0-50, got {self.margin_cells}")
+
+    def fingerprint(self) -> str:
+        """Return a short stable hash of the values (part of cache keys)."""
+        return _fingerprint(self)

@@ -13,7 +13,7 @@ Termination follows OMPL: every stage takes ``should_stop`` and raises
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -25,6 +25,13 @@ from planner.errors import (
     PlanningTimeout,
     PointInNoGoError,
     PointOffTerrainError,
+)
+from planner.exposure import (
+    VisibilityField,
+    exposure_cost,
+    random_observers,
+    sight_options,
+    tile_visibility,
 )
 from planner.features import extract_features
 from planner.geodesic import GeodesicSolver
@@ -58,6 +65,15 @@ from planner.search import (
     surface_graph,
 )
 from planner.types import BoolArray, FeatureLines, FloatArray, IndexArray, Mesh, Terrain
+from planner.visibility import (
+    Observer,
+    RouteExposure,
+    SightGrid,
+    SightOptions,
+    exposure_of_route,
+    observer_points,
+    viewshed,
+)
 
 Progress = Callable[[str, float], None]
 StopCheck = Callable[[], bool]
@@ -87,11 +103,52 @@ class TerrainModel:
     mesh : Mesh
     features : FeatureLines
     fields : ObstacleFields
+    sight : SightGrid or None
+        The raw heights on the source raster for line of sight; None: rebuilt from the
+        mesh on first use (exact for a full grid, interpolated for a TIN).
+    visibility_index : VisibilityField or None
+        The tile's visibility index at the vertices; None: computed on first use.
     """
 
     mesh: Mesh
     features: FeatureLines
     fields: ObstacleFields
+    sight: SightGrid | None = None
+    visibility_index: VisibilityField | None = None
+
+    @cached_property
+    def visibility(self) -> FloatArray:
+        """(V,) 0-1: the tile's visibility index at each vertex (computed on first use).
+
+        :attr:`visibility_index` when given (a cache's copy), else
+        :func:`planner.exposure.tile_visibility`.
+        """
+        if self.visibility_index is not None:
+            return self.visibility_index.index
+        return tile_visibility(self.sight_grid, self.mesh)
+
+    @cached_property
+    def sight_grid(self) -> SightGrid:
+        """The grid that sight lines run over (:attr:`sight`, or one made from the mesh)."""
+        return self.sight if self.sight is not None else SightGrid.from_mesh(self.mesh)
+
+    def viewshed(self, observer: Observer, options: SightOptions) -> BoolArray:
+        """(H, W) bool: the cells `observer` sees a target on, computed once per observer."""
+        cache: dict[tuple[Observer, SightOptions], BoolArray] = self.__dict__.setdefault(
+            "_viewsheds", {}
+        )
+        key = (observer, options)
+        if key not in cache:
+            cache[key] = viewshed(self.sight_grid, observer, options)
+        return cache[key]
+
+    def remember_viewshed(self, observer: Observer, options: SightOptions, seen: BoolArray) -> None:
+        """Keep a viewshed computed elsewhere (the service's cache) for later plans."""
+        if np.shape(seen) != self.sight_grid.shape:
+            raise InvalidInputError(
+                f"viewshed of shape {np.shape(seen)} for a {self.sight_grid.shape} grid"
+            )
+        self.__dict__.setdefault("_viewsheds", {})[(observer, options)] = np.asarray(seen, bool)
 
     @cached_property
     def solver(self) -> GeodesicSolver:
@@ -221,7 +278,8 @@ def prepare_terrain(
     fields = obstacle_fields(
         mesh, features, solver=solver, locator=locator, should_stop=should_stop
     )
-    model = TerrainModel(mesh=mesh, features=features, fields=fields)
+    sight = SightGrid.from_terrain(terrain) if isinstance(terrain, Terrain) else None
+    model = TerrainModel(mesh=mesh, features=features, fields=fields, sight=sight)
     model.__dict__["solver"] = solver  # keep what is already built
     model.__dict__["locator"] = locator
     progress("distance fields", 1.0)
@@ -269,6 +327,13 @@ def plan_path(
     rho_e = mesh.mean_edge_length_m  # the mesh's resolution: field accuracy, walk sampling
     lengths = model.lengths(params)
     start, goal = _endpoints(model, request)
+    avoid_observers = bool(request.observers) and tactic is Tactic.COVERT
+    if request.observers:
+        observer_points(model.sight_grid, request.observers)  # off the tile: a typed error
+        if avoid_observers and request.method is Method.POTENTIAL:
+            raise InvalidInputError(
+                "the potential descent cannot avoid observers; use method auto or global"
+            )
     blocked = blocked_vertices(mesh, request.no_go_xy_m) if request.no_go_xy_m else None
     if blocked is not None:
         if blocked[start.corners].any():
@@ -304,7 +369,10 @@ def plan_path(
         return allowed_arcs[0]
 
     used = Method.POTENTIAL
-    if request.method in (Method.AUTO, Method.POTENTIAL):
+    if avoid_observers:
+        # U = U_att + U_rep has no term for sight lines; the global cost has
+        fallback = "observers given: the global planner weighs their sight lines"
+    elif request.method in (Method.AUTO, Method.POTENTIAL):
         progress("potential descent", 0.0)
         result = _descend(model, rho_goal, obstacle, start, goal, params, lengths, should_stop)
         problem = result[1] or _limit_violation(model, result[0], params, blocked)
@@ -337,12 +405,33 @@ def plan_path(
         except NoPathError:
             pass
     xyz = _drape(model, xy)
-    report = _report(model, xyz, tactic, lengths)
+    progress("exposure", 0.0)
+    check_stop(should_stop, "exposure")
+    grade = random_observers(model.sight_grid, start.xy_m, goal.xy_m, request.exposure)
+    options = sight_options(request.exposure)
+
+    def exposures(route: FloatArray) -> dict[str, RouteExposure | None]:
+        return {
+            "exposure": exposure_of_route(model.sight_grid, grade, route[:, :2], options)
+            if grade
+            else None,
+            "observer_exposure": exposure_of_route(
+                model.sight_grid, request.observers, route[:, :2], options
+            )
+            if request.observers
+            else None,
+        }
+
+    report = _report(model, xyz, tactic, lengths, **exposures(xyz))
     georef = mesh.georef
+    observers = (*request.observers, *grade)
     if georef is not None:
         lon, lat = georef.frame.to_lonlat(xyz[:, 0], xyz[:, 1])
+        o_xy = np.array([o.xy_m for o in observers]).reshape(-1, 2)
+        o_lonlat = np.column_stack(georef.frame.to_lonlat(o_xy[:, 0], o_xy[:, 1]))
     else:
         lon = lat = np.zeros(0)
+        o_lonlat = np.zeros((0, 2))
     progress("done", 1.0)
     return PlannedPath(
         xyz_m=xyz,
@@ -352,8 +441,15 @@ def plan_path(
         method=used,
         fallback_reason=fallback,
         report=report,
-        baselines={name: _report(model, b, tactic, lengths) for name, b in baselines.items()},
+        baselines={
+            name: _report(model, b, tactic, lengths, **exposures(b))
+            for name, b in baselines.items()
+        },
         baseline_xyz_m=baselines,
+        observers=request.observers,
+        random_observers=grade,
+        exposure_params=request.exposure,
+        observers_lonlat=o_lonlat,
     )
 
 
@@ -364,7 +460,7 @@ def _endpoints(model: TerrainModel, request: PlanRequest) -> tuple[_Endpoint, _E
     out = []
     for which, xy, f, b in zip(("start", "goal"), points, faces, bary, strict=True):
         if f < 0:
-            raise PointOffTerrainError(which, float(xy[0]), float(xy[1]))  # type: ignore[arg-type]
+            raise PointOffTerrainError(which, float(xy[0]), float(xy[1]))
         out.append(_Endpoint((float(xy[0]), float(xy[1])), int(f), b, mesh.faces[f].copy()))
     if np.hypot(*(points[1] - points[0])) < 1e-6:
         raise InvalidInputError("start and goal are the same point")
@@ -490,7 +586,7 @@ def _global_path(
 def _tactical_cost(model: TerrainModel, request: PlanRequest, lengths: Lengths) -> FloatArray:
     params = request.params
     terms = _crossing_terms(model, request.tactic, params.pass_weight, lengths.keep_off_m)
-    return cost_per_metre(
+    cost = cost_per_metre(
         model.fields.obstacle_m(request.tactic),
         lengths.keep_off_m,
         params.feature_weight,
@@ -499,6 +595,16 @@ def _tactical_cost(model: TerrainModel, request: PlanRequest, lengths: Lengths) 
         crossing_factor=terms[0],
         height_cost=terms[1],
     )
+    if request.tactic is Tactic.COVERT and request.exposure.visibility_weight > 0:
+        cost = cost + request.exposure.visibility_weight * model.visibility
+    if request.observers and request.tactic is Tactic.COVERT and request.exposure.weight > 0:
+        options = sight_options(request.exposure)
+        share = np.zeros(model.sight_grid.shape)
+        for observer in request.observers:
+            share += model.viewshed(observer, options)
+        share /= len(request.observers)
+        cost = cost + exposure_cost(model.sight_grid, share, model.mesh, request.exposure)
+    return cost
 
 
 def _crossing_terms(
@@ -563,8 +669,16 @@ def _drape(model: TerrainModel, xy: FloatArray) -> FloatArray:
     return np.column_stack([xy[keep], z[keep]])
 
 
-def _report(model: TerrainModel, xyz: FloatArray, tactic: Tactic, lengths: Lengths) -> PathReport:
-    return path_report(
+def _report(
+    model: TerrainModel,
+    xyz: FloatArray,
+    tactic: Tactic,
+    lengths: Lengths,
+    *,
+    exposure: RouteExposure | None = None,
+    observer_exposure: RouteExposure | None = None,
+) -> PathReport:
+    report = path_report(
         xyz,
         model.locator,
         obstacle_m=model.fields.obstacle_m(tactic),
@@ -575,3 +689,4 @@ def _report(model: TerrainModel, xyz: FloatArray, tactic: Tactic, lengths: Lengt
         slope_window_m=model.slope_window_m,
         relief_radius_m=lengths.relief_radius_m,
     )
+    return replace(report, exposure=exposure, observer_exposure=observer_exposure)

@@ -9,8 +9,9 @@ from typing import Any
 import numpy as np
 
 from planner.errors import InvalidInputError
-from planner.params import SearchParams
+from planner.params import ExposureParams, SearchParams
 from planner.types import FloatArray, frozen_copy
+from planner.visibility import Observer, RouteExposure
 
 
 class Tactic(StrEnum):
@@ -68,6 +69,10 @@ class ObstacleFields:
         return self.valley_distance_m if tactic is Tactic.COVERT else self.ridge_distance_m
 
 
+MAX_OBSERVERS = 64
+"""Observers a request may give (each costs a viewshed of the tile)."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class PlanRequest:
     """One planning question on a prepared tile.
@@ -81,6 +86,12 @@ class PlanRequest:
     params : SearchParams
     no_go_xy_m : tuple of ndarray of shape (N, 2), float64
         Polygons (local ENU metres, closed or not) the path must not enter.
+    observers : tuple of Observer
+        People or sensors the route should stay out of sight of (local ENU metres). A
+        covert route's cost adds their sight (:mod:`planner.exposure`); every report
+        gives the exposure to each of them.
+    exposure : ExposureParams
+        Vehicle height, curvature, the random observers of the grade, the cost weight.
     """
 
     start_xy_m: tuple[float, float]
@@ -89,6 +100,8 @@ class PlanRequest:
     method: Method = Method.AUTO
     params: SearchParams = field(default_factory=SearchParams)
     no_go_xy_m: tuple[FloatArray, ...] = ()
+    observers: tuple[Observer, ...] = ()
+    exposure: ExposureParams = field(default_factory=ExposureParams)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tactic", Tactic(self.tactic))
@@ -105,6 +118,11 @@ class PlanRequest:
             if len(polygon) < 3 or not np.isfinite(polygon).all():
                 raise InvalidInputError("a no-go polygon needs at least 3 finite corners")
         object.__setattr__(self, "no_go_xy_m", polygons)
+        object.__setattr__(self, "observers", tuple(self.observers))
+        if len(self.observers) > MAX_OBSERVERS:
+            raise InvalidInputError(
+                f"at most {MAX_OBSERVERS} observers per plan, got {len(self.observers)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -115,7 +133,8 @@ class PathReport:
     construction, since the planner's cost is built from the same fields):
 
     - independent of the objective (:data:`INDEPENDENT_FIGURES`): length, climbs,
-      slopes and the relative height (TPI) on the raw heights at a fixed radius;
+      slopes, the relative height (TPI) on the raw heights at a fixed radius, and the
+      exposure: what observers see of the route by line of sight on the raw heights;
     - sampled from the objective's own fields (:data:`OBJECTIVE_FIGURES`): the distances
       to the avoided and sought lines and the shares near them. They say what the
       planner did, not whether it hid the vehicle. None where the tile has no line of
@@ -146,6 +165,11 @@ class PathReport:
         Fraction of the path length within ``near_m`` of the sought / avoided lines.
     near_m : float
         The distance those shares use (the keep-off ``rho_o``).
+    exposure : RouteExposure or None
+        What the seeded random observers of the grade see of the route
+        (:func:`planner.exposure.random_observers`); None when the grade is off.
+    observer_exposure : RouteExposure or None
+        What the observers given with the request see; None when none were given.
     """
 
     length_m: float
@@ -161,13 +185,34 @@ class PathReport:
     share_near_preferred: float | None
     share_near_obstacle: float | None
     near_m: float
+    exposure: RouteExposure | None = None
+    observer_exposure: RouteExposure | None = None
 
     def as_dict(self) -> dict[str, float | None]:
-        """Return the figures as a JSON-ready dict, rounded to useful precision."""
-        return {
+        """Return the figures as a flat JSON-ready dict, rounded to useful precision.
+
+        The exposures appear as ``exposure_*`` (random observers) and ``observers_*``
+        (given observers) figures, None when not measured.
+        """
+        out: dict[str, float | None] = {
             k: None if v is None or not np.isfinite(v) else round(float(v), 4)
             for k, v in self.__dict__.items()
+            if k not in ("exposure", "observer_exposure")
         }
+        for prefix, exposure in (
+            ("exposure", self.exposure),
+            ("observers", self.observer_exposure),
+        ):
+            out[f"{prefix}_seen_share"] = (
+                None if exposure is None else round(exposure.seen_share, 4)
+            )
+            out[f"{prefix}_mean_observer_share"] = (
+                None if exposure is None else round(exposure.mean_observer_share, 4)
+            )
+            out[f"{prefix}_longest_m"] = (
+                None if exposure is None else round(exposure.longest_exposed_m, 1)
+            )
+        return out
 
 
 INDEPENDENT_FIGURES = (
@@ -177,8 +222,18 @@ INDEPENDENT_FIGURES = (
     "max_slope_deg",
     "max_grade_deg",
     "mean_relative_height_m",
+    "exposure_seen_share",
+    "exposure_mean_observer_share",
+    "exposure_longest_m",
+    "observers_seen_share",
+    "observers_mean_observer_share",
+    "observers_longest_m",
 )
-"""Figures of :class:`PathReport` computed without the fields the planner optimised."""
+"""Figures of :class:`PathReport` computed without the fields the planner optimised.
+
+The ``observers_*`` figures grade against observers the covert cost avoided, so for a
+covert plan with observers they measure that the planner did what it was asked; the
+``exposure_*`` figures (random observers) stay independent."""
 
 OBJECTIVE_FIGURES = (
     "min_obstacle_distance_m",
@@ -215,6 +270,15 @@ class PlannedPath:
     baseline_xyz_m : dict of str to ndarray of shape (P_b, 3), float64
         The baselines' own paths, local ENU metres with the source terrain elevation
         (as ``xyz_m``), under the same keys as ``baselines`` (for profiles and pictures).
+    observers : tuple of Observer
+        The observers given with the request (graded, and avoided by a covert route).
+    random_observers : tuple of Observer
+        The seeded random observers of the exposure grade.
+    exposure_params : ExposureParams
+        How exposure was measured.
+    observers_lonlat : ndarray of shape (M + R, 2), float64
+        WGS84 (lon, lat) of the given then the random observers; empty without a
+        georeference.
     """
 
     xyz_m: FloatArray
@@ -226,6 +290,74 @@ class PlannedPath:
     report: PathReport
     baselines: dict[str, PathReport]
     baseline_xyz_m: dict[str, FloatArray] = field(default_factory=dict)
+    observers: tuple[Observer, ...] = ()
+    random_observers: tuple[Observer, ...] = ()
+    exposure_params: ExposureParams = field(default_factory=ExposureParams)
+    observers_lonlat: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    def exposure_summary(self) -> dict[str, Any]:
+        """Return who was looking and what each saw of each route, JSON-ready."""
+        params = self.exposure_params
+        n_given = len(self.observers)
+        lonlat = self.observers_lonlat
+
+        def describe(observers: tuple[Observer, ...], offset: int) -> list[dict[str, Any]]:
+            out = []
+            for i, o in enumerate(observers):
+                item: dict[str, Any] = {
+                    "label": o.label,
+                    "x_m": round(o.xy_m[0], 2),
+                    "y_m": round(o.xy_m[1], 2),
+                    "eye_m": o.eye_m,
+                    "range_m": o.range_m,
+                }
+                if len(lonlat):
+                    item["lon"] = round(float(lonlat[offset + i, 0]), 7)
+                    item["lat"] = round(float(lonlat[offset + i, 1]), 7)
+                out.append(item)
+            return out
+
+        def routes(key: str) -> dict[str, Any]:
+            out: dict[str, Any] = {}
+            for name, report in (("path", self.report), *self.baselines.items()):
+                exposure = getattr(report, key)
+                if exposure is not None:
+                    out[name] = exposure.as_dict(per_observer=key == "observer_exposure")
+                    if name == "path":
+                        out[name]["stretches_m"] = [
+                            [round(a, 1), round(b, 1)] for a, b in exposure.stretches_m
+                        ]
+            return out
+
+        straight = self.baselines.get("straight")
+        ratios: dict[str, float | None] = {}
+        for key, label in (("exposure", "random"), ("observer_exposure", "given")):
+            mine = getattr(self.report, key)
+            theirs = getattr(straight, key) if straight is not None else None
+            if mine is None or theirs is None:
+                continue
+            ratios[label] = (
+                round(mine.seen_share / theirs.seen_share, 4) if theirs.seen_share > 0 else None
+            )
+        return {
+            "target_m": params.target_m,
+            "curvature_coefficient": params.curvature_coefficient,
+            "random_observers": {
+                "count": len(self.random_observers),
+                "seed": params.random_seed,
+                "eye_m": params.random_eye_m,
+                "range_m": params.random_range_m,
+                "placement": (
+                    f"uniform on valid ground within {params.random_spread:g} x the straight "
+                    "distance of the straight line between start and goal"
+                ),
+                "observers": describe(self.random_observers, n_given),
+            },
+            "given_observers": describe(self.observers, 0),
+            "random": routes("exposure"),
+            "given": routes("observer_exposure"),
+            "path_vs_straight_seen_share": ratios,
+        }
 
     def summary(self) -> dict[str, Any]:
         """Return the method, fallback reason and reports as JSON-ready data."""
@@ -236,6 +368,7 @@ class PlannedPath:
             "vertical_datum": self.vertical_datum,
             "report": self.report.as_dict(),
             "baselines": {name: r.as_dict() for name, r in self.baselines.items()},
+            "exposure": self.exposure_summary(),
             "figures": {
                 "independent_of_objective": list(INDEPENDENT_FIGURES),
                 "sampled_from_objective": list(OBJECTIVE_FIGURES),

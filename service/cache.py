@@ -26,6 +26,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 
 from planner import ALGORITHM_VERSION, Mesh, Terrain, build_mesh
+from planner.exposure import VisibilityField, tile_visibility
 from planner.features import extract_features
 from planner.geodesic import GeodesicSolver
 from planner.locate import SurfaceLocator
@@ -33,13 +34,14 @@ from planner.params import FeatureParams, MeshParams
 from planner.pipeline import TerrainModel, check_stop, never, obstacle_fields
 from planner.pipeline_types import ObstacleFields
 from planner.types import FeatureLines
+from planner.visibility import Observer, SightGrid, SightOptions, Viewshed
 from service.codec import CODEC_VERSION, CodecError, decode, encode
 from service.store import CacheRow, Store
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
-Stage = Literal["mesh", "features", "fields"]
+Stage = Literal["mesh", "features", "fields", "sight", "visibility", "viewshed"]
 Outcome = Literal["hit", "miss", "recomputed"]
 """``miss``: no entry; ``recomputed``: an entry existed but was corrupt or stale."""
 
@@ -72,11 +74,17 @@ def cache_key(
 
 @dataclass(frozen=True)
 class StageKeys:
-    """The cache keys of the three stages for one tile and parameter choice."""
+    """The cache keys of the tile stages for one tile and parameter choice.
+
+    ``sight`` (the raw heights for line of sight) depends on the tile alone;
+    ``visibility`` (the visibility index at the mesh's vertices) on the tile and mesh.
+    """
 
     mesh: str
     features: str
     fields: str
+    sight: str
+    visibility: str
 
     @classmethod
     def of(cls, tile_id: str, mesh_params: MeshParams, feature_params: FeatureParams) -> StageKeys:
@@ -87,7 +95,23 @@ class StageKeys:
             mesh=cache_key("mesh", tile_id, mesh_fp),
             features=cache_key("features", tile_id, feature_fp),
             fields=cache_key("fields", tile_id, feature_fp),
+            sight=cache_key("sight", tile_id, ""),
+            visibility=cache_key("visibility", tile_id, mesh_fp),
         )
+
+
+def viewshed_key(tile_id: str, observer: Observer, options: SightOptions) -> str:
+    """Return the cache key of one observer's viewshed on a tile."""
+    fingerprint = json.dumps(
+        [
+            observer.xy_m,
+            observer.eye_m,
+            observer.range_m,
+            options.target_m,
+            options.curvature_coefficient,
+        ]
+    )
+    return cache_key("viewshed", tile_id, fingerprint)
 
 
 @dataclass
@@ -272,9 +296,94 @@ def prepare_model_cached(
         "fields", keys.fields, tile_id, ObstacleFields, compute_fields, _fields_fit(mesh)
     )
     report("fields", "cached" if outcome == "hit" else "done", 1.0)
-    model = TerrainModel(mesh=mesh, features=features, fields=fields)
+
+    def compute_sight() -> SightGrid:
+        check_stop(should_stop, "sight grid")
+        source = terrain()
+        return (
+            SightGrid.from_terrain(source)
+            if isinstance(source, Terrain)
+            else SightGrid.from_mesh(mesh)
+        )
+
+    report("sight", "running", 0.0)
+    sight, outcome = cache.get_or_compute(
+        "sight", keys.sight, tile_id, SightGrid, compute_sight, _sight_fits(mesh)
+    )
+    report("sight", "cached" if outcome == "hit" else "done", 1.0)
+
+    def compute_visibility() -> VisibilityField:
+        check_stop(should_stop, "visibility index")
+        return VisibilityField(tile_visibility(sight, mesh))
+
+    report("visibility", "running", 0.0)
+    visibility, outcome = cache.get_or_compute(
+        "visibility",
+        keys.visibility,
+        tile_id,
+        VisibilityField,
+        compute_visibility,
+        _visibility_fits(mesh),
+    )
+    report("visibility", "cached" if outcome == "hit" else "done", 1.0)
+    model = TerrainModel(
+        mesh=mesh, features=features, fields=fields, sight=sight, visibility_index=visibility
+    )
     model.__dict__.update(built)  # the factorisation and point location, not built twice
     return model
+
+
+def load_viewsheds(
+    cache: StageCache,
+    model: TerrainModel,
+    tile_id: str,
+    observers: tuple[Observer, ...],
+    options: SightOptions,
+    *,
+    should_stop: Callable[[], bool] = never,
+) -> None:
+    """Give `model` the viewsheds of `observers`, from the cache or computed and stored."""
+    shape = model.sight_grid.shape
+
+    def fits(value: Viewshed) -> None:
+        if value.seen.shape != shape:
+            raise ValueError(f"viewshed of shape {value.seen.shape} for a {shape} grid")
+
+    for observer in observers:
+        check_stop(should_stop, "viewsheds")
+
+        def compute(observer: Observer = observer) -> Viewshed:
+            return Viewshed(observer, options, model.viewshed(observer, options))
+
+        key = viewshed_key(tile_id, observer, options)
+        value, _ = cache.get_or_compute("viewshed", key, tile_id, Viewshed, compute, fits)
+        model.remember_viewshed(observer, options, value.seen)
+
+
+def _sight_fits(mesh: Mesh) -> Callable[[SightGrid], None]:
+    lo, hi = mesh.vertices[:, :2].min(axis=0), mesh.vertices[:, :2].max(axis=0)
+
+    def check(sight: SightGrid) -> None:
+        h, w = sight.shape
+        corners = sight.local_of(
+            np.array([[0.0, 0.0], [0.0, w - 1.0], [h - 1.0, 0.0], [h - 1.0, w - 1.0]])
+        )
+        slack = 2.0 * max(sight.cell_m)
+        if (corners.min(axis=0) > lo + slack).any() or (corners.max(axis=0) < hi - slack).any():
+            raise ValueError("the sight grid does not cover the mesh")
+
+    return check
+
+
+def _visibility_fits(mesh: Mesh) -> Callable[[VisibilityField], None]:
+    def check(value: VisibilityField) -> None:
+        index = value.index
+        if len(index) != mesh.n_vertices:
+            raise ValueError(f"{len(index)} visibility values for {mesh.n_vertices} vertices")
+        if not np.isfinite(index).all() or (index < 0).any() or (index > 1).any():
+            raise ValueError("visibility index outside 0-1")
+
+    return check
 
 
 def elapsed_since(start: float) -> float:

@@ -24,14 +24,28 @@ import numpy as np
 
 from mavlink import Frame, Mission, MissionItem, get_profile
 from planner import GeoReference, LocalFrame, Mesh
+from planner.exposure import VisibilityField
 from planner.pipeline_types import ObstacleFields
 from planner.types import FeatureLines
+from planner.visibility import Observer, SightGrid, SightOptions, Viewshed
 
 CODEC_VERSION = 1
 """Bump when the payload layout changes (cache keys include it, so old rows miss)."""
 
 CODEC_TYPES: dict[str, type[Any]] = {
-    cls.__name__: cls for cls in (Mesh, FeatureLines, ObstacleFields, GeoReference, LocalFrame)
+    cls.__name__: cls
+    for cls in (
+        Mesh,
+        FeatureLines,
+        ObstacleFields,
+        GeoReference,
+        LocalFrame,
+        SightGrid,
+        VisibilityField,
+        Viewshed,
+        Observer,
+        SightOptions,
+    )
 }
 """The dataclasses a payload may contain; anything else is refused both ways."""
 

@@ -52,11 +52,12 @@ import numpy as np
 from mavlink import MissionError, build_mission
 from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout, Terrain, read_terrain
 from planner.export import plan_geojson
+from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
-from planner.pipeline_types import PlannedPath
+from planner.pipeline_types import PlannedPath, Tactic
 from service import schemas
-from service.cache import StageCache, StageKeys, prepare_model_cached
+from service.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
 from service.codec import mission_to_dict
 from service.config import Settings
 from service.store import PlanRecord, PlanResult, Store, TileRecord
@@ -265,7 +266,7 @@ def _model(
     model = _MODELS.get(key)
     if model is not None:
         _MODELS.move_to_end(key)
-        for stage in ("mesh", "features", "fields"):
+        for stage in ("mesh", "features", "fields", "sight", "visibility"):
             progress(stage, "cached", 1.0)
         return model
     model = prepare_model_cached(
@@ -399,6 +400,19 @@ def _plan(
     )
     if tracker.lost:
         raise LeaseLost
+    if request.observers and request.tactic is Tactic.COVERT and request.exposure.weight > 0:
+        tracker("viewsheds", "running", 0.0)
+        load_viewsheds(
+            StageCache(store),
+            model,
+            tile.id,
+            request.observers,
+            sight_options(request.exposure),
+            should_stop=should_stop,
+        )
+        tracker("viewsheds", "done")
+    else:
+        tracker("viewsheds", "done", 1.0, "no observers to avoid")
     tracker("path", "running", 0.0)
     path = plan_path(
         model,

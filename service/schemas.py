@@ -22,12 +22,14 @@ from mavlink import PROFILES, Frame, MissionOptions
 from planner import LocalFrame
 from planner.errors import InvalidInputError
 from planner.geo import parse_crs
-from planner.params import FeatureParams, MeshParams, SearchParams
-from planner.pipeline_types import Method, PlanRequest, Tactic
+from planner.params import ExposureParams, FeatureParams, MeshParams, SearchParams
+from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest, Tactic
+from planner.visibility import Observer
 from service.store import PlanRecord, PlanResult, TileRecord
 
 _FEATURES = FeatureParams()  # defaults the wire models repeat by reference, not by hand
 _SEARCH = SearchParams()
+_EXPOSURE = ExposureParams()
 
 
 class _Wire(BaseModel):
@@ -226,6 +228,79 @@ class MissionOptionsIn(_Wire):
     geoid_offset_m: float | None = Field(default=None, ge=-200, le=200)
 
 
+class ObserverIn(_Wire):
+    """Somebody the route should stay out of sight of.
+
+    Give ``lon`` and ``lat`` (WGS84 degrees) when the request's ``coordinates`` is
+    ``lonlat``, else ``x`` and ``y`` (the tile's CRS for ``tile``, local metres for
+    ``local``), like the endpoints.
+    """
+
+    lon: float | None = Field(default=None, ge=-180, le=180)
+    lat: float | None = Field(default=None, ge=-90, le=90)
+    x: float | None = None
+    y: float | None = None
+    eye_m: float = Field(
+        default=_EXPOSURE.random_eye_m, ge=0, le=10_000, description="eye height above ground"
+    )
+    range_m: float | None = Field(
+        default=None, gt=0, le=1_000_000, description="how far they see; null: unlimited"
+    )
+    label: str | None = Field(default=None, max_length=100)
+
+    def position(self, coordinates: str, where: str) -> tuple[float, float]:
+        """Return the position in the request's `coordinates` mode.
+
+        Raises
+        ------
+        InvalidInputError
+            The pair the mode needs is missing (or the other one is given).
+        """
+        lonlat = (self.lon, self.lat)
+        xy = (self.x, self.y)
+        want, other = (lonlat, xy) if coordinates == "lonlat" else (xy, lonlat)
+        names = "lon and lat" if coordinates == "lonlat" else "x and y"
+        if want[0] is None or want[1] is None or other != (None, None):
+            raise InvalidInputError(f"{where}: give {names} (coordinates is {coordinates!r})")
+        return float(want[0]), float(want[1])
+
+
+class ExposureIn(_Wire):
+    """How exposure is measured and weighed (see ``planner.params.ExposureParams``)."""
+
+    vehicle_height_m: float = Field(
+        default=_EXPOSURE.target_m, ge=0, le=10_000, description="what observers must see"
+    )
+    curvature_coefficient: float = Field(
+        default=_EXPOSURE.curvature_coefficient,
+        ge=0,
+        le=1,
+        description="Earth curvature and refraction, GDAL's 1 - k (0: off; 0.85714: visible light)",
+    )
+    random_observers: int = Field(
+        default=_EXPOSURE.random_count,
+        ge=0,
+        le=256,
+        description="seeded random observers that grade every route (0: no grade)",
+    )
+    random_seed: int = Field(default=_EXPOSURE.random_seed, ge=0, le=2**31 - 1)
+    random_eye_m: float = Field(default=_EXPOSURE.random_eye_m, ge=0, le=10_000)
+    random_range_m: float = Field(default=_EXPOSURE.random_range_m, gt=0, le=1_000_000)
+    weight: float = Field(
+        default=_EXPOSURE.weight,
+        ge=0,
+        le=10_000,
+        description="covert: extra cost per metre where every given observer sees the route",
+    )
+    visibility_weight: float = Field(
+        default=_EXPOSURE.visibility_weight,
+        ge=0,
+        le=10_000,
+        description="covert: extra cost per metre on ground everyone nearby overlooks "
+        "(the tile's visibility index); 0: valleys and ridges only, as in the paper",
+    )
+
+
 class PlanCreate(_Wire):
     """A planning request on an uploaded tile."""
 
@@ -247,6 +322,13 @@ class PlanCreate(_Wire):
     no_go: list[Polygon] = Field(
         default_factory=list, max_length=100, description="polygons the path must not enter"
     )
+    observers: list[ObserverIn] = Field(
+        default_factory=list,
+        max_length=MAX_OBSERVERS,
+        description="people or sensors to stay out of sight of: a covert route avoids "
+        "their sight lines, every report gives what each sees",
+    )
+    exposure: ExposureIn = Field(default_factory=ExposureIn)
 
 
 class StagePublic(BaseModel):
@@ -297,8 +379,13 @@ class PlanResultPublic(BaseModel):
     fallback_reason: str | None
     points: int
     vertical_datum: str
-    report: dict[str, float]
-    baselines: dict[str, dict[str, float]]
+    report: dict[str, float | None]
+    baselines: dict[str, dict[str, float | None]]
+    exposure: dict[str, Any] | None = Field(
+        default=None,
+        description="who looked (the seeded random observers of the grade and the given "
+        "ones, with lon/lat), and what each saw of the path and of each baseline",
+    )
     path: dict[str, Any] = Field(
         description="GeoJSON Feature: LineString of [lon, lat, elevation_m], role 'path'"
     )
@@ -413,7 +500,7 @@ def tile_public(tile: TileRecord) -> TilePublic:
     )
 
 
-_STAGES = ("mesh", "features", "fields", "path", "mission")
+_STAGES = ("mesh", "features", "fields", "sight", "visibility", "viewsheds", "path", "mission")
 
 
 def progress_public(progress: dict[str, Any]) -> ProgressPublic:
@@ -467,6 +554,7 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
             vertical_datum=summary["vertical_datum"],
             report=summary["report"],
             baselines=summary["baselines"],
+            exposure=summary.get("exposure"),
             path=path_feature(result.path_geojson),
             mission=None if result.mission is None else mission_public(plan.id, result.mission),
             mission_error=None
@@ -558,10 +646,16 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
         to_local_xy(list(p), create.coordinates, tile, f"no_go[{i}]").round(3).tolist()
         for i, p in enumerate(create.no_go)
     ]
+    observers = []
+    for i, o in enumerate(create.observers):
+        where = f"observers[{i}]"
+        xy = to_local_xy([o.position(create.coordinates, where)], create.coordinates, tile, where)
+        observers.append([round(float(v), 3) for v in xy[0]])
     local = {
         "start_xy_m": [round(float(v), 3) for v in start],
         "goal_xy_m": [round(float(v), 3) for v in goal],
         "no_go_xy_m": no_go,
+        "observers_xy_m": observers,
     }
     keyed = {
         "tile_id": tile.id,
@@ -573,6 +667,10 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
         "features": create.features.model_dump(),
         "search": dataclasses.asdict(search_params(create)),
         "mission": create.mission.model_dump(),
+        "observers": [
+            {"eye_m": o.eye_m, "range_m": o.range_m, "label": o.label} for o in create.observers
+        ],
+        "exposure": create.exposure.model_dump(),
     }
     text = json.dumps(keyed, sort_keys=True, separators=(",", ":"))
     key = hashlib.sha256(text.encode()).hexdigest()
@@ -599,6 +697,33 @@ def plan_request(stored: dict[str, Any]) -> PlanRequest:
         method=Method(create.method),
         params=search_params(create),
         no_go_xy_m=tuple(np.asarray(p, dtype=np.float64) for p in local["no_go_xy_m"]),
+        observers=tuple(
+            Observer(
+                (float(xy[0]), float(xy[1])),
+                eye_m=o.eye_m,
+                range_m=o.range_m,
+                label=o.label or f"observer {i + 1}",
+            )
+            for i, (o, xy) in enumerate(
+                zip(create.observers, local.get("observers_xy_m", []), strict=True)
+            )
+        ),
+        exposure=exposure_params(create),
+    )
+
+
+def exposure_params(create: PlanCreate) -> ExposureParams:
+    """Return the request's :class:`ExposureParams`."""
+    e = create.exposure
+    return ExposureParams(
+        target_m=e.vehicle_height_m,
+        curvature_coefficient=e.curvature_coefficient,
+        random_count=e.random_observers,
+        random_seed=e.random_seed,
+        random_eye_m=e.random_eye_m,
+        random_range_m=e.random_range_m,
+        weight=e.weight,
+        visibility_weight=e.visibility_weight,
     )
 
 
@@ -662,6 +787,12 @@ class StandingCreate(_Wire):
     search: SearchParamsIn = Field(default_factory=SearchParamsIn)
     mission: MissionOptionsIn = Field(default_factory=MissionOptionsIn)
     no_go: list[Polygon] = Field(default_factory=list, max_length=100)
+    observers: list[ObserverIn] = Field(
+        default_factory=list,
+        max_length=MAX_OBSERVERS,
+        description="observers by lon and lat (standing missions outlive any one tile)",
+    )
+    exposure: ExposureIn = Field(default_factory=ExposureIn)
 
     def template(self) -> dict[str, Any]:
         """Return the PlanCreate document of every revision, without its tile."""

@@ -11,7 +11,9 @@
   const COLOURS = { ridge: "#d7191c", valley: "#1f5fd6", path: "#ffd60a", casing: "#111111",
                     start: "#00c853", goal: "#ffffff" };
   const STAGE_NAMES = { mesh: "terrain mesh", features: "ridge and valley lines",
-                        fields: "distance fields", path: "path", mission: "mission" };
+                        fields: "distance fields", sight: "sight-line grid",
+                        visibility: "visibility index", viewsheds: "observers' viewsheds",
+                        path: "path", mission: "mission" };
 
   const state = {
     auth: "open",

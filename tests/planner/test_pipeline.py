@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from planner.errors import NoPathError, PlanningTimeout, PointInNoGoError, PointOffTerrainError
-from planner.params import MeshParams, SearchParams
+from planner.params import ExposureParams, MeshParams, SearchParams
 from planner.pipeline import plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest, Tactic
 from planner.types import Terrain
@@ -267,9 +267,13 @@ def test_a_covert_route_crosses_a_ridge_at_its_saddle() -> None:
     model = prepare_terrain(saddle_ridge(), mesh_params=MeshParams())
     assert (model.features.kind == "ridge").sum() >= 1
 
-    def plan(pass_weight: float):
+    def plan(pass_weight: float, visibility_weight: float = 0.0):
         params = SearchParams(max_slope_deg=90, pass_weight=pass_weight)
-        request = PlanRequest(start_xy_m=(550.0, 80.0), goal_xy_m=(550.0, 720.0), params=params)
+        # the pass term alone: the visibility index (below) trades height for cover
+        exposure = ExposureParams(visibility_weight=visibility_weight)
+        request = PlanRequest(
+            start_xy_m=(550.0, 80.0), goal_xy_m=(550.0, 720.0), params=params, exposure=exposure
+        )
         return plan_path(model, request)
 
     anywhere = plan(0.0)  # every point of the line costs the same: straight over the peak
@@ -281,6 +285,11 @@ def test_a_covert_route_crosses_a_ridge_at_its_saddle() -> None:
     assert abs(ridge_crossing_x(at_pass) - 800.0) <= 3 * 10.0 + 1.0
     assert at_pass.xyz_m[:, 2].max() <= 240.0 + 4.0  # the saddle is 240 m high, peaks 280
     assert at_pass.report.mean_relative_height_m < anywhere.report.mean_relative_height_m
+    # With the visibility index at its default weight the route still crosses in the
+    # saddle's dip, not over the peak: measured 51 m off its centre, 7 m above it.
+    default = plan(SearchParams().pass_weight, ExposureParams().visibility_weight)
+    assert abs(ridge_crossing_x(default) - 800.0) <= 6 * 10.0
+    assert default.xyz_m[:, 2].max() <= 240.0 + 10.0
 
 
 def test_a_smooth_full_tile_plans_in_seconds_along_the_geodesic() -> None:

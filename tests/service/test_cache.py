@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from planner import ALGORITHM_VERSION, read_terrain
+from planner.exposure import VisibilityField
 from planner.params import FeatureParams, MeshParams
 from planner.pipeline import ObstacleFields, prepare_terrain
 from planner.types import Mesh
@@ -49,6 +50,9 @@ def test_every_key_part_changes_the_key() -> None:
     assert cache_key("mesh", "t", "f") == cache_key("mesh", "t", "f", ALGORITHM_VERSION)
 
 
+STAGES = ("mesh", "features", "fields", "sight", "visibility")
+
+
 def run(store: Store, terrain, loads: list[int]):
     cache = StageCache(store)
 
@@ -66,13 +70,16 @@ def run(store: Store, terrain, loads: list[int]):
 def test_second_run_computes_nothing(store: Store, terrain) -> None:
     loads: list[int] = []
     first, events = run(store, terrain, loads)
-    assert events == [("mesh", "miss"), ("features", "miss"), ("fields", "miss")]
+    assert events == [(stage, "miss") for stage in STAGES]
     second, events = run(store, terrain, loads)
-    assert events == [("mesh", "hit"), ("features", "hit"), ("fields", "hit")]
+    assert events == [(stage, "hit") for stage in STAGES]
     assert loads == [1]  # the terrain file was decoded once
     assert np.array_equal(first.fields.ridge_distance_m, second.fields.ridge_distance_m)
     reference = prepare_terrain(terrain, feature_params=FeatureParams(min_height_m=2.0))
     assert np.allclose(second.fields.valley_distance_m, reference.fields.valley_distance_m)
+    # the sight grid is the raster itself, the visibility index the planner's own
+    assert np.array_equal(second.sight_grid.z_m, terrain.elevation_m)
+    assert np.array_equal(second.visibility, reference.visibility)
 
 
 def _corrupt(store: Store, stage: str, how: str) -> None:
@@ -94,7 +101,9 @@ def _corrupt(store: Store, stage: str, how: str) -> None:
         conn.execute("UPDATE stage_cache SET algorithm_version = 'old' WHERE key = ?", (key,))
     elif how == "wrong_shape":  # decodes fine, but does not fit the mesh
         wrong = encode(
-            ObstacleFields(
+            VisibilityField(np.zeros(5))
+            if stage == "visibility"
+            else ObstacleFields(
                 ridge_distance_m=np.zeros(5),
                 valley_distance_m=np.zeros(5),
                 height_above_m=np.zeros(5),
@@ -114,6 +123,8 @@ def _corrupt(store: Store, stage: str, how: str) -> None:
         ("features", "truncate_consistently", "corrupt"),
         ("fields", "stale", "stale"),
         ("fields", "wrong_shape", "corrupt"),
+        ("sight", "flip", "corrupt"),
+        ("visibility", "wrong_shape", "corrupt"),
     ],
 )
 def test_bad_entries_are_recomputed_not_served(store: Store, terrain, stage, how, event) -> None:
@@ -125,9 +136,11 @@ def test_bad_entries_are_recomputed_not_served(store: Store, terrain, stage, how
     assert len(again.fields.ridge_distance_m) == again.mesh.n_vertices
     assert np.array_equal(again.fields.ridge_distance_m, good.fields.ridge_distance_m)
     assert np.array_equal(again.mesh.vertices, good.mesh.vertices)
+    assert np.array_equal(again.visibility, good.visibility)
+    assert np.array_equal(again.sight_grid.z_m, good.sight_grid.z_m)
     # ... and the recomputed entry replaced the bad one.
     _, events = run(store, terrain, loads)
-    assert events == [("mesh", "hit"), ("features", "hit"), ("fields", "hit")]
+    assert events == [(s, "hit") for s in STAGES]
 
 
 def test_get_of_another_type_is_a_miss_not_a_crash(store: Store, terrain) -> None:

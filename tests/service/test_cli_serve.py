@@ -220,7 +220,9 @@ def test_real_server_real_dem_covert_surveil_missions_and_vehicle(
             assert upload.json()["verified"] is True
             assert len(sim.mission) == plans["covert"]["result"]["mission"]["items"]
             health = client.get("/v1/health").json()
-            assert health["plans"] == {"done": 2} and health["cache"]["entries"] == 3
+            assert (
+                health["plans"] == {"done": 2} and health["cache"]["entries"] == 5
+            )  # mesh, features, fields, sight, visibility
 
 
 @pytest.mark.slow

@@ -66,8 +66,8 @@ def test_covert_then_surveil_on_one_tile(shared_client: TestClient, demo_tile) -
     # The second plan on the tile reuses mesh, lines and distance fields.
     states = {s["name"]: s["state"] for s in surveil["progress"]["stages"]}
     assert states == {
-        "mesh": "cached", "features": "cached", "fields": "cached",
-        "path": "done", "mission": "done",
+        "mesh": "cached", "features": "cached", "fields": "cached", "sight": "cached",
+        "visibility": "cached", "viewsheds": "done", "path": "done", "mission": "done",
     }  # fmt: skip
     # Different tactics, different ground: covert keeps lower than surveil.
     assert (
