@@ -37,7 +37,7 @@ from planner.pipeline_types import (
 from planner.terrain import describe, read_terrain
 from planner.types import Curvature, FeatureLines, GeoReference, Mesh, Terrain
 
-ALGORITHM_VERSION = "3"
+ALGORITHM_VERSION = "4"
 """Bump whenever meshing or feature extraction changes its output (cache keys use it)."""
 
 __all__ = [

@@ -321,9 +321,20 @@ class ExposureParams:
     weight : float
         Extra cost per metre of a covert route where every given observer sees it
         (in proportion to the share that does); 0: given observers are only graded.
+        Larger than ``visibility_weight``: a known observer outweighs the odds of an
+        unknown one.
     margin_cells : int
         The cost treats cells within this many cells of a seen cell as seen, so the
         straightened route keeps off the edge of a viewshed.
+    visibility_weight : float
+        Extra cost per metre of a covert route on ground that every observer standing
+        nearby would see (in proportion to the tile's visibility index,
+        :func:`planner.exposure.tile_visibility`; typical ground has an index near 0.1).
+        It is what makes a covert route hide, not only keep low: on the ridge-and-valley
+        demo the paper's terms alone send routes along open valley floors that the
+        random observers of the grade see three times as much as the straight line
+        (``tests/benchmarks/bench_exposure.py``). 0: ridges and valleys only, as in the
+        paper.
     """
 
     target_m: float = 2.0
@@ -333,9 +344,9 @@ class ExposureParams:
     random_eye_m: float = 2.0
     random_range_m: float = 5_000.0
     random_spread: float = 0.5
-    weight: float = 12.0
+    weight: float = 100.0
     margin_cells: int = 1
-    visibility_weight: float = 16.0
+    visibility_weight: float = 60.0
 
     def __post_init__(self) -> None:
         for name in ("target_m", "random_eye_m"):

@@ -21,12 +21,21 @@ from planner.pipeline import prepare_terrain
 from planner.pipeline_types import Method, PlanRequest, Tactic
 from planner.terrain import DEFAULT_MAX_CELLS
 from service import cli_features, cli_mission, cli_plan, cli_replan, cli_serve
-from service.cli_plan import print_summary, run_plan
+from service.cli_plan import (
+    add_exposure_options,
+    exposure_params,
+    parse_observer,
+    print_summary,
+    read_observers,
+    run_plan,
+)
 from service.files import DemoDEM, load_terrain, write_mesh
 from service.progress import TerminalProgress
 
-# A value that argparse would mistake for an option: "-84.3,36.6", "-12", "-1e3".
-_NEGATIVE_VALUE = re.compile(r"^-\d[\d.,eE+-]*$|^-\.\d[\d.,eE+-]*$")
+# A value that argparse would mistake for an option: "-84.3,36.6", "-12", "-1e3", and
+# malformed ones like "-84.3,abc" (no option name starts with a digit), which then get
+# the option's own error message instead of argparse's "expected one argument".
+_NEGATIVE_VALUE = re.compile(r"^-\.?\d")
 
 
 def join_negative_values(argv: Sequence[str]) -> list[str]:
@@ -128,12 +137,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     (gx,), (gy,) = frame.from_lonlat([DemoDEM.goal_lonlat[0]], [DemoDEM.goal_lonlat[1]])
     aircraft = get_profile(args.vehicle).is_aircraft
     demo_slope = args.max_slope_deg or (90.0 if aircraft else SearchParams().max_slope_deg)
+    observers = [
+        parse_observer(text, terrain, "lonlat", i + 1) for i, text in enumerate(args.observer or [])
+    ]
+    if args.observers:
+        observers += read_observers(Path(args.observers), terrain, len(observers) + 1)
     request = PlanRequest(
         start_xy_m=(float(sx), float(sy)),
         goal_xy_m=(float(gx), float(gy)),
         tactic=Tactic(args.tactic),
         method=Method(args.method),
         params=SearchParams(zeta=args.zeta, eta=args.eta, max_slope_deg=demo_slope),
+        observers=tuple(observers),
+        exposure=exposure_params(args),
     )
     model = prepare_terrain(terrain, progress=progress)
     print(f"demo terrain: {DemoDEM.name} (USGS DEM, Jacksboro fault, Tennessee) from matplotlib")
@@ -187,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="default 25 for ground vehicles, 90 for aircraft",
     )
     demo.add_argument("--vehicle", default="ardupilot-copter", help="mission profile")
+    add_exposure_options(demo)
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     demo.set_defaults(handler=cmd_demo)
 

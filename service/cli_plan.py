@@ -15,9 +15,10 @@ from mavlink import PROFILES, MissionOptions, get_profile
 from planner import FeatureLines, Mesh, Terrain
 from planner.export import plan_geojson
 from planner.geo import parse_crs
-from planner.params import FeatureParams, MeshParams, SearchParams
+from planner.params import ExposureParams, FeatureParams, MeshParams, SearchParams
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
-from planner.pipeline_types import Method, PlannedPath, PlanRequest, Tactic
+from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
+from planner.visibility import Observer, RouteExposure
 from service.cli_mission import write_mission_files
 from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import write_preview
@@ -90,6 +91,74 @@ def read_no_go(path: Path, terrain: Terrain | Mesh) -> tuple[np.ndarray, ...]:
     if not polygons:
         raise PlanInputError(f"{path} holds no Polygon or MultiPolygon")
     return tuple(polygons)
+
+
+def parse_observer(text: str, terrain: Terrain | Mesh, points_crs: str, index: int) -> Observer:
+    """Parse ``--observer X,Y[,EYE_M[,RANGE_M]]`` (position as --start) into an Observer."""
+    parts = text.replace(" ", "").split(",")
+    if not 2 <= len(parts) <= 4:
+        raise PlanInputError(
+            f"--observer expects X,Y[,EYE_M[,RANGE_M]] (e.g. -84.3,36.6,2,5000), got {text!r}"
+        )
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise PlanInputError(f"--observer: {text!r} is not numbers") from None
+    if not all(np.isfinite(values)):
+        raise PlanInputError(f"--observer: values must be finite, got {text!r}")
+    xy = to_local(terrain, (values[0], values[1]), points_crs)
+    eye = values[2] if len(values) > 2 else ExposureParams().random_eye_m
+    reach = values[3] if len(values) > 3 else None
+    return _observer(xy, eye, reach, f"observer {index}", f"--observer {text}")
+
+
+def _observer(
+    xy: tuple[float, float], eye: float, reach: float | None, label: str, where: str
+) -> Observer:
+    try:
+        return Observer(xy, eye_m=eye, range_m=reach, label=label)
+    except ValueError as exc:
+        raise PlanInputError(f"{where}: {exc}") from None
+
+
+def read_observers(path: Path, terrain: Terrain | Mesh, first: int) -> list[Observer]:
+    """Read GeoJSON Points (lon/lat) with optional ``eye_m``, ``range_m``, ``name`` properties."""
+    try:
+        document = json.loads(read_bytes(path))
+    except json.JSONDecodeError as exc:
+        raise PlanInputError(f"{path} is not JSON: {exc.msg} at line {exc.lineno}") from None
+    if terrain.georef is None:
+        raise PlanInputError("observers from a GeoJSON file need a georeferenced terrain")
+    features = document.get("features", [document]) if isinstance(document, dict) else []
+    out: list[Observer] = []
+    for feature in features:
+        if not isinstance(feature, dict):
+            continue
+        geometry = feature.get("geometry", feature)
+        props = feature.get("properties") or {}
+        kind = geometry.get("type") if isinstance(geometry, dict) else None
+        if kind == "Point":
+            points = [geometry.get("coordinates")]
+        elif kind == "MultiPoint":
+            points = list(geometry.get("coordinates") or [])
+        else:
+            continue
+        for point in points:
+            try:
+                lon, lat = float(point[0]), float(point[1])
+                eye = float(props.get("eye_m", ExposureParams().random_eye_m))
+                reach = props.get("range_m")
+                reach = None if reach is None else float(reach)
+            except (TypeError, ValueError, IndexError):
+                raise PlanInputError(
+                    f"{path}: a Point needs [lon, lat] and numeric eye_m/range_m"
+                ) from None
+            label = str(props.get("name") or props.get("label") or f"observer {first + len(out)}")
+            xy = to_local(terrain, (lon, lat), "lonlat")
+            out.append(_observer(xy, eye, reach, label, f"{path}: {label}"))
+    if not out:
+        raise PlanInputError(f"{path} holds no Point or MultiPoint")
+    return out
 
 
 @dataclass(frozen=True)
@@ -189,6 +258,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     start = to_local(terrain, parse_point(args.start), args.points_crs)
     goal = to_local(terrain, parse_point(args.goal), args.points_crs)
     no_go = read_no_go(Path(args.no_go), terrain) if args.no_go else ()
+    observers = [
+        parse_observer(text, terrain, args.points_crs, i + 1)
+        for i, text in enumerate(args.observer or [])
+    ]
+    if args.observers:
+        observers += read_observers(Path(args.observers), terrain, len(observers) + 1)
+    if len(observers) > MAX_OBSERVERS:
+        raise PlanInputError(f"at most {MAX_OBSERVERS} observers, got {len(observers)}")
     aircraft = args.vehicle is not None and get_profile(args.vehicle).is_aircraft
     max_slope_deg = args.max_slope_deg or (90.0 if aircraft else SearchParams().max_slope_deg)
     params = SearchParams(
@@ -205,6 +282,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         method=Method(args.method),
         params=params,
         no_go_xy_m=no_go,
+        observers=tuple(observers),
+        exposure=exposure_params(args),
     )
     if args.simplify_m is None:  # not given: a TIN for large rasters
         cells = terrain.elevation_m.size if isinstance(terrain, Terrain) else 0
@@ -230,6 +309,17 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def exposure_params(args: argparse.Namespace) -> ExposureParams:
+    """Return the exposure options of ``plan`` / ``demo`` as :class:`ExposureParams`."""
+    return ExposureParams(
+        target_m=args.vehicle_height_m,
+        curvature_coefficient=args.curvature_coefficient,
+        random_count=args.random_observers,
+        random_seed=args.exposure_seed,
+        visibility_weight=args.visibility_weight,
+    )
+
+
 def feature_line_summary(features: FeatureLines) -> dict[str, dict[str, float]]:
     """Count and total length (km) of the tile's ridge and valley lines."""
     out = {}
@@ -253,7 +343,11 @@ def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
         "the paper's potential descent"
         if path.method.value == "potential"
         else "the global least-cost planner"
-        + (f" (the descent was trapped: {path.fallback_reason})" if path.fallback_reason else "")
+        + (
+            f" (auto did not use the descent: {path.fallback_reason})"
+            if path.fallback_reason
+            else ""
+        )
     )
     print(f"path: {r.length_m / 1000:.2f} km by {how}, {len(path.xyz_m):,} points")
     print(
@@ -264,12 +358,101 @@ def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
     print(f"    {'this path':22s} {r.mean_relative_height_m:+7.1f} m")
     for name, b in path.baselines.items():
         print(f"    {name:22s} {b.mean_relative_height_m:+7.1f} m, {b.length_m / 1000:.2f} km")
+    _print_exposure(path)
     print(
         "  from the planner's own fields: distance to avoided lines min "
         f"{_metres(r.min_obstacle_distance_m)}, mean {_metres(r.mean_obstacle_distance_m)}"
     )
     files = [outputs.path_geojson, outputs.report_json, outputs.preview_png, *outputs.mission_files]
     print(f"results in {out.resolve()}/: " + ", ".join(p.name for p in files))
+
+
+def _seen(e: RouteExposure | None) -> str:
+    if e is None:
+        return "n/a"
+    longest = (
+        f"{e.longest_exposed_m / 1000:.2f} km"
+        if e.longest_exposed_m >= 1000
+        else (f"{e.longest_exposed_m:.0f} m")
+    )
+    return f"{100 * e.seen_share:5.1f} % of its length, longest {longest}"
+
+
+def _print_exposure(path: PlannedPath) -> None:
+    """Print what observers see of the path and of each baseline."""
+    params, r = path.exposure_params, path.report
+    routes = [("this path", r), *path.baselines.items()]
+    if r.exposure is not None:
+        reach = f"{params.random_range_m / 1000:g} km"
+        print(
+            f"  exposure (line of sight to a {params.target_m:g} m vehicle): "
+            f"{len(path.random_observers)} random observers (seed {params.random_seed}, "
+            f"eye {params.random_eye_m:g} m, range {reach}) see"
+        )
+        for name, report in routes:
+            print(f"    {name:22s} {_seen(report.exposure)}")
+    if r.observer_exposure is not None:
+        print(f"  the {len(path.observers)} given observers see")
+        for name, report in routes:
+            print(f"    {name:22s} {_seen(report.observer_exposure)}")
+        shares = ", ".join(
+            f"{o.label} {100 * s:.0f} %"
+            for o, s in zip(path.observers, r.observer_exposure.per_observer_share, strict=True)
+        )
+        print(f"    this path, by observer: {shares}")
+
+
+def add_exposure_options(parser: argparse.ArgumentParser) -> None:
+    """Observers and how exposure is measured (``plan`` and ``demo``)."""
+    defaults = ExposureParams()
+    parser.add_argument(
+        "--observer",
+        action="append",
+        metavar="X,Y[,EYE_M[,RANGE_M]]",
+        help="somebody to stay out of sight of (repeatable), positioned like --start; eye "
+        f"height above ground (default {defaults.random_eye_m:g} m) and range (default "
+        "unlimited) in metres. A covert route avoids their sight lines",
+    )
+    parser.add_argument(
+        "--observers",
+        metavar="FILE",
+        help="GeoJSON Points (lon/lat) of observers, with optional eye_m, range_m, name",
+    )
+    parser.add_argument(
+        "--vehicle-height-m",
+        type=float,
+        default=defaults.target_m,
+        help="height of the vehicle above ground that observers must see "
+        f"(default {defaults.target_m:g})",
+    )
+    parser.add_argument(
+        "--random-observers",
+        type=int,
+        default=defaults.random_count,
+        help="seeded random observers the report grades every route against "
+        f"(default {defaults.random_count}; 0: no exposure grade)",
+    )
+    parser.add_argument(
+        "--exposure-seed",
+        type=int,
+        default=defaults.random_seed,
+        help=f"seed of the random observers (default {defaults.random_seed})",
+    )
+    parser.add_argument(
+        "--curvature-coefficient",
+        type=float,
+        default=defaults.curvature_coefficient,
+        help="Earth curvature and refraction in sight lines, GDAL's 1 - k "
+        "(default 0: off; 0.85714 for visible light over long ranges)",
+    )
+    parser.add_argument(
+        "--visibility-weight",
+        type=float,
+        default=defaults.visibility_weight,
+        help="covert: extra cost per metre on ground that everyone nearby overlooks "
+        f"(the tile's visibility index; default {defaults.visibility_weight:g}; 0: valleys "
+        "and ridges only, as in the paper)",
+    )
 
 
 def add_plan_options(parser: argparse.ArgumentParser) -> None:
@@ -310,6 +493,7 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         "(default 25 for ground vehicles, 90 (none) for aircraft profiles)",
     )
     parser.add_argument("--no-go", metavar="FILE", help="GeoJSON polygons (lon/lat) to avoid")
+    add_exposure_options(parser)
     parser.add_argument(
         "--smooth-m",
         type=float,

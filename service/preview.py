@@ -41,6 +41,7 @@ from scipy.ndimage import gaussian_filter, map_coordinates
 from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath, PlanRequest, Tactic
 from planner.types import FloatArray, Mesh, Terrain, fill_nodata
+from planner.visibility import RouteExposure
 from service.files import atomic_write
 
 # Colours: ridges red and valleys blue as in the paper's figures; the path yellow with a
@@ -54,6 +55,9 @@ GOAL_COLOUR = "#ffffff"
 STRAIGHT_COLOUR = "#222222"
 SHORTEST_COLOUR = "#7b3294"
 NODATA_COLOUR = "#d9d9d9"
+EXPOSED_COLOUR = "#ff3d00"  # stretches an observer sees: on the path and the profile
+OBSERVER_COLOUR = "#ff3d00"
+RANDOM_OBSERVER_COLOUR = "#555555"
 
 # Hypsometric ramp for land (no sea blue: every tile here is land): low greens, tan, brown, snow.
 ELEVATION_CMAP = LinearSegmentedColormap.from_list(
@@ -255,6 +259,25 @@ def _cased(width: float) -> list[Any]:
     return [Stroke(linewidth=width + 2.4, foreground=PATH_CASING), Normal()]
 
 
+def _fallback_note(reason: str) -> str:
+    """Return a short title note on why ``auto`` did not use the descent."""
+    if reason.startswith("observers given"):
+        return " (observers given: the descent cannot see them)"
+    return " (the descent was trapped)"
+
+
+def _shown_exposure(path: PlannedPath) -> RouteExposure | None:
+    """Return the exposure the picture marks: the given observers', else the random ones'."""
+    return path.report.observer_exposure or path.report.exposure
+
+
+def _exposed_km(exposure: RouteExposure | None) -> list[tuple[float, float]]:
+    """Return the exposed stretches as (from, to) km along the path."""
+    if exposure is None:
+        return []
+    return [(a / 1000, b / 1000) for a, b in exposure.stretches_m]
+
+
 def _figures_text(path: PlannedPath, request: PlanRequest) -> str:
     """Return the report's key figures as a small fixed-width table."""
     r = path.report
@@ -270,6 +293,7 @@ def _figures_text(path: PlannedPath, request: PlanRequest) -> str:
         ("climb / descent", f"{r.elevation_gain_m:,.0f} / {r.elevation_loss_m:,.0f} m"),
         ("steepest", f"{r.max_slope_deg:.1f}°"),
         (f"TPI {r.relief_radius_m:,.0f} m", f"{r.mean_relative_height_m:+.0f} m"),
+        *_exposure_rows(path),
         ("planner's fields:", ""),
         (f" to {avoided}: min", dist(r.min_obstacle_distance_m)),
         (f" to {avoided}: mean", dist(r.mean_obstacle_distance_m)),
@@ -286,6 +310,25 @@ def _figures_text(path: PlannedPath, request: PlanRequest) -> str:
         label = "  " + labels.get(name, name)
         lines.append(f"{label:<17}{b.length_m / 1000:>6.2f}km {b.mean_relative_height_m:>+6.0f}m")
     return "\n".join(lines)
+
+
+def _exposure_rows(path: PlannedPath) -> list[tuple[str, str]]:
+    """Rows of the figures table: what observers see of the path and the straight line."""
+    straight = path.baselines.get("straight")
+    rows = []
+    for key, label in (
+        ("exposure", f"seen ({len(path.random_observers)} random)"),
+        ("observer_exposure", f"seen ({len(path.observers)} given)"),
+    ):
+        mine = getattr(path.report, key)
+        if mine is None:
+            continue
+        theirs = getattr(straight, key) if straight is not None else None
+        text = f"{100 * mine.seen_share:.0f} %"
+        if theirs is not None:
+            text += f" (straight {100 * theirs.seen_share:.0f} %)"
+        rows.append((label, text))
+    return rows
 
 
 def render_preview(
@@ -397,6 +440,28 @@ def preview_figure(
         zorder=5,
         path_effects=_cased(3.0),
     )
+    exposure = _shown_exposure(path)
+    d_path_km = _profile(path.xyz_m)[0]
+    for a_km, b_km in _exposed_km(exposure):
+        keep = (d_path_km >= a_km) & (d_path_km <= b_km)
+        if keep.sum() >= 2:
+            ax.plot(*xy_km[keep].T, color=EXPOSED_COLOUR, lw=3.0, solid_capstyle="butt", zorder=5.5)
+    if path.random_observers:
+        r_xy = np.array([o.xy_m for o in path.random_observers]) / 1000
+        ax.plot(*r_xy.T, "^", ms=4.5, mfc=RANDOM_OBSERVER_COLOUR, mec="white", mew=0.6, zorder=4)
+    if path.observers:
+        o_xy = np.array([o.xy_m for o in path.observers]) / 1000
+        ax.plot(*o_xy.T, "^", ms=11, mfc=OBSERVER_COLOUR, mec="black", mew=1.4, zorder=6)
+        for (px, py), o in zip(o_xy, path.observers, strict=True):
+            ax.annotate(
+                o.label,
+                (px, py),
+                xytext=(8, -12),
+                textcoords="offset points",
+                fontsize=8.5,
+                path_effects=_halo(3.0),
+                zorder=7,
+            )
     sx, sy = np.asarray(request.start_xy_m) / 1000
     gx, gy = np.asarray(request.goal_xy_m) / 1000
     ax.plot(sx, sy, "o", ms=12, mfc=START_COLOUR, mec="black", mew=1.6, zorder=6)
@@ -426,7 +491,7 @@ def preview_figure(
     # -- title ---------------------------------------------------------------------------
     method = {"potential": "potential-field descent", "global": "global least-cost planner"}.get(
         path.method.value, path.method.value
-    ) + (" (the descent was trapped)" if path.fallback_reason else "")
+    ) + (_fallback_note(path.fallback_reason) if path.fallback_reason else "")
     head = title or "Planned route"
     fig.suptitle(
         f"{head}\n{TACTIC_TEXT[request.tactic]}  ·  {path.report.length_m / 1000:.2f} km  ·  "
@@ -456,6 +521,28 @@ def preview_figure(
         Line2D([], [], ls="", marker="o", ms=10, mfc=START_COLOUR, mec="black", label="start"),
         Line2D([], [], ls="", marker="s", ms=9, mfc=GOAL_COLOUR, mec="black", label="goal"),
     ]
+    if exposure is not None:
+        who = "given observers" if path.report.observer_exposure is not None else "random observers"
+        handles.append(Line2D([], [], color=EXPOSED_COLOUR, lw=3.0, label=f"seen by {who}"))
+    if path.observers:
+        handles.append(
+            Line2D(
+                [], [], ls="", marker="^", ms=10, mfc=OBSERVER_COLOUR, mec="black", label="observer"
+            )
+        )
+    if path.random_observers:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="^",
+                ms=5,
+                mfc=RANDOM_OBSERVER_COLOUR,
+                mec="white",
+                label=f"random observer ({len(path.random_observers)}, for the grade)",
+            )
+        )
     side.legend(
         handles=handles,
         loc="upper left",
@@ -466,7 +553,7 @@ def preview_figure(
         borderaxespad=0.0,
         labelspacing=0.45,
     )
-    top_pt = -132.0  # below the legend's seven rows
+    top_pt = -132.0 - 17.0 * (len(handles) - 7)  # below the legend's rows
     side.annotate(
         "Key figures",
         (0, 1),
@@ -518,6 +605,10 @@ def preview_figure(
             label="shortest path",
         )
     prof.plot(d_km, z_m, color=PATH_COLOUR, lw=2.4, path_effects=_cased(2.4), label="path")
+    for i, (a_km, b_km) in enumerate(_exposed_km(exposure)):
+        prof.axvspan(
+            a_km, b_km, color=EXPOSED_COLOUR, alpha=0.22, lw=0, label="seen" if i == 0 else None
+        )
     everything = [z_m, *(b[:, 2] for b in path.baseline_xyz_m.values() if len(b))]
     z_lo = min(float(np.min(v)) for v in everything)
     z_hi = max(float(np.max(v)) for v in everything)

@@ -454,11 +454,21 @@
     const table = $("report");
     table.innerHTML = "";
     row(table, "tactic", covert ? "covert (valleys)" : "surveil (ridges)");
-    row(table, "method", result.method + (result.fallback_reason ? " (descent trapped)" : ""));
+    const why = result.fallback_reason || "";
+    row(table, "method", result.method + (why.startsWith("observers given") ? " (observers given)" : why ? " (descent trapped)" : ""));
     row(table, "length", `${(r.length_m / 1000).toFixed(2)} km`);
     row(table, "climb / descent", `${m(r.elevation_gain_m)} / ${m(r.elevation_loss_m)}`);
     row(table, "steepest", `${r.max_slope_deg.toFixed(1)}°`);
     row(table, `TPI at ${m(r.relief_radius_m)}`, `${r.mean_relative_height_m >= 0 ? "+" : ""}${r.mean_relative_height_m.toFixed(0)} m`);
+    const pct = (v) => (v == null ? "n/a" : `${(100 * v).toFixed(0)} %`);
+    const straight = result.baselines.straight || {};
+    if (r.exposure_seen_share != null) {
+      const n = result.exposure ? result.exposure.random_observers.count : "";
+      row(table, `seen by ${n} random observers`, `${pct(r.exposure_seen_share)} of length (straight ${pct(straight.exposure_seen_share)})`);
+    }
+    if (r.observers_seen_share != null) {
+      row(table, "seen by the given observers", `${pct(r.observers_seen_share)} of length (straight ${pct(straight.observers_seen_share)})`);
+    }
     row(table, `to ${avoided} (min / mean)`, `${m(r.min_obstacle_distance_m)} / ${m(r.mean_obstacle_distance_m)} (planner's field)`);
     row(table, `near ${sought}`, r.share_near_preferred == null ? `no ${sought}` : `${(100 * r.share_near_preferred).toFixed(0)} % of length`);
     row(table, "compared with", "length · rel. height", "sep");

@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from planner.errors import NoPathError, PlanningTimeout, PointInNoGoError, PointOffTerrainError
+from planner.errors import (
+    InvalidInputError,
+    NoPathError,
+    PlanningTimeout,
+    PointInNoGoError,
+    PointOffTerrainError,
+)
 from planner.params import ExposureParams, MeshParams, SearchParams
 from planner.pipeline import plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest, Tactic
@@ -326,3 +333,52 @@ def test_lengths_are_metres_from_the_feature_scale() -> None:
     assert (given.keep_off_m, given.transition_m, given.step_m) == (120.0, 300.0, 2.0)
     with pytest.raises(ValueError, match="keep_off_m"):
         SearchParams(keep_off_m=0.0)
+
+
+# -- exposure (issue: line of sight as the measure of a covert route) -------------------
+
+
+def screened_plain() -> Terrain:
+    """2000 x 1200 m, 10 m cells: a flat plain with a 40 m hill ridge along y = 600 m
+    from x = 300 to 1700 m. An observer north of it sees the whole northern half."""
+    nx, ny, cell = 201, 121, 10.0
+    rows, cols = np.indices((ny, nx))
+    x, y = cols * cell, (ny - 1 - rows) * cell
+    along = np.clip(np.minimum(x - 300, 1700 - x) / 100, 0, 1)
+    return Terrain.from_grid(100 + 40 * along * np.exp(-0.5 * ((y - 600) / 40.0) ** 2), cell)
+
+
+def test_a_covert_route_goes_behind_the_terrain_from_given_observers() -> None:
+    from planner.visibility import Observer
+
+    model = prepare_terrain(screened_plain(), mesh_params=MeshParams())
+    watcher = Observer((1000.0, 1100.0), eye_m=2.0, label="watcher")
+    request = PlanRequest(
+        start_xy_m=(400.0, 750.0),
+        goal_xy_m=(1600.0, 750.0),
+        params=SearchParams(max_slope_deg=90),
+        observers=(watcher,),
+    )
+    path = plan_path(model, request)
+    mine, straight = path.report.observer_exposure, path.baselines["straight"].observer_exposure
+    assert mine is not None and straight is not None
+    assert straight.seen_share > 0.95  # the straight line runs in full view
+    # the route crosses the hill and runs behind it: seen only near start and goal
+    assert mine.seen_share <= 0.3 * straight.seen_share
+    assert path.report.length_m <= 2.0 * path.baselines["straight"].length_m
+    assert np.median(path.xyz_m[:, 1]) < 600.0  # south of the crest
+    assert path.method is Method.GLOBAL and "observers given" in (path.fallback_reason or "")
+    summary = path.summary()["exposure"]
+    assert summary["given_observers"][0]["label"] == "watcher"
+    assert summary["given"]["path"]["per_observer_share"] == [round(mine.seen_share, 4)]
+    assert summary["path_vs_straight_seen_share"]["given"] <= 0.3
+    # the same request gives the same figures (the random grade is seeded)
+    again = plan_path(model, request)
+    assert again.summary() == path.summary()
+    # without the observer the route stays in view on the flat: nothing hides it
+    blind = plan_path(model, replace(request, observers=()))
+    assert blind.report.observer_exposure is None and blind.report.exposure is not None
+    with pytest.raises(PointOffTerrainError, match="watcher"):
+        plan_path(model, replace(request, observers=(replace(watcher, xy_m=(5000.0, 0.0)),)))
+    with pytest.raises(InvalidInputError, match="potential descent cannot avoid observers"):
+        plan_path(model, replace(request, method=Method.POTENTIAL))

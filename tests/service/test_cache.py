@@ -13,7 +13,7 @@ from planner.exposure import VisibilityField
 from planner.params import FeatureParams, MeshParams
 from planner.pipeline import ObstacleFields, prepare_terrain
 from planner.types import Mesh
-from service.cache import StageCache, StageKeys, cache_key, prepare_model_cached
+from service.cache import StageCache, StageKeys, cache_key, load_viewsheds, prepare_model_cached
 from service.codec import encode
 from service.store import Store
 from tests.service.conftest import crest_and_valley_tif
@@ -149,3 +149,23 @@ def test_get_of_another_type_is_a_miss_not_a_crash(store: Store, terrain) -> Non
     cache = StageCache(store)
     value, dropped = cache.get("fields", key, Mesh)
     assert value is None and dropped
+
+
+def test_viewsheds_are_cached_per_tile_and_observer(store: Store, terrain) -> None:
+    from planner.visibility import Observer, SightOptions
+
+    model, _ = run(store, terrain, [])
+    grid = model.sight_grid
+    observer = Observer(tuple(grid.local_of(np.array([[5.0, 5.0]]))[0]), eye_m=3.0)
+    options = SightOptions()
+    cache = StageCache(store)
+    load_viewsheds(cache, model, "tile", (observer,), options)
+    assert cache.events == [("viewshed", "miss")]
+    fresh, _ = run(store, terrain, [])
+    cache = StageCache(store)
+    load_viewsheds(cache, fresh, "tile", (observer,), options)
+    assert cache.events == [("viewshed", "hit")]
+    assert np.array_equal(fresh.viewshed(observer, options), model.viewshed(observer, options))
+    # another eye height is another viewshed
+    load_viewsheds(cache, fresh, "tile", (Observer(observer.xy_m, eye_m=30.0),), options)
+    assert cache.events[-1] == ("viewshed", "miss")

@@ -176,3 +176,59 @@ def test_plan_for_an_aircraft_on_a_geotiff_without_a_datum(tmp_path):
     assert report["report"]["max_slope_deg"] > 25.0
     assert (out / "mission.plan").is_file()
     assert (out / "preview.png").stat().st_size > 50_000
+
+
+def test_demo_reports_exposure_to_seeded_observers_and_avoids_given_ones(tmp_path):
+    out = tmp_path / "demo"
+    plain = run("demo", "-o", str(out), "-q")
+    assert plain.returncode == 0, plain.stderr
+    assert "32 random observers (seed 2006, eye 2 m, range 5 km) see" in plain.stdout
+    first = json.loads((out / "report.json").read_text())
+    exposure = first["exposure"]
+    assert exposure["random_observers"]["count"] == 32
+    assert len(exposure["random_observers"]["observers"]) == 32
+    assert {"lon", "lat", "eye_m", "range_m"} <= set(exposure["random_observers"]["observers"][0])
+    seen = first["report"]["exposure_seen_share"]
+    straight = first["baselines"]["straight"]["exposure_seen_share"]
+    assert 0 <= seen < straight  # the demo's covert route hides (measured 2.8 % vs 6.9 %)
+    # reproducible: the same request meets the same observers and gets the same figures
+    again = run("demo", "-o", str(tmp_path / "again"), "-q")
+    assert again.returncode == 0, again.stderr
+    second = json.loads((tmp_path / "again" / "report.json").read_text())
+    assert second["exposure"] == exposure and second["report"] == first["report"]
+    # observers given as typed (western longitudes) and from a GeoJSON file
+    points = tmp_path / "watchers.geojson"
+    points.write_text(
+        json.dumps(
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "geometry": {"type": "Point", "coordinates": [-84.25, 36.55]},
+                        "properties": {"name": "hill post", "eye_m": 5, "range_m": 8000},
+                    }
+                ],
+            }
+        )
+    )
+    aware = run(
+        "demo", "-o", str(tmp_path / "aware"), "-q",
+        "--observer", "-84.30,36.62", "--observers", str(points),
+    )  # fmt: skip
+    assert aware.returncode == 0, aware.stderr
+    assert "the 2 given observers see" in aware.stdout
+    report = json.loads((tmp_path / "aware" / "report.json").read_text())
+    given = report["exposure"]["given_observers"]
+    assert [o["label"] for o in given] == ["observer 1", "hill post"]
+    assert given[0]["lon"] == pytest.approx(-84.30, abs=1e-6) and given[1]["eye_m"] == 5
+    mine = report["report"]["observers_seen_share"]
+    theirs = report["baselines"]["straight"]["observers_seen_share"]
+    assert mine <= 0.3 * theirs  # measured 0 % against 26 %
+    assert "observers given" in report["fallback_reason"]
+    assert len(report["exposure"]["given"]["path"]["per_observer_share"]) == 2
+    off = run("demo", "-o", str(tmp_path / "off"), "-q", "--observer", "-90.0,36.6")
+    assert off.returncode == 2 and off.stderr.startswith("error [point_off_terrain]")
+    assert "observer 1" in off.stderr
+    bad = run("demo", "-o", str(tmp_path / "bad"), "-q", "--observer", "-84.3,36.6,abc")
+    assert bad.returncode == 2 and bad.stderr.startswith("error [invalid_input]")

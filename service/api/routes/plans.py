@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query, Response
@@ -20,8 +20,8 @@ router = APIRouter(prefix="/plans", tags=["plans"])
 GEOJSON = "application/geo+json"
 
 
-def _check_inside(tile: TileRecord, local: dict[str, list[float]]) -> None:
-    """Refuse endpoints outside the tile's footprint before queueing (422 naming the field).
+def _check_inside(tile: TileRecord, local: dict[str, Any]) -> None:
+    """Refuse endpoints and observers off the tile's footprint before queueing (422, naming them).
 
     The exact test (holes, no-data, TIN outline) is the planner's, in the worker; this
     one catches the common mistake (swapped lon/lat, wrong tile) at once.
@@ -30,8 +30,9 @@ def _check_inside(tile: TileRecord, local: dict[str, list[float]]) -> None:
     if not bounds:
         return
     frame = LocalFrame(**tile.metadata["frame"])
-    for which in ("start", "goal"):
-        x, y = local[f"{which}_xy_m"]
+    points = [("start", local["start_xy_m"]), ("goal", local["goal_xy_m"])]
+    points += [(f"observers[{i}]", xy) for i, xy in enumerate(local.get("observers_xy_m", []))]
+    for which, (x, y) in points:
         lon, lat = (float(v[0]) for v in frame.to_lonlat(np.array([x]), np.array([y])))
         margin = 1e-9
         if not (

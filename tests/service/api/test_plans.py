@@ -216,3 +216,41 @@ def test_delete_refused_while_plans_run(client: TestClient, demo_bytes, settings
     assert client.get(f"{location}/mission").status_code == 200
     with sqlite3.connect(settings.database_path) as db:
         assert db.execute("SELECT COUNT(*) FROM stage_cache").fetchone()[0] == 0
+
+
+def test_observers_in_a_plan_request(shared_client: TestClient, demo_tile) -> None:
+    client = shared_client
+    watcher = local_lonlat(demo_tile, 0.5, 0.62)
+    body = plan_body(
+        demo_tile,
+        observers=[{"lon": watcher[0], "lat": watcher[1], "eye_m": 3, "label": "post"}],
+    )
+    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "done", plan["error"]
+    result = plan["result"]
+    stages = {s["name"]: s for s in plan["progress"]["stages"]}
+    assert stages["viewsheds"]["state"] == "done"
+    exposure = result["exposure"]
+    assert exposure["given_observers"][0]["label"] == "post"
+    assert exposure["given_observers"][0]["lon"] == pytest.approx(watcher[0], abs=1e-6)
+    assert exposure["random_observers"]["count"] == 32
+    mine = result["report"]["observers_seen_share"]
+    assert mine <= result["baselines"]["straight"]["observers_seen_share"]
+    assert "observers given" in result["fallback_reason"]
+    # the viewshed is cached per tile and observer: the same observer on another
+    # request finds it
+    again = plan_body(
+        demo_tile, observers=body["observers"], goal=local_lonlat(demo_tile, 0.75, 0.4)
+    )
+    second = wait_for(client, client.post("/v1/plans", json=again).headers["location"])
+    assert second["status"] == "done", second["error"]
+    # wrong pair for the coordinates mode, and an observer off the tile: 422 naming it
+    wrong = client.post("/v1/plans", json=plan_body(demo_tile, observers=[{"x": 1, "y": 2}]))
+    assert wrong.status_code == 422 and "observers[0]" in wrong.json()["detail"]
+    off = client.post(
+        "/v1/plans", json=plan_body(demo_tile, observers=[{"lon": -90.0, "lat": 36.6}])
+    )
+    assert off.status_code == 422 and off.json()["code"] == "point_off_terrain"
+    assert "observers[0]" in off.json()["detail"]
+    too_many = plan_body(demo_tile, observers=[{"lon": watcher[0], "lat": watcher[1]}] * 65)
+    assert client.post("/v1/plans", json=too_many).status_code == 422
