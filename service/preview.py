@@ -445,7 +445,8 @@ def preview_figure(
     for a_km, b_km in _exposed_km(exposure):
         keep = (d_path_km >= a_km) & (d_path_km <= b_km)
         if keep.sum() >= 2:
-            ax.plot(*xy_km[keep].T, color=EXPOSED_COLOUR, lw=3.0, solid_capstyle="butt", zorder=5.5)
+            # a red halo under the path: the path keeps its colour, the halo marks sight
+            ax.plot(*xy_km[keep].T, color=EXPOSED_COLOUR, lw=9.0, solid_capstyle="butt", zorder=4.8)
     if path.random_observers:
         r_xy = np.array([o.xy_m for o in path.random_observers]) / 1000
         ax.plot(*r_xy.T, "^", ms=4.5, mfc=RANDOM_OBSERVER_COLOUR, mec="white", mew=0.6, zorder=4)
@@ -523,7 +524,16 @@ def preview_figure(
     ]
     if exposure is not None:
         who = "given observers" if path.report.observer_exposure is not None else "random observers"
-        handles.append(Line2D([], [], color=EXPOSED_COLOUR, lw=3.0, label=f"seen by {who}"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=PATH_COLOUR,
+                lw=3.0,
+                path_effects=[Stroke(linewidth=9.0, foreground=EXPOSED_COLOUR), Normal()],
+                label=f"path seen by {who}",
+            )
+        )
     if path.observers:
         handles.append(
             Line2D(

@@ -28,11 +28,11 @@ from planner import read_terrain
 from planner.errors import NoPathError
 from planner.params import ExposureParams, SearchParams
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
-from planner.pipeline_types import PlanRequest, Tactic
+from planner.pipeline_types import PlanRequest
 from planner.types import Terrain
 from planner.visibility import Observer, SightGrid, line_of_sight, viewshed
 
-pytestmark = pytest.mark.bench
+pytestmark = [pytest.mark.bench, pytest.mark.timeout(3600)]
 
 PAIRS = int(os.environ.get("RIDGEVALLEY_BENCH_PAIRS", "10"))
 FREE = SearchParams(max_slope_deg=90.0)
@@ -94,9 +94,14 @@ def _watchers(
 
 def test_covert_exposure(shared_dem_dir: Path) -> None:
     print(f"\ncovert vs straight: exposure on {PAIRS} random pairs per DEM (seed 5, 2 m vehicle)")
+    print("  no observers: share of pairs where the covert route is seen less than the")
+    print("  straight line, mean and median of the ratio, ratio of the mean shares;")
+    print("  3 watchers: share of pairs at <= 0.3 of the straight line's exposure to them")
+    print("  and <= 2x its length, mean exposure ratio, longest route / straight length,")
+    print("  pairs that reached the goal")
     print(
-        f"{'terrain':30s} {'lower':>6s} {'ratio':>6s} {'median':>7s}   "
-        f"{'<=0.3':>6s} {'ratio':>6s} {'length':>7s} {'reached':>7s}"
+        f"{'terrain':30s} {'lower':>6s} {'mean':>6s} {'median':>7s} {'means':>6s}   "
+        f"{'ok':>6s} {'ratio':>6s} {'length':>7s} {'reached':>7s}"
     )
     for name, terrain in _terrains(shared_dem_dir).items():
         model = prepare_terrain(terrain)
@@ -110,7 +115,7 @@ def test_covert_exposure(shared_dem_dir: Path) -> None:
                 continue
             mine, straight = path.report.exposure, path.baselines["straight"].exposure
             assert mine is not None and straight is not None
-            ratios.append(mine.seen_share / max(straight.seen_share, 1e-9))
+            ratios.append((mine.seen_share, straight.seen_share))
             line = path.baseline_xyz_m["straight"][:, :2]
             watchers = _watchers(model, line, rng)
             try:
@@ -122,10 +127,16 @@ def test_covert_exposure(shared_dem_dir: Path) -> None:
             assert a is not None and b is not None
             given.append(a.seen_share / max(b.seen_share, 1e-9))
             lengths.append(aware.report.length_m / aware.baselines["straight"].length_m)
-        r, g = np.array(ratios), np.array(given)
+        pairs = np.array(ratios)
+        mine_s, straight_s = pairs[:, 0], pairs[:, 1]
+        seen = straight_s > 0  # a ratio needs a straight line somebody sees
+        r = mine_s[seen] / straight_s[seen]
+        g, stretch = np.array(given), np.array(lengths)
+        joint = np.mean((g <= 0.3) & (stretch <= 2.0))  # the three conditions at once
         print(
-            f"{name:30s} {np.mean(r < 1):6.0%} {r.mean():6.2f} {np.median(r):7.2f}   "
-            f"{np.mean(g <= 0.3):6.0%} {g.mean():6.2f} {np.max(lengths):6.2f}x "
+            f"{name:30s} {np.mean(mine_s < straight_s):6.0%} {r.mean():6.2f} "
+            f"{np.median(r):7.2f} {mine_s.mean() / straight_s.mean():6.2f}   "
+            f"{joint:6.0%} {g.mean():6.2f} {np.max(lengths):6.2f}x "
             f"{reached:3d}/{len(ratios)}"
         )
 
@@ -175,4 +186,3 @@ def test_exposure_timings(shared_dem_dir: Path) -> None:
     print(
         f"  3 observers, viewsheds computed: {cold_obs_s:.2f} s; viewsheds kept: {warm_obs_s:.2f} s"
     )
-    _ = Tactic

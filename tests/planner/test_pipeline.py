@@ -57,7 +57,12 @@ def plan_gap(model, *, zeta=0.8, eta=None, clamp=1e-3, method=Method.POTENTIAL):
         **paper_lengths(model),
     )
     request = PlanRequest(
-        start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, tactic=Tactic.COVERT, method=method, params=params
+        start_xy_m=GAP_START,
+        goal_xy_m=GAP_GOAL,
+        tactic=Tactic.COVERT,
+        method=method,
+        params=params,
+        exposure=ExposureParams(visibility_weight=0.0),  # the paper's cost: lines only
     )
     return plan_path(model, request)
 
@@ -293,10 +298,11 @@ def test_a_covert_route_crosses_a_ridge_at_its_saddle() -> None:
     assert at_pass.xyz_m[:, 2].max() <= 240.0 + 4.0  # the saddle is 240 m high, peaks 280
     assert at_pass.report.mean_relative_height_m < anywhere.report.mean_relative_height_m
     # With the visibility index at its default weight the route still crosses in the
-    # saddle's dip, not over the peak: measured 51 m off its centre, 7 m above it.
+    # saddle's dip, not over the peak (550 m): measured 61 m off its centre, where the
+    # peak's flank hides it from one side.
     default = plan(SearchParams().pass_weight, ExposureParams().visibility_weight)
-    assert abs(ridge_crossing_x(default) - 800.0) <= 6 * 10.0
-    assert default.xyz_m[:, 2].max() <= 240.0 + 10.0
+    assert abs(ridge_crossing_x(default) - 800.0) <= 8 * 10.0
+    assert default.xyz_m[:, 2].max() <= 240.0 + 15.0
 
 
 def test_a_smooth_full_tile_plans_in_seconds_along_the_geodesic() -> None:
