@@ -471,3 +471,26 @@ def test_serve_runs_the_job_on_its_interval_through_its_own_pool(tmp_path: Path)
         assert client.get(f"/v1/standing-missions/{mission_id}").json()["revisions"] == 2
         runs = client.get("/v1/replan/runs").json()["items"]
         assert any(r["report"].get("queued") for r in runs)
+
+
+def test_a_standing_mission_keeps_its_observers(tmp_path: Path) -> None:
+    settings = make_settings(tmp_path)
+    with TestClient(create_app(settings)) as client:
+        upload(client, CROP.npz(), name="crop.npz", vertical_datum=DATUM)
+        watcher = CROP.at(0.5, 0.8)
+        body = {
+            "name": "route amber",
+            "start": CROP.at(0.1, 0.5),
+            "goal": CROP.at(0.9, 0.5),
+            "observers": [{"lon": watcher[0], "lat": watcher[1], "label": "tower"}],
+        }
+        response = client.post("/v1/standing-missions", json=body)
+        assert response.status_code == 201, response.text
+        mission_id = response.json()["id"]
+        wait_done(client, mission_id, 1)
+        latest = client.get(f"/v1/standing-missions/{mission_id}").json()["latest"]
+        plan = client.get(f"/v1/plans/{latest['plan_id']}").json()
+        assert plan["request"]["observers"][0]["label"] == "tower"
+        exposure = plan["result"]["exposure"]
+        assert exposure["given_observers"][0]["lon"] == pytest.approx(watcher[0], abs=1e-6)
+        assert plan["result"]["report"]["observers_seen_share"] is not None
