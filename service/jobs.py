@@ -261,7 +261,8 @@ def _model(
     should_stop: Callable[[], bool],
 ) -> TerrainModel:
     """Return the tile's prepared model: from this worker's memory, else from the stage cache."""
-    mesh_params, feature_params = schemas.mesh_params(create), schemas.feature_params(create)
+    mesh_params = schemas.mesh_params(create, tile)
+    feature_params = schemas.feature_params(create)
     key = StageKeys.of(tile.id, mesh_params, feature_params).fields
     model = _MODELS.get(key)
     if model is not None:
@@ -493,7 +494,8 @@ def _features(spec: FeatureSpec) -> str:
     )
     deadline = time.monotonic() + spec.timeout_s
     with memory_limit(spec.memory_limit_bytes):
-        mesh_params, feature_params = schemas.mesh_params(create), schemas.feature_params(create)
+        mesh_params = schemas.mesh_params(create, tile)
+        feature_params = schemas.feature_params(create)
         keys = StageKeys.of(tile.id, mesh_params, feature_params)
         cached = _MODELS.get(keys.fields)
         if cached is not None:

@@ -142,7 +142,11 @@ class MeshParamsIn(_Wire):
         "(the lines' feature scale is features.feature_scale_m)",
     )
     simplify_m: float | None = Field(
-        default=None, gt=0, le=1_000, description="TIN vertical error bound; null: full grid"
+        default=None,
+        ge=0,
+        le=1_000,
+        description="TIN vertical error bound, metres; null: 5 for rasters over a million "
+        "cells (as the CLI), else the full grid; 0: the full grid",
     )
 
 
@@ -586,9 +590,18 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
 # -- to the domain -----------------------------------------------------------------------
 
 
-def mesh_params(create: PlanCreate) -> MeshParams:
-    """Return the request's :class:`MeshParams`."""
-    return MeshParams(**create.mesh.model_dump())
+def mesh_params(create: PlanCreate, tile: TileRecord) -> MeshParams:
+    """Return the request's :class:`MeshParams` on `tile`.
+
+    ``simplify_m`` null takes the planner's default for the tile's size
+    (:meth:`MeshParams.for_cells`, as the CLI does); 0 asks for the full grid.
+    """
+    values = create.mesh.model_dump()
+    if values["simplify_m"] is None:
+        size = tile.metadata.get("size", {})
+        cells = int(size.get("rows", 0)) * int(size.get("cols", 0))
+        return MeshParams.for_cells(cells, smooth_m=values["smooth_m"])
+    return MeshParams(smooth_m=values["smooth_m"], simplify_m=values["simplify_m"] or None)
 
 
 def feature_params(create: PlanCreate) -> FeatureParams:

@@ -58,3 +58,27 @@ def test_planner_errors_survive_the_trip_back_from_a_worker() -> None:
     assert (error.code, str(error)) == ("point_off_terrain", "start is off")
     with pytest.raises(ValueError, match="start is off"):  # an InvalidInputError
         raise error
+
+
+def test_the_api_meshes_a_large_raster_as_the_cli_does() -> None:
+    """``simplify_m`` null: the planner's size rule (a 5 m TIN over 1 M cells), not the full grid."""
+    from types import SimpleNamespace
+    from typing import cast
+
+    from planner.params import MeshParams
+    from service import schemas
+    from service.store import TileRecord
+
+    def tile(rows: int, cols: int) -> TileRecord:
+        return cast(TileRecord, SimpleNamespace(metadata={"size": {"rows": rows, "cols": cols}}))
+
+    create = schemas.PlanCreate(tile_id="t", start=(0.0, 0.0), goal=(1.0, 1.0))
+    assert schemas.mesh_params(create, tile(1201, 1201)) == MeshParams.for_cells(1201 * 1201)
+    assert schemas.mesh_params(create, tile(1201, 1201)).simplify_m == 5.0
+    assert schemas.mesh_params(create, tile(400, 400)).simplify_m is None
+    full = create.model_copy(update={"mesh": schemas.MeshParamsIn(simplify_m=0)})
+    assert schemas.mesh_params(full, tile(1201, 1201)).simplify_m is None
+    tin = create.model_copy(update={"mesh": schemas.MeshParamsIn(simplify_m=2.0)})
+    assert schemas.mesh_params(tin, tile(400, 400)).simplify_m == 2.0
+    vertices = cast(TileRecord, SimpleNamespace(metadata={"size": {"vertices": 9, "faces": 8}}))
+    assert schemas.mesh_params(create, vertices).simplify_m is None  # a TIN stays as it is
