@@ -61,7 +61,7 @@ def test_planner_errors_survive_the_trip_back_from_a_worker() -> None:
 
 
 def test_the_api_meshes_a_large_raster_as_the_cli_does() -> None:
-    """``simplify_m`` null: the planner's size rule (a 5 m TIN over 1 M cells), not the full grid."""
+    """``simplify_m`` null: the planner's size rule (5 m TIN over 1 M cells), not the full grid."""
     from types import SimpleNamespace
     from typing import cast
 
