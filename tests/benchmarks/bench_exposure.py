@@ -152,22 +152,32 @@ def test_exposure_timings(shared_dem_dir: Path) -> None:
     print(f"\nexposure timings on {path.name} ({h} x {w})")
     for rc in ((h // 2, w // 2), (5, 5)):
         observer = Observer(tuple(grid.local_of(np.array([rc], float))[0]), eye_m=2.0)  # type: ignore[arg-type]
-        started = time.perf_counter()
-        viewshed(grid, observer)
-        print(f"  viewshed from cell {rc}: {time.perf_counter() - started:.3f} s")
+        times = []
+        for _ in range(3):
+            started = time.perf_counter()
+            viewshed(grid, observer)
+            times.append(time.perf_counter() - started)
+        print(f"  viewshed from cell {rc}: {np.median(times):.3f} s (median of 3)")
     started = time.perf_counter()
     model = prepare_terrain(terrain)
     prepare_s = time.perf_counter() - started
+    started = time.perf_counter()
+    index = model.visibility  # the tile's visibility index: once per tile, then cached
+    index_s = time.perf_counter() - started
+    assert index.shape == (model.mesh.n_vertices,)
     start = tuple(grid.local_of(np.array([[h * 0.3, w * 0.2]]))[0])
     goal = tuple(grid.local_of(np.array([[h * 0.7, w * 0.8]]))[0])
     request = PlanRequest(start_xy_m=start, goal_xy_m=goal, params=FREE)  # type: ignore[arg-type]
     off = replace(request, exposure=ExposureParams(random_count=0))
     started = time.perf_counter()
+    plan_path(model, off)  # builds the search graph and the point location too
+    first_s = time.perf_counter() - started
+    started = time.perf_counter()
     plan_path(model, off)
     plain_s = time.perf_counter() - started
     started = time.perf_counter()
     graded = plan_path(model, request)
-    graded_s = time.perf_counter() - started
+    grade_s = time.perf_counter() - started - plain_s
     line = graded.baseline_xyz_m["straight"][:, :2]
     watchers = _watchers(model, line, np.random.default_rng(1))
     aware = replace(request, observers=watchers)
@@ -177,11 +187,11 @@ def test_exposure_timings(shared_dem_dir: Path) -> None:
     started = time.perf_counter()
     plan_path(model, aware)
     warm_obs_s = time.perf_counter() - started
-    cold = prepare_s + plain_s
-    print(f"  cold plan without the grade: {cold:.2f} s (prepare {prepare_s:.2f} s)")
+    cold = prepare_s + first_s  # a cold plan without anything exposure adds
+    print(f"  cold plan without exposure: {cold:.2f} s (prepare {prepare_s:.2f} s)")
     print(
-        f"  the exposure grade adds {graded_s - plain_s:.2f} s "
-        f"({(graded_s - plain_s) / cold:.0%} of the cold plan)"
+        f"  exposure adds {index_s + grade_s:.2f} s to it ({(index_s + grade_s) / cold:.0%}): "
+        f"the visibility index {index_s:.2f} s (once per tile), the grade {grade_s:.2f} s"
     )
     print(
         f"  3 observers, viewsheds computed: {cold_obs_s:.2f} s; viewsheds kept: {warm_obs_s:.2f} s"
