@@ -264,11 +264,20 @@ def prepare_model_cached(
         check_stop(should_stop, "mesh")
         return build_mesh(terrain(), mesh_params)
 
-    report("mesh", "running", 0.0)
-    mesh, outcome = cache.get_or_compute(
-        "mesh", keys.mesh, tile_id, Mesh, compute_mesh, _check_mesh
-    )
-    report("mesh", "cached" if outcome == "hit" else "done", 1.0)
+    def stage(
+        name: Stage,
+        key: str,
+        expected: type[T],
+        compute: Callable[[], T],
+        validate: Callable[[T], None] | None,
+    ) -> T:
+        """One stage: from the cache, or computed and stored; reported either way."""
+        report(name, "running", 0.0)
+        value, outcome = cache.get_or_compute(name, key, tile_id, expected, compute, validate)
+        report(name, "cached" if outcome == "hit" else "done", 1.0)
+        return value
+
+    mesh = stage("mesh", keys.mesh, Mesh, compute_mesh, _check_mesh)
 
     def compute_features() -> FeatureLines:
         check_stop(should_stop, "features")
@@ -278,12 +287,7 @@ def prepare_model_cached(
             progress=lambda _s, f: report("features", "running", f),
         )
 
-    report("features", "running", 0.0)
-    features, outcome = cache.get_or_compute(
-        "features", keys.features, tile_id, FeatureLines, compute_features, _features_fit(mesh)
-    )
-    report("features", "cached" if outcome == "hit" else "done", 1.0)
-
+    features = stage("features", keys.features, FeatureLines, compute_features, _features_fit(mesh))
     built: dict[str, Any] = {}  # what computing the fields built, kept for the plan
 
     def compute_fields() -> ObstacleFields:
@@ -291,41 +295,24 @@ def prepare_model_cached(
         built["solver"], built["locator"] = GeodesicSolver(mesh), SurfaceLocator(mesh)
         return obstacle_fields(mesh, features, **built, should_stop=should_stop)
 
-    report("fields", "running", 0.0)
-    fields, outcome = cache.get_or_compute(
-        "fields", keys.fields, tile_id, ObstacleFields, compute_fields, _fields_fit(mesh)
-    )
-    report("fields", "cached" if outcome == "hit" else "done", 1.0)
+    fields = stage("fields", keys.fields, ObstacleFields, compute_fields, _fields_fit(mesh))
 
     def compute_sight() -> SightGrid:
         check_stop(should_stop, "sight grid")
         source = terrain()
-        return (
-            SightGrid.from_terrain(source)
-            if isinstance(source, Terrain)
-            else SightGrid.from_mesh(mesh)
-        )
+        if isinstance(source, Terrain):
+            return SightGrid.from_terrain(source)
+        return SightGrid.from_mesh(mesh)
 
-    report("sight", "running", 0.0)
-    sight, outcome = cache.get_or_compute(
-        "sight", keys.sight, tile_id, SightGrid, compute_sight, _sight_fits(mesh)
-    )
-    report("sight", "cached" if outcome == "hit" else "done", 1.0)
+    sight = stage("sight", keys.sight, SightGrid, compute_sight, _sight_fits(mesh))
 
     def compute_visibility() -> VisibilityField:
         check_stop(should_stop, "visibility index")
         return VisibilityField(tile_visibility(sight, mesh))
 
-    report("visibility", "running", 0.0)
-    visibility, outcome = cache.get_or_compute(
-        "visibility",
-        keys.visibility,
-        tile_id,
-        VisibilityField,
-        compute_visibility,
-        _visibility_fits(mesh),
+    visibility = stage(
+        "visibility", keys.visibility, VisibilityField, compute_visibility, _visibility_fits(mesh)
     )
-    report("visibility", "cached" if outcome == "hit" else "done", 1.0)
     model = TerrainModel(
         mesh=mesh, features=features, fields=fields, sight=sight, visibility_index=visibility
     )

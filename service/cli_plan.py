@@ -66,15 +66,21 @@ def to_local(
     return float(x[0]), float(y[0])
 
 
-def read_no_go(path: Path, terrain: Terrain | Mesh) -> tuple[np.ndarray, ...]:
-    """Read GeoJSON (Multi)Polygons in lon/lat into local plan polygons (outer rings)."""
+def _geojson_features(path: Path, terrain: Terrain | Mesh, what: str) -> list[Any]:
+    """Return the features of a GeoJSON file (a bare geometry counts as one feature)."""
     try:
         document = json.loads(read_bytes(path))
     except json.JSONDecodeError as exc:
         raise PlanInputError(f"{path} is not JSON: {exc.msg} at line {exc.lineno}") from None
     if terrain.georef is None:
-        raise PlanInputError("no-go areas need a georeferenced terrain")
-    features = document.get("features", [document]) if isinstance(document, dict) else []
+        raise PlanInputError(f"{what} need a georeferenced terrain")
+    return list(document.get("features", [document])) if isinstance(document, dict) else []
+
+
+def read_no_go(path: Path, terrain: Terrain | Mesh) -> tuple[np.ndarray, ...]:
+    """Read GeoJSON (Multi)Polygons in lon/lat into local plan polygons (outer rings)."""
+    features = _geojson_features(path, terrain, "no-go areas")
+    assert terrain.georef is not None  # _geojson_features refuses terrain without one
     polygons = []
     for feature in features:
         geometry = feature.get("geometry", feature) if isinstance(feature, dict) else {}
@@ -123,13 +129,7 @@ def _observer(
 
 def read_observers(path: Path, terrain: Terrain | Mesh, first: int) -> list[Observer]:
     """Read GeoJSON Points (lon/lat) with optional ``eye_m``, ``range_m``, ``name`` properties."""
-    try:
-        document = json.loads(read_bytes(path))
-    except json.JSONDecodeError as exc:
-        raise PlanInputError(f"{path} is not JSON: {exc.msg} at line {exc.lineno}") from None
-    if terrain.georef is None:
-        raise PlanInputError("observers from a GeoJSON file need a georeferenced terrain")
-    features = document.get("features", [document]) if isinstance(document, dict) else []
+    features = _geojson_features(path, terrain, "observers from a GeoJSON file")
     out: list[Observer] = []
     for feature in features:
         if not isinstance(feature, dict):

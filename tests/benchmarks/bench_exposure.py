@@ -31,6 +31,7 @@ from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import PlanRequest
 from planner.types import Terrain
 from planner.visibility import Observer, SightGrid, line_of_sight, viewshed
+from tests.benchmarks.terrains import shipped_terrains
 
 pytestmark = [pytest.mark.bench, pytest.mark.timeout(3600)]
 
@@ -39,18 +40,7 @@ FREE = SearchParams(max_slope_deg=90.0)
 
 
 def _terrains(shared_dem_dir: Path) -> dict[str, Terrain]:
-    from matplotlib import cbook
-
-    demo = Path(cbook.get_sample_data("jacksboro_fault_dem.npz", asfileobj=False))
-    out = {"jacksboro (demo)": read_terrain(demo.read_bytes(), name=demo.name)}
-    for name, crs in (
-        ("srtm_bigtujunga30m_utm11.tif", None),
-        ("boulder_srtmgl3_3arcsec.asc", "EPSG:4326"),
-    ):
-        path = shared_dem_dir / name
-        if path.is_file():
-            out[name] = read_terrain(path.read_bytes(), name=name, crs=crs)
-    return {k: v for k, v in out.items() if isinstance(v, Terrain)}
+    return shipped_terrains(shared_dem_dir, with_srtm_tile=False)
 
 
 def _pairs(

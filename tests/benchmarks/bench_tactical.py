@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import read_terrain
 from planner.errors import NoPathError
 from planner.features import extract_features
 from planner.mesh import block_mean
@@ -24,6 +23,7 @@ from planner.params import SearchParams
 from planner.pipeline import plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest, Tactic
 from planner.types import Terrain
+from tests.benchmarks.terrains import shipped_terrains
 
 pytestmark = pytest.mark.bench
 
@@ -31,19 +31,7 @@ PAIRS = 10
 
 
 def _terrains(shared_dem_dir: Path) -> dict[str, Terrain]:
-    from matplotlib import cbook
-
-    demo = Path(cbook.get_sample_data("jacksboro_fault_dem.npz", asfileobj=False))
-    out = {"jacksboro (demo)": read_terrain(demo.read_bytes(), name=demo.name)}
-    for name, crs in (
-        ("srtm_bigtujunga30m_utm11.tif", None),
-        ("boulder_srtmgl3_3arcsec.asc", "EPSG:4326"),
-        ("N00E010.hgt", None),
-    ):
-        path = shared_dem_dir / name
-        if path.is_file():
-            out[name] = read_terrain(path.read_bytes(), name=name, crs=crs)
-    return {k: v for k, v in out.items() if isinstance(v, Terrain)}
+    return shipped_terrains(shared_dem_dir, with_srtm_tile=True)
 
 
 def _density(terrain: Terrain) -> tuple[float, float, int]:
