@@ -376,6 +376,63 @@ class MissionPublic(BaseModel):
     downloads: dict[str, str] = Field(description="format -> URL (waypoints, plan, geojson)")
 
 
+class ObserverPublic(BaseModel):
+    """An observer of a plan's exposure figures."""
+
+    label: str
+    x_m: float = Field(description="local ENU metres (the tile's frame)")
+    y_m: float
+    lon: float | None = Field(default=None, description="WGS84 degrees (georeferenced tiles)")
+    lat: float | None = None
+    eye_m: float = Field(description="eye height above the ground, metres")
+    range_m: float | None = Field(description="how far they see, metres; null: unlimited")
+
+
+class RandomObserversPublic(BaseModel):
+    """The seeded random observers every route is graded against."""
+
+    count: int
+    seed: int
+    eye_m: float
+    range_m: float
+    placement: str = Field(description="where they stand, in words")
+    observers: list[ObserverPublic]
+
+
+class RouteExposurePublic(BaseModel):
+    """What observers see of one route (line of sight on the raw heights)."""
+
+    seen_share: float = Field(description="share of the route's length seen by at least one")
+    mean_observer_share: float = Field(description="mean over observers of the share each sees")
+    longest_exposed_m: float = Field(description="longest continuous stretch in sight, metres")
+    exposed_m: float = Field(description="length in sight, metres")
+    samples: int = Field(description="route samples the figures are computed on")
+    per_observer_share: list[float] | None = Field(
+        default=None, description="given observers: the share each sees, in request order"
+    )
+    stretches_m: list[tuple[float, float]] | None = Field(
+        default=None, description="the path: exposed stretches as (from, to) metres along it"
+    )
+
+
+class ExposurePublic(BaseModel):
+    """Who looked at a plan's routes and what each saw."""
+
+    target_m: float = Field(description="the vehicle's height above the ground, metres")
+    curvature_coefficient: float
+    random_observers: RandomObserversPublic
+    given_observers: list[ObserverPublic]
+    random: dict[str, RouteExposurePublic] = Field(
+        description="route (path, straight, shortest, ...) -> exposure to the random observers"
+    )
+    given: dict[str, RouteExposurePublic] = Field(
+        description="route -> exposure to the given observers (empty without them)"
+    )
+    path_vs_straight_seen_share: dict[str, float | None] = Field(
+        description="{random, given}: the path's seen share over the straight line's"
+    )
+
+
 class PlanResultPublic(BaseModel):
     """What a successful plan produced."""
 
@@ -385,7 +442,7 @@ class PlanResultPublic(BaseModel):
     vertical_datum: str
     report: dict[str, float | None]
     baselines: dict[str, dict[str, float | None]]
-    exposure: dict[str, Any] | None = Field(
+    exposure: ExposurePublic | None = Field(
         default=None,
         description="who looked (the seeded random observers of the grade and the given "
         "ones, with lon/lat), and what each saw of the path and of each baseline",
@@ -558,7 +615,11 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
             vertical_datum=summary["vertical_datum"],
             report=summary["report"],
             baselines=summary["baselines"],
-            exposure=summary.get("exposure"),
+            exposure=(
+                ExposurePublic.model_validate(summary["exposure"])
+                if summary.get("exposure")
+                else None
+            ),
             path=path_feature(result.path_geojson),
             mission=None if result.mission is None else mission_public(plan.id, result.mission),
             mission_error=None
