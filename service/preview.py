@@ -262,7 +262,7 @@ def _cased(width: float) -> list[Any]:
 def _fallback_note(reason: str) -> str:
     """Return a short title note on why ``auto`` did not use the descent."""
     if reason.startswith("observers given"):
-        return " (observers given: the descent cannot see them)"
+        return " (observers given)"
     return " (the descent was trapped)"
 
 
