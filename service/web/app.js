@@ -9,7 +9,7 @@
 (() => {
   const $ = (id) => document.getElementById(id);
   const COLOURS = { ridge: "#d7191c", valley: "#1f5fd6", path: "#ffd60a", casing: "#111111",
-                    start: "#00c853", goal: "#ffffff" };
+                    start: "#00c853", goal: "#ffffff", observer: "#ff3d00", seen: "#ff3d00" };
   const STAGE_NAMES = { mesh: "terrain mesh", features: "ridge and valley lines",
                         fields: "distance fields", sight: "sight-line grid",
                         visibility: "visibility index", viewsheds: "observers' viewsheds",
@@ -26,6 +26,8 @@
     lineCount: 0,
     start: null,         // [lon, lat]
     goal: null,
+    observers: [],       // [{lonlat: [lon, lat], eye_m, range_m (null: unlimited)}]
+    exposedWorld: null,  // Path2D of the path's stretches in an observer's sight
     pick: "start",
     plan: null,          // PlanPublic
     path: null,          // [[lon, lat, z], ...]
@@ -135,6 +137,11 @@
       }
       ctx.globalAlpha = 1;
     }
+    if (state.exposedWorld) {
+      ctx.strokeStyle = COLOURS.seen;
+      ctx.lineWidth = 12 * px;
+      ctx.stroke(state.exposedWorld);
+    }
     if (state.pathWorld) {
       ctx.strokeStyle = COLOURS.casing;
       ctx.lineWidth = 6.5 * px;
@@ -147,6 +154,27 @@
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     if (state.start) marker(state.start, "start");
     if (state.goal) marker(state.goal, "goal");
+    state.observers.forEach((o, i) => observerMarker(o.lonlat, i + 1));
+  }
+
+  function observerMarker(lonlat, n) {
+    const [x, y] = toScreen(lonlat[0], lonlat[1]);
+    ctx.beginPath();
+    ctx.moveTo(x, y - 9);
+    ctx.lineTo(x + 8, y + 6);
+    ctx.lineTo(x - 8, y + 6);
+    ctx.closePath();
+    ctx.fillStyle = COLOURS.observer;
+    ctx.fill();
+    ctx.lineWidth = 1.6;
+    ctx.strokeStyle = "#000";
+    ctx.stroke();
+    ctx.font = "bold 12px system-ui, sans-serif";
+    ctx.lineWidth = 4;
+    ctx.strokeStyle = "#fff";
+    ctx.strokeText(String(n), x + 10, y + 4);
+    ctx.fillStyle = "#000";
+    ctx.fillText(String(n), x + 10, y + 4);
   }
 
   function marker(lonlat, kind) {
@@ -234,7 +262,9 @@
     const token = ++state.loadToken;
     state.tile = state.tiles.find((t) => t.id === id) || null;
     Object.assign(state, { image: null, bounds: null, lines: null, lineCount: 0, start: null,
-                           goal: null, path: null, pathWorld: null, plan: null });
+                           goal: null, path: null, pathWorld: null, plan: null,
+                           observers: [], exposedWorld: null });
+    renderObservers();
     document.body.dataset.tileLoaded = "0";
     document.body.dataset.features = "0";
     document.body.dataset.state = "idle";
@@ -337,11 +367,49 @@
     return b && p[0] >= b.west && p[0] <= b.east && p[1] >= b.south && p[1] <= b.north;
   }
 
+  function renderObservers() {
+    const list = $("observer-list");
+    list.innerHTML = "";
+    state.observers.forEach((o, i) => {
+      const item = document.createElement("li");
+      item.append(`${o.lonlat[1].toFixed(4)}°, ${o.lonlat[0].toFixed(4)}° · eye `);
+      const eye = document.createElement("input");
+      eye.type = "number"; eye.min = "0"; eye.max = "10000"; eye.step = "0.5"; eye.value = o.eye_m;
+      eye.setAttribute("aria-label", `observer ${i + 1} eye height, metres`);
+      eye.addEventListener("change", () => { o.eye_m = Number(eye.value) || 0; });
+      const range = document.createElement("input");
+      range.type = "number"; range.min = "0.01"; range.step = "0.5"; range.placeholder = "∞";
+      range.value = o.range_m == null ? "" : o.range_m / 1000;
+      range.setAttribute("aria-label", `observer ${i + 1} range, km (empty: unlimited)`);
+      range.addEventListener("change", () => {
+        o.range_m = range.value === "" ? null : 1000 * Number(range.value);
+      });
+      const remove = document.createElement("button");
+      remove.type = "button"; remove.textContent = "×";
+      remove.setAttribute("aria-label", `remove observer ${i + 1}`);
+      remove.addEventListener("click", () => {
+        state.observers.splice(i, 1);
+        renderObservers();
+        draw();
+      });
+      item.append(eye, " m · range ", range, " km ", remove);
+      list.appendChild(item);
+    });
+  }
+
   function setPoint(lonlat) {
     if (!inside(lonlat)) { say("That point is off the tile.", "error"); return; }
+    if (state.pick === "observer") {
+      state.observers.push({ lonlat, eye_m: 2, range_m: null });
+      renderObservers();
+      draw();
+      say(`Observer ${state.observers.length} placed; click to add more, or set start or goal.`);
+      return;
+    }
     state[state.pick] = lonlat;
     state.path = null;
     state.pathWorld = null;
+    state.exposedWorld = null;
     if (state.pick === "start") setPick("goal");
     updatePoints();
     draw();
@@ -355,6 +423,10 @@
       goal: state.goal,
       tactic: document.querySelector("input[name=tactic]:checked").value,
       profile: $("profile").value,
+      observers: state.observers.map((o, i) => ({
+        lon: o.lonlat[0], lat: o.lonlat[1], eye_m: o.eye_m, range_m: o.range_m,
+        label: `observer ${i + 1}`,
+      })),
     };
     document.body.dataset.state = "planning";
     updatePoints();
@@ -362,6 +434,7 @@
     $("progress").hidden = false;
     state.path = null;
     state.pathWorld = null;
+    state.exposedWorld = null;
     draw();
     say("Planning…");
     try {
@@ -441,9 +514,36 @@
     state.view = { scale, ox: rect.width / 2 - cu * scale, oy: rect.height / 2 - cv * scale };
   }
 
+  function buildExposed(coords, exposure) {
+    // the stretches an observer sees, as (from, to) metres of plan length along the path
+    const routes = exposure && (Object.keys(exposure.given).length ? exposure.given : exposure.random);
+    const stretches = (routes && routes.path && routes.path.stretches_m) || [];
+    state.exposedStretches = stretches;
+    if (!stretches.length) { state.exposedWorld = null; return; }
+    const along = [0];
+    for (let i = 1; i < coords.length; i++) {
+      const k = Math.cos((coords[i][1] * Math.PI) / 180);
+      const dx = (coords[i][0] - coords[i - 1][0]) * k * 111320;
+      const dy = (coords[i][1] - coords[i - 1][1]) * 110540;
+      along.push(along[i - 1] + Math.hypot(dx, dy));
+    }
+    const path = new Path2D();
+    for (const [a, b] of stretches) {
+      let drawing = false;
+      coords.forEach((c, i) => {
+        if (along[i] < a || along[i] > b) { drawing = false; return; }
+        const [u, v] = toWorld(c[0], c[1]);
+        if (drawing) path.lineTo(u, v); else path.moveTo(u, v);
+        drawing = true;
+      });
+    }
+    state.exposedWorld = path;
+  }
+
   function showResult(plan) {
     const result = plan.result;
     buildPath(result.path.geometry.coordinates);
+    buildExposed(result.path.geometry.coordinates, result.exposure);
     zoomTo(result.path.geometry.coordinates);
     draw();
     const r = result.report;

@@ -176,6 +176,17 @@ def test_plan_a_mission_through_the_page(
     assert start == pytest.approx(START_LONLAT, abs=0.002)
     assert goal == pytest.approx(GOAL_LONLAT, abs=0.002)
 
+    # one observer, placed by a click between start and goal, eye height set to 5 m
+    page.click("#pick-observer")
+    mid = [(a + b) / 2 for a, b in zip(START_LONLAT, GOAL_LONLAT, strict=True)]
+    x, y = page.evaluate(f"window.ridgevalley.toScreen({mid[0]}, {mid[1]})")
+    page.mouse.click(box["x"] + x, box["y"] + y)
+    assert page.evaluate("window.ridgevalley.state.observers.length") == 1
+    page.fill("#observer-list input[aria-label='observer 1 eye height, metres']", "5")
+    page.dispatch_event(
+        "#observer-list input[aria-label='observer 1 eye height, metres']", "change"
+    )
+
     page.check("input[name=tactic][value=covert]")
     page.select_option("#profile", "ardupilot-copter")
     page.click("#plan-button")
@@ -203,6 +214,12 @@ def test_plan_a_mission_through_the_page(
     )
     assert share > 0.8
     assert "km" in page.inner_text("#report")
+    # the plan went out with the observer, and the report says what it sees
+    sent = page.evaluate("window.ridgevalley.state.plan.request.observers")
+    assert len(sent) == 1 and sent[0]["eye_m"] == 5
+    assert sent[0]["lon"] == pytest.approx(mid[0], abs=0.002)
+    assert "seen by the given observers" in page.inner_text("#report")
+    assert page.evaluate("Array.isArray(window.ridgevalley.state.exposedStretches)")
 
     # the mission files download
     for suffix in ("waypoints", "plan"):
