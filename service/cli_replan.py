@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from service.config import Settings, SettingsError, load_settings
+from service.config import Settings, SettingsError, load_settings, settings_help
 from service.store import Store
 
 EXIT = {"done": 0, "locked": 0, "incomplete": 4, "failed": 1, "interrupted": 1}
@@ -114,7 +114,10 @@ def register(subparsers: Any) -> None:
     """Add ``replan`` to the ``ridgevalley`` subcommands."""
     add_arguments(
         subparsers.add_parser(
-            "replan", help="re-plan standing missions on new terrain (cron: replan --once)"
+            "replan",
+            help="re-plan standing missions on new terrain (cron: replan --once)",
+            epilog=settings_help(),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
         )
     )
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from service.config import Settings, SettingsError, load_settings
+from service.config import Settings, SettingsError, load_settings, settings_help
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -81,14 +81,21 @@ def register(subparsers: Any) -> None:
     """Add ``serve`` to the ``ridgevalley`` subcommands."""
     add_arguments(
         subparsers.add_parser(
-            "serve", help="run the planning service (REST API, SQLite, worker pool)"
+            "serve",
+            help="run the planning service (REST API, SQLite, worker pool)",
+            epilog=settings_help(),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
         )
     )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``serve`` on its own (``python -m service.cli_serve``)."""
-    parser = argparse.ArgumentParser(prog="ridgevalley serve")
+    parser = argparse.ArgumentParser(
+        prog="ridgevalley serve",
+        epilog=settings_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:

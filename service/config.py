@@ -89,15 +89,20 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="RIDGEVALLEY_", extra="forbid")
 
-    database_path: Path = Path("var/ridgevalley.sqlite3")
-    host: str = "127.0.0.1"
-    port: int = Field(default=8000, ge=0, le=65535)
-    workers: int = Field(default=2, ge=1, le=64)
+    database_path: Path = Field(
+        default=Path("var/ridgevalley.sqlite3"), description="the SQLite database file"
+    )
+    host: str = Field(default="127.0.0.1", description="address to listen on")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port")
+    workers: int = Field(default=2, ge=1, le=64, description="planning worker processes")
 
     tokens: dict[str, SecretStr] = Field(
         default_factory=dict, description="operator name -> bearer token (16 characters or more)"
     )
-    vehicles: dict[str, VehicleConfig] = Field(default_factory=dict)
+    vehicles: dict[str, VehicleConfig] = Field(
+        default_factory=dict,
+        description="vehicle name -> {connection, profile, description} that uploads go to",
+    )
 
     plan_timeout_s: float = Field(default=120.0, gt=0, description="wall time per plan attempt")
     plan_memory_mb: int = Field(
@@ -109,8 +114,12 @@ class Settings(BaseSettings):
     hard_kill_grace_s: float = Field(
         default=10.0, gt=0, description="after the time limit, how long a worker may take to stop"
     )
-    max_body_bytes: int = Field(default=64 * 1024 * 1024, gt=0)
-    max_dem_cells: int = Field(default=4_000_000, gt=0)
+    max_body_bytes: int = Field(
+        default=64 * 1024 * 1024, gt=0, description="largest request body (a DEM upload)"
+    )
+    max_dem_cells: int = Field(
+        default=4_000_000, gt=0, description="largest raster (cells) or mesh (vertices) accepted"
+    )
     cache_max_bytes: int = Field(
         default=2 * 1024**3, ge=0, description="stage cache size; least recently used go first"
     )
@@ -148,7 +157,9 @@ class Settings(BaseSettings):
         default=None,
         description="operator's URL that each re-plan run's new revisions are POSTed to as JSON",
     )
-    replan_webhook_timeout_s: float = Field(default=10.0, gt=0)
+    replan_webhook_timeout_s: float = Field(
+        default=10.0, gt=0, description="how long a webhook POST may take"
+    )
 
     @field_validator("tokens")
     @classmethod
@@ -189,6 +200,48 @@ class Settings(BaseSettings):
             data = tomllib.load(fp)
         data.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**data)
+
+
+def settings_help() -> str:
+    """Return every setting with its variable, TOML key, default and meaning (for --help).
+
+    Generated from :class:`Settings`, so the help cannot drift from the code.
+    """
+    lines = [
+        "settings (environment variable, or key of the --config TOML file; "
+        "command-line options win over the file, the file over the environment):"
+    ]
+    for name, info in Settings.model_fields.items():
+        default = info.get_default(call_default_factory=True)
+        shown = "none" if default in (None, {}, []) else repr(default)
+        if isinstance(default, Path):
+            shown = str(default)
+        lines.append(f"  {name} = {shown}   [RIDGEVALLEY_{name.upper()}]")
+        lines.append(f"      {info.description or ''}".rstrip())
+    lines.append("example TOML: see the README's 'The service' section")
+    return "\n".join(lines)
+
+
+EXAMPLE_TOML = """\
+# ridgevalley serve --config ops.toml
+host = "0.0.0.0"
+port = 8000
+workers = 2
+database_path = "var/ridgevalley.sqlite3"
+plan_timeout_s = 120.0
+max_dem_cells = 4000000
+terrain_inbox = "var/inbox"
+replan_interval_s = 3600.0
+
+[tokens]
+ops = "change-me-to-a-long-random-token"
+
+[vehicles.uav1]
+connection = "udpout:10.0.0.5:14550"
+profile = "ardupilot-copter"
+description = "survey copter"
+"""
+"""An operator's settings file: tokens, a vehicle, limits, re-planning (in the README too)."""
 
 
 class SettingsError(Exception):

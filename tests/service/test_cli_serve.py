@@ -308,3 +308,25 @@ def test_killed_worker_is_retried_then_failed_with_reason(
         again = client.post("/v1/plans", json=client.get(location).json()["request"])
         assert again.status_code == 202
         assert wait(client, location)["status"] == "done"
+
+
+def test_serve_and_replan_help_list_every_setting_and_the_readme_example_works(
+    tmp_path: Path,
+) -> None:
+    from service.config import EXAMPLE_TOML, Settings
+
+    for command in ("serve", "replan"):
+        result = subprocess.run(
+            [sys.executable, "-m", "service.cli", command, "--help"],
+            capture_output=True, text=True, timeout=60, check=False,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr
+        for name in Settings.model_fields:
+            assert f"RIDGEVALLEY_{name.upper()}" in result.stdout, (command, name)
+            assert f"  {name} = " in result.stdout, (command, name)
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    assert EXAMPLE_TOML in readme  # the README shows the example the test reads
+    config = tmp_path / "ops.toml"
+    config.write_text(EXAMPLE_TOML)
+    settings = Settings.from_toml(config)
+    assert settings.auth_mode == "token" and settings.vehicles["uav1"].profile == "ardupilot-copter"
