@@ -20,6 +20,7 @@ from mavlink.errors import (
 )
 from mavlink.messages import diff_items, from_message, to_messages
 from mavlink.mission import (
+    ASSUMED_DATUM,
     PROFILES,
     Command,
     Frame,
@@ -29,9 +30,11 @@ from mavlink.mission import (
     VehicleProfile,
     build_mission,
     get_profile,
+    mission_datum,
 )
 
 __all__ = [
+    "ASSUMED_DATUM",
     "PROFILES",
     "CapacityError",
     "Command",
@@ -54,5 +57,6 @@ __all__ = [
     "diff_items",
     "from_message",
     "get_profile",
+    "mission_datum",
     "to_messages",
 ]

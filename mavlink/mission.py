@@ -370,6 +370,22 @@ _MSL_WORDS = ("geoid", "egm96", "egm2008", "egm08", "msl", "amsl", "sea level", 
 _ELLIPSOID_WORDS = ("ellipsoid", "wgs84", "wgs 84", "hae")
 
 
+ASSUMED_DATUM = "mean sea level (assumed: the terrain does not say; state --vertical-datum)"
+"""What a path's heights of unknown datum are taken to be: nearly every DEM holds
+orthometric (mean-sea-level) heights, and the mission's datum then says it assumed so."""
+
+
+def mission_datum(vertical_datum: str, stated: str | None = None) -> str:
+    """Return the datum to build a mission for: `stated`, else `vertical_datum`.
+
+    ``"unknown"`` is taken as :data:`ASSUMED_DATUM`: one rule for the CLI, the API and
+    re-planning.
+    """
+    if stated:
+        return stated
+    return ASSUMED_DATUM if vertical_datum.strip().lower() == "unknown" else vertical_datum
+
+
 def datum_kind(vertical_datum: str) -> Literal["msl", "ellipsoid"]:
     """Classify a vertical datum name as mean-sea-level (geoid) or ellipsoidal.
 

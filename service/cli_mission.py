@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from mavlink import Frame, Mission, MissionItem, MissionOptions, build_mission
+from mavlink import Frame, Mission, MissionItem, MissionOptions, build_mission, mission_datum
 from mavlink.geojson import write_geojson
 from mavlink.mission import PROFILES
 from mavlink.plan_file import read_plan, write_plan
@@ -131,8 +131,9 @@ def cmd_mission(args: argparse.Namespace) -> int:
     except json.JSONDecodeError as exc:
         raise CliError(f"{args.path} is not JSON: {exc.msg}") from None
     lon, lat, elevation, datum = path_from_geojson(document)
+    # the same rule as `plan --vehicle`, so `mission` accepts what `plan` wrote
     options = MissionOptions(
-        vertical_datum=datum,
+        vertical_datum=mission_datum(datum, args.vertical_datum),
         clearance_m=args.clearance_m,
         frame=_FRAMES[args.frame] if args.frame else None,
         tolerance_m=args.tolerance_m,
@@ -225,6 +226,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--geoid-offset-m", type=float, help="geoid height above the ellipsoid (ellipsoidal input)"
     )
     mission.add_argument("--capacity", type=int, help="override the vehicle's item capacity")
+    mission.add_argument(
+        "--vertical-datum",
+        help="what the path's heights are measured from, overriding the file (default: the "
+        "file's; 'unknown' is taken as mean sea level, as plan --vehicle does)",
+    )
     mission.add_argument(
         "--terrain-sampler", choices=["none"], default="none",
         help="terrain source for leg checks (none: the path's own elevations)",

@@ -11,7 +11,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 import mavlink
-from mavlink import PROFILES, MissionOptions, get_profile
+from mavlink import PROFILES, MissionOptions, get_profile, mission_datum
 from planner import FeatureLines, Mesh, Terrain
 from planner.export import plan_geojson
 from planner.geo import parse_crs
@@ -23,8 +23,6 @@ from service.cli_mission import write_mission_files
 from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import write_preview
 from service.progress import TerminalProgress
-
-ASSUMED_DATUM = "mean sea level (assumed: the terrain does not say; state --vertical-datum)"
 
 
 class PlanInputError(Exception):
@@ -233,11 +231,9 @@ def build_vehicle_mission(
         # off the tile the mission's own heights are all there is: treat as no obstacle
         return np.where(np.isfinite(z), z, -np.inf)
 
-    datum = path.vertical_datum
-    if datum == "unknown":
-        # Nearly every DEM holds orthometric (mean-sea-level) heights; say so in the report.
-        datum = ASSUMED_DATUM
-    options = MissionOptions(vertical_datum=datum, clearance_m=clearance_m)
+    options = MissionOptions(
+        vertical_datum=mission_datum(path.vertical_datum), clearance_m=clearance_m
+    )
     return mavlink.build_mission(
         path.lon_deg,
         path.lat_deg,

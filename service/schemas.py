@@ -18,7 +18,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, WithJsonSchema
 
-from mavlink import PROFILES, Frame, MissionOptions
+from mavlink import PROFILES, Frame, MissionOptions, mission_datum
 from planner import LocalFrame
 from planner.errors import InvalidInputError
 from planner.geo import parse_crs
@@ -809,10 +809,14 @@ _FRAMES = {
 
 
 def mission_options(create: PlanCreate, vertical_datum: str) -> MissionOptions:
-    """Return the request's :class:`MissionOptions` for heights in `vertical_datum`."""
+    """Return the request's :class:`MissionOptions` for heights in `vertical_datum`.
+
+    An unknown datum is taken as mean sea level, as the CLI does
+    (:func:`mavlink.mission_datum`), and the mission's datum says so.
+    """
     options = create.mission
     return MissionOptions(
-        vertical_datum=vertical_datum,
+        vertical_datum=mission_datum(vertical_datum),
         clearance_m=options.clearance_m,
         frame=None if options.frame is None else _FRAMES[options.frame],
         tolerance_m=options.tolerance_m,

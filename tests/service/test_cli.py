@@ -176,6 +176,18 @@ def test_plan_for_an_aircraft_on_a_geotiff_without_a_datum(tmp_path):
     assert report["report"]["max_slope_deg"] > 25.0
     assert (out / "mission.plan").is_file()
     assert (out / "preview.png").stat().st_size > 50_000
+    # `mission` accepts what `plan` wrote, with the same datum rule
+    again = tmp_path / "again"
+    mission = run(
+        "mission", str(out / "path.geojson"), "--vehicle", "ardupilot-copter", "-o", str(again)
+    )
+    assert mission.returncode == 0, mission.stderr
+    assert (again / "mission.waypoints").read_text().splitlines()[0] == "QGC WPL 110"
+    stated = run(
+        "mission", str(out / "path.geojson"), "--vehicle", "ardupilot-copter",
+        "--vertical-datum", "WGS84 ellipsoid", "-o", str(tmp_path / "ellipsoid"),
+    )  # fmt: skip
+    assert stated.returncode == 2 and "unsupported_datum" in stated.stderr
 
 
 def test_demo_reports_exposure_to_seeded_observers_and_avoids_given_ones(tmp_path):

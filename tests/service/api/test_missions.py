@@ -61,14 +61,21 @@ def test_every_format_reads_back_as_the_stored_mission(
 
 
 def test_a_mission_error_leaves_the_path(shared_client: TestClient, demo_bytes: bytes) -> None:
-    # No vertical datum given: the path is planned, but no AMSL mission can be made of it.
     client = shared_client
+    # No vertical datum given: taken as mean sea level, as the CLI does, and said so.
     tile = upload(client, demo_bytes, name="jacksboro.npz")
     assert tile["vertical_datum"] == "unknown"
     body = {
         "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.3),
         "goal": local_lonlat(tile, 0.6, 0.7), "profile": "ardupilot-rover", "method": "global",
     }  # fmt: skip
+    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "done"
+    assert plan["result"]["mission"]["vertical_datum"].startswith("mean sea level (assumed")
+    # Ellipsoidal heights without a geoid offset: the path is planned, but no AMSL
+    # mission can be made of it.
+    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="WGS84 ellipsoid")
+    body["tile_id"] = tile["id"]
     plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
     assert plan["status"] == "done"
     assert plan["result"]["mission"] is None
