@@ -65,8 +65,17 @@ def random_observers(
     rng = np.random.default_rng(params.random_seed)
     found: list[FloatArray] = []
     have = 0
-    for _ in range(64):  # rejection sampling; the stadium is at least pi/4 of its box
-        xy = lo + rng.random((4 * count, 2)) * (hi - lo)
+    # Rejection sampling in the stadium's box; where the box reaches far past the tile
+    # (a wide spread, endpoints near an edge), go on in the box clipped to the tile, so
+    # the count holds whenever the stadium holds valid ground.
+    h, w = grid.shape
+    corners = grid.local_of(
+        np.array([[0.0, 0.0], [0.0, w - 1.0], [h - 1.0, 0.0], [h - 1.0, w - 1.0]])
+    )
+    clipped = (np.maximum(lo, corners.min(axis=0)), np.minimum(hi, corners.max(axis=0)))
+    for attempt in range(64 + 256):
+        box_lo, box_hi = (lo, hi) if attempt < 64 else clipped
+        xy = box_lo + rng.random((4 * count, 2)) * (box_hi - box_lo)
         t = np.clip(((xy - a) @ (b - a)) / max(span**2, 1e-12), 0.0, 1.0)
         near = np.hypot(*(xy - (a + t[:, None] * (b - a))).T) <= reach
         xy = xy[near]
@@ -159,6 +168,14 @@ def tile_visibility(grid: SightGrid, mesh: Mesh) -> FloatArray:
         eye_m=INDEX_EYE_M,
         options=SightOptions(target_m=INDEX_TARGET_M),
     )
-    index = gaussian_filter(index, 1.0)
+    # smoothed and read over valid cells only: no-data must not look hidden
+    valid = grid.valid.astype(np.float64)
+    weight = gaussian_filter(valid, 1.0)
+    index = gaussian_filter(index * valid, 1.0) / np.maximum(weight, 1e-12)
     rc = grid.index_of(mesh.vertices[:, :2])
-    return np.asarray(bilinear(index, rc[:, 0], rc[:, 1]), dtype=np.float64)
+    numerator = bilinear(index * (weight > 1e-6), rc[:, 0], rc[:, 1])
+    denominator = bilinear((weight > 1e-6).astype(np.float64), rc[:, 0], rc[:, 1])
+    return np.asarray(
+        np.where(denominator > 0, numerator / np.maximum(denominator, 1e-12), 0.0),
+        dtype=np.float64,
+    )

@@ -327,7 +327,9 @@ def plan_path(
     rho_e = mesh.mean_edge_length_m  # the mesh's resolution: field accuracy, walk sampling
     lengths = model.lengths(params)
     start, goal = _endpoints(model, request)
-    avoid_observers = bool(request.observers) and tactic is Tactic.COVERT
+    avoid_observers = (
+        bool(request.observers) and tactic is Tactic.COVERT and request.exposure.weight > 0
+    )
     if request.observers:
         observer_points(model.sight_grid, request.observers)  # off the tile: a typed error
         if avoid_observers and request.method is Method.POTENTIAL:

@@ -835,12 +835,18 @@ def exposure_of_route(
     options : SightOptions, optional
     max_samples : int
         The route is sampled every source cell, or coarser so that it has at most this
-        many samples.
+        many samples (a route of more vertices is resampled by length).
     """
     xy = np.asarray(route_xy_m, dtype=np.float64).reshape(-1, 2)
     length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
     spacing = max(min(grid.cell_m), length / max(max_samples - 1, 1), 1e-6)
     points, along, weight = route_samples(xy, spacing)
+    if len(points) > max_samples:  # a route of many short segments: resample by length
+        target = np.linspace(0.0, along[-1], max_samples)
+        dense = np.column_stack(
+            [np.interp(target, along, points[:, 0]), np.interp(target, along, points[:, 1])]
+        )
+        points, along, weight = route_samples(dense, np.inf)
     seen = line_of_sight(grid, observers, points, options)  # (M, S)
     total = float(weight.sum())
     if not observers or total <= 0:
@@ -917,7 +923,10 @@ def visibility_index(
         rows = (np.arange(h, dtype=np.float64) - 0.5 * (factor - 1)) / factor
         cols = (np.arange(w, dtype=np.float64) - 0.5 * (factor - 1)) / factor
         rr, cc = np.meshgrid(rows, cols, indexing="ij")
-        index = bilinear(coarse, rr, cc)
+        # interpolate between valid blocks only: no-data blocks are not hidden ground
+        ok = valid.astype(np.float64)
+        weight = bilinear(ok, rr, cc)
+        index = np.where(weight > 0, bilinear(coarse * ok, rr, cc) / np.maximum(weight, 1e-12), 0.0)
     return np.asarray(np.where(grid.valid, index, 0.0), dtype=np.float64)
 
 

@@ -388,3 +388,19 @@ def test_a_covert_route_goes_behind_the_terrain_from_given_observers() -> None:
         plan_path(model, replace(request, observers=(replace(watcher, xy_m=(5000.0, 0.0)),)))
     with pytest.raises(InvalidInputError, match="potential descent cannot avoid observers"):
         plan_path(model, replace(request, method=Method.POTENTIAL))
+
+
+def test_observers_with_no_cost_weight_are_graded_only() -> None:
+    from planner.visibility import Observer
+
+    model = prepare_terrain(screened_plain(), mesh_params=MeshParams())
+    request = PlanRequest(
+        start_xy_m=(400.0, 750.0),
+        goal_xy_m=(1600.0, 750.0),
+        params=SearchParams(max_slope_deg=90),
+        observers=(Observer((1000.0, 1100.0)),),
+        exposure=ExposureParams(weight=0.0),
+    )
+    path = plan_path(model, request)  # auto may use the descent: nothing to avoid
+    assert "observers given" not in (path.fallback_reason or "")
+    assert path.report.observer_exposure is not None

@@ -239,3 +239,31 @@ def test_the_visibility_index_is_high_on_a_summit_and_low_in_a_pit() -> None:
     assert index[85, 85] < 0.3  # the bottom of a pit is seen only from its rim
     assert index[5, 100] > 0.6  # the open plain: all but what the cone and pit hide
     assert ((index >= 0) & (index <= 1)).all()
+
+
+def test_random_observers_keep_their_count_when_the_stadium_overhangs_the_tile() -> None:
+    grid = grid_of(np.zeros((100, 100)))
+    params = ExposureParams(random_count=100, random_spread=10.0)
+    observers = random_observers(grid, at(grid, 10, 10), at(grid, 90, 90), params)
+    assert len(observers) == 100  # the whole tile is in the stadium: found, not given up
+    assert grid.inside(grid.index_of(np.array([o.xy_m for o in observers]))).all()
+
+
+def test_no_data_does_not_look_hidden_to_the_visibility_index() -> None:
+    from planner.exposure import tile_visibility
+    from planner.mesh import build_mesh
+    from planner.params import MeshParams
+
+    valid = np.ones((120, 120), dtype=bool)
+    valid[40:80, 40:80] = False  # a hole in a flat plane: every valid cell is in view
+    terrain = Terrain.from_grid(np.zeros((120, 120)), 30.0, valid=valid)
+    index = tile_visibility(SightGrid.from_terrain(terrain), build_mesh(terrain, MeshParams()))
+    assert index.min() > 0.97  # measured 0.67 at the hole's edge before masking
+
+
+def test_a_route_of_many_vertices_is_sampled_within_the_bound() -> None:
+    grid = grid_of(np.zeros((100, 100)))
+    x = np.linspace(0.0, 990.0, 3000)
+    route = np.column_stack([x, np.full_like(x, 500.0)])
+    exposure = exposure_of_route(grid, (Observer(at(grid, 10, 10)),), route, max_samples=500)
+    assert exposure.samples <= 500 and exposure.seen_share == 1.0
