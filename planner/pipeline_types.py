@@ -232,8 +232,11 @@ INDEPENDENT_FIGURES = (
 """Figures of :class:`PathReport` computed without the fields the planner optimised.
 
 The ``observers_*`` figures grade against observers the covert cost avoided, so for a
-covert plan with observers they measure that the planner did what it was asked; the
-``exposure_*`` figures (random observers) stay independent."""
+covert plan with observers they measure that the planner did what it was asked. The
+``exposure_*`` figures are line of sight to random observers the planner never saw: the
+covert cost weighs a visibility index from a lattice of other observers over the whole
+tile (:func:`planner.exposure.tile_visibility`), so the grade measures the same kind of
+thing it aims at, on held-out observers, not a field it optimised."""
 
 OBJECTIVE_FIGURES = (
     "min_obstacle_distance_m",
