@@ -9,7 +9,8 @@ Geometry. Everything runs in the raster's index space ``(row, col)`` of a
 :class:`SightGrid`: raw heights on the source cells, interpolated bilinearly (the
 raster interpolation of GDAL and rasterio). A sight line is straight in index space;
 on a geographic (lon/lat) raster that line is bent against the true straight line by
-under 2 m over 10 km, far less than a cell. Horizontal distances (range, Earth
+a few metres over 10 km (estimated from the 1.3 % change of a degree of longitude
+across a 1-degree tile at 36 degrees), far less than a cell. Horizontal distances (range, Earth
 curvature) come from the local ENU positions.
 
 Earth curvature and refraction follow GDAL's viewshed: a terrain point at horizontal
@@ -47,7 +48,8 @@ from functools import cached_property
 import numpy as np
 
 from planner.errors import InvalidInputError, PointOffTerrainError
-from planner.types import BoolArray, FloatArray, Mesh, Terrain, frozen_copy
+from planner.mesh import block_average
+from planner.types import BoolArray, FloatArray, Mesh, Terrain, fill_nodata, frozen_copy
 
 __all__ = [
     "EARTH_RADIUS_M",
@@ -68,7 +70,7 @@ __all__ = [
 EARTH_RADIUS_M = 6_378_137.0
 """Radius of the sphere behind the curvature correction (WGS84 semi-major axis, as GDAL)."""
 
-_POLY_DEGREE = 3  # a cubic maps a 1-degree lon/lat grid to the local frame to < 1 mm
+_POLY_DEGREE = 3  # a cubic maps the demo's lon/lat grid to the local frame within 0.07 mm
 _MAX_GRID_CELLS = 16_000_000  # a TIN sampled for sight lines: at most 4000 x 4000 cells
 _PAIR_CHUNK = 3_000_000  # breakpoints evaluated at once by line_of_sight (memory bound)
 _INDEX_BATCH_CELLS = 2_000_000  # window cells the visibility index runs through at once
@@ -262,7 +264,7 @@ class SightGrid:
             gy = affine[0, 1] * grid[1] + affine[1, 1] * grid[0] + affine[2, 1]
             z = np.zeros(h * w)
             valid = np.zeros(h * w, dtype=bool)
-            if mesh.n_vertices == h * w or mesh.n_vertices > 0.5 * h * w:
+            if mesh.n_vertices > 0.5 * h * w:
                 # a full grid (or one with holes): every valid cell is a vertex
                 gx.ravel()[mesh.vertex_cell] = mesh.vertices[:, 0]
                 gy.ravel()[mesh.vertex_cell] = mesh.vertices[:, 1]
@@ -275,7 +277,7 @@ class SightGrid:
                 z[mesh.vertex_cell] = mesh.raw_z_m
                 valid[mesh.vertex_cell] = True
             return cls.from_positions(
-                _filled(z.reshape(h, w), valid.reshape(h, w)), valid.reshape(h, w), gx, gy
+                fill_nodata(z.reshape(h, w), valid.reshape(h, w)), valid.reshape(h, w), gx, gy
             )
         lo, hi = mesh.vertices[:, :2].min(axis=0), mesh.vertices[:, :2].max(axis=0)
         step = max(mesh.median_plan_edge_m, float(np.sqrt(np.prod(hi - lo) / _MAX_GRID_CELLS)))
@@ -288,7 +290,7 @@ class SightGrid:
         valid = np.isfinite(z).reshape(gx.shape)
         if not valid.any():
             raise InvalidInputError("the mesh covers no cell of its sight grid")
-        return cls.from_positions(_filled(z.reshape(gx.shape), valid), valid, gx, gy)
+        return cls.from_positions(fill_nodata(z.reshape(gx.shape), valid), valid, gx, gy)
 
     @cached_property
     def quads(self) -> FloatArray:
@@ -320,17 +322,6 @@ class SightGrid:
         """(N,) bilinear height at fractional ``(row, col)`` (clamped to the grid), metres."""
         rc = np.atleast_2d(rc)
         return bilinear(self.z_m, rc[:, 0], rc[:, 1], self.quads)
-
-
-def _filled(z: FloatArray, valid: BoolArray) -> FloatArray:
-    """Heights with no-data (and NaN) replaced by the nearest valid height."""
-    from scipy.ndimage import distance_transform_edt
-
-    z = np.where(valid, z, np.nan)
-    if valid.all():
-        return np.asarray(z, dtype=np.float64)
-    _, (ri, ci) = distance_transform_edt(~valid, return_indices=True)
-    return np.asarray(z[ri, ci], dtype=np.float64)
 
 
 def _quads(z: FloatArray) -> FloatArray:
@@ -935,15 +926,12 @@ def _block_mean(z: FloatArray, valid: BoolArray, factor: int) -> tuple[FloatArra
     if factor == 1:
         return z, valid
     h, w = z.shape
-    ph, pw = -h % factor, -w % factor
-    zp = np.pad(np.where(valid, z, 0.0), ((0, ph), (0, pw)))
-    vp = np.pad(valid, ((0, ph), (0, pw))).astype(np.float64)
-    shape = (zp.shape[0] // factor, factor, zp.shape[1] // factor, factor)
-    total = zp.reshape(shape).sum(axis=(1, 3))
-    count = vp.reshape(shape).sum(axis=(1, 3))
-    ok = count > 0
-    mean = np.where(ok, total / np.maximum(count, 1.0), 0.0)
-    return _filled(mean, ok), ok
+    pad = ((0, -h % factor), (0, -w % factor))
+    share = block_average(np.pad(valid, pad).astype(np.float64), factor)  # valid share
+    total = block_average(np.pad(np.where(valid, z, 0.0), pad), factor)
+    ok = share > 0
+    mean = np.where(ok, total / np.maximum(share, 1e-12), 0.0)
+    return fill_nodata(mean, ok), ok
 
 
 def _index_on(
