@@ -66,13 +66,16 @@ class MissionTimeoutError(MissionError):
 
     code = "timeout"
 
-    def __init__(self, stage: str, waited_s: float, attempts: int) -> None:
+    def __init__(self, stage: str, waited_s: float, attempts: int, transfers: int = 1) -> None:
+        restarted = f"; the transfer was started {transfers} times" if transfers > 1 else ""
         super().__init__(
             f"no answer from the vehicle to {stage} after {attempts} attempts ({waited_s:.1f} s)"
+            + restarted
         )
         self.stage = stage
         self.waited_s = waited_s
         self.attempts = attempts
+        self.transfers = transfers
 
 
 class ProtocolError(MissionError):
@@ -108,3 +111,17 @@ class VerificationError(MissionError):
         more = f" (+{len(differences) - 3} more)" if len(differences) > 3 else ""
         super().__init__(f"read-back differs from the upload: {shown}{more}")
         self.differences = differences
+
+
+class UnconfirmedUploadError(VerificationError):
+    """The vehicle never acknowledged the upload, and what it holds is not what was sent."""
+
+    code = "upload_unconfirmed"
+
+    def __init__(self, differences: list[str], transfers: int) -> None:
+        super().__init__(differences)
+        self.args = (
+            f"the vehicle never acknowledged the upload ({transfers} transfers) and its "
+            f"mission differs: {self.args[0].removeprefix('read-back differs from the upload: ')}",
+        )
+        self.transfers = transfers

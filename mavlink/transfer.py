@@ -11,9 +11,30 @@ The protocol follows mavlink.io "Mission Protocol":
   asked for again) -> our MISSION_ACK.
 - clear: MISSION_CLEAR_ALL -> MISSION_ACK.
 
-Timeouts and retries default to the spec's recommendation (1500 ms, 250 ms for mission
-items, 5 retries) in :class:`TransferSettings`; a retry counter restarts whenever the peer
-makes progress. Every MISSION_ACK error becomes a :class:`VehicleRejectedError` carrying the
+A bad radio link is the normal case for a vehicle behind a ridge, so the client goes past
+the spec's fixed timers (see :class:`TransferSettings`):
+
+- **Timers sized for the link.** Retry timers follow the measured round-trip time (an
+  RFC 6298 estimator: ``srtt + 4 rttvar``), so a fast link retries in tens of milliseconds
+  and a slow one is not flooded. The time given to each step before it counts as stalled
+  never drops below the spec's (``timeout x (retries + 1)``) and grows with the measured
+  first-try failure rate, so that a step gives up by chance with probability about
+  ``failure_target``. Retries are counted per step, never per transfer.
+- **Nudges.** The vehicle drives an upload and re-requests on its own timer (0.5 s in
+  MAVSDK, 1 s in ArduPilot); when our answer is lost we send it once more after one
+  round-trip timer instead of waiting for that. A duplicate item is harmless: MAVSDK and
+  PX4 drop it, ArduPilot answers MAV_MISSION_INVALID_SEQUENCE, which we ignore whenever we
+  have sent something twice.
+- **Restarts.** A vehicle that abandons an upload (it falls silent, or says
+  MAV_MISSION_OPERATION_CANCELLED) gets the transfer again from MISSION_COUNT; a download
+  whose items stop coming starts again from MISSION_REQUEST_LIST. At most
+  ``restarts`` times each; the reports say how many transfers it took.
+- **A lost final ACK.** When every item was asked for and the vehicle then falls silent
+  (or answers a duplicate with an error), the mission is read back: equal to what was sent
+  is a success (:attr:`UploadReport.acknowledged` is False and says so), a difference
+  restarts the upload or ends in :class:`~mavlink.errors.UnconfirmedUploadError`.
+
+Every other MISSION_ACK error becomes a :class:`VehicleRejectedError` carrying the
 MAV_MISSION_RESULT name. We talk only to the system/component that announced itself with
 an autopilot HEARTBEAT, in MAVLink 2 unless that heartbeat came as MAVLink 1.
 
@@ -24,8 +45,10 @@ Wire encoding is pymavlink's generated dialect module ``pymavlink.dialects.v20.c
 from __future__ import annotations
 
 import logging
+import math
 import select
 import socket
+import statistics
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -38,6 +61,7 @@ from mavlink.errors import (
     LinkError,
     MissionTimeoutError,
     ProtocolError,
+    UnconfirmedUploadError,
     VehicleRejectedError,
     VerificationError,
 )
@@ -46,23 +70,115 @@ from mavlink.mission import MissionItem
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
-"""``progress(stage, done, total)`` with stage "upload", "download" or "clear"."""
+
+@dataclass(frozen=True)
+class TransferProgress:
+    """How far an operation has come: `done` of `total` items in `stage`."""
+
+    stage: str  # "upload", "download" or "clear"
+    done: int
+    total: int
+    transfer: int  # 1 for the first transfer; 2 after one restart, ...
+    resent: int  # messages sent again so far in this operation (timeouts and nudges)
+
+
+ProgressFn = Callable[[TransferProgress], None]
 
 Clock = Callable[[], float]
 
 
 @dataclass(frozen=True, kw_only=True)
 class TransferSettings:
-    """Timeouts, retries and our own ids. Defaults are the mission protocol's recommendation."""
+    """Timeouts, retries and our own ids.
+
+    ``timeout_s``, ``item_timeout_s`` and ``retries`` are the mission protocol's
+    recommendation and set the floor of each step's time budget; with ``adaptive`` the
+    retry timers follow the measured round-trip time (never below ``min_timer_s``) and the
+    budget grows with the measured loss.
+    """
 
     timeout_s: float = 1.5  # mavlink.io mission protocol: "Timeout (default): 1500 ms"
     item_timeout_s: float = 0.25  # "Timeout (mission items): 250 ms"
     retries: int = 5  # "Retries (max): 5"
+    restarts: int = 5  # transfers begun again when the vehicle abandons one
+    nudges: int = 2  # early resends of an upload answer, one round-trip timer apart
+    adaptive: bool = True  # timers from the measured round trip, budgets from the loss
+    min_timer_s: float = 0.02  # shortest retry timer (scheduling jitter on a loaded host)
+    failure_target: float = 1e-3  # chance a healthy step gives up, given the measured loss
     heartbeat_timeout_s: float = 5.0  # autopilots send HEARTBEAT at 1 Hz; allow 5 missed
     gcs_heartbeat_interval_s: float = 1.0  # ours, so udpout peers learn our address
     gcs_system_id: int = 255  # conventional GCS system id
     gcs_component_id: int = 190  # MAV_COMP_ID_MISSIONPLANNER
+
+
+class LinkStats:
+    """Round-trip time and first-try failures measured on one link.
+
+    The round trip is the median of the last 32 samples and its spread their median
+    absolute deviation, an RFC 6298 style ``srtt + 4 rttvar`` made robust: in an upload the
+    vehicle drives, and when its request is lost its own retry (0.5-1 s later) looks like a
+    slow answer to us. Up to half the samples can be such retries without moving the
+    median. Samples are taken only from exchanges answered on the first try of ours
+    (Karn's rule), so a late answer to a resend never shortens the timer.
+    """
+
+    WINDOW = 32
+
+    def __init__(self) -> None:
+        self._samples: deque[float] = deque(maxlen=self.WINDOW)
+        self.first_tries = 0
+        self.first_try_failures = 0
+
+    def observe(self, *, failed: bool, rtt_s: float | None = None) -> None:
+        """Record one exchange; `rtt_s` only counts for one answered on its first try."""
+        self.first_tries += 1
+        self.first_try_failures += int(failed)
+        if rtt_s is not None and not failed:
+            self._samples.append(rtt_s)
+
+    @property
+    def srtt_s(self) -> float | None:
+        """Typical round trip (s): the median of recent samples, None before any."""
+        return statistics.median(self._samples) if self._samples else None
+
+    @property
+    def rttvar_s(self) -> float:
+        """Spread of the round trip (s): median absolute deviation of recent samples."""
+        centre = self.srtt_s
+        if centre is None:
+            return 0.0
+        return statistics.median(abs(x - centre) for x in self._samples)
+
+    @property
+    def loss(self) -> float:
+        """Share of exchanges that failed on the first try (0 until 10 were seen)."""
+        if self.first_tries < 10:
+            return 0.0
+        return self.first_try_failures / self.first_tries
+
+    def timer(self, base_s: float, settings: TransferSettings) -> float:
+        """Retry timer for a step whose spec timeout is `base_s` (seconds)."""
+        srtt = self.srtt_s
+        if not settings.adaptive or srtt is None:
+            return base_s
+        rto = srtt + 4.0 * self.rttvar_s
+        return min(max(rto, settings.min_timer_s), 4.0 * base_s)
+
+    def budget(self, base_s: float, settings: TransferSettings) -> float:
+        """Seconds a step may go unanswered before it counts as stalled.
+
+        Never less than the spec's ``base_s x (retries + 1)``; with a measured failure rate
+        q, long enough for n attempts with ``q**n <= failure_target``.
+        """
+        floor = base_s * (settings.retries + 1)
+        q = self.loss
+        if not settings.adaptive or q <= 0.0:
+            return floor
+        q = min(q, 0.9)
+        attempts = max(
+            settings.retries + 1, math.ceil(math.log(settings.failure_target) / math.log(q))
+        )
+        return max(floor, attempts * self.timer(base_s, settings))
 
 
 class Link(Protocol):
@@ -210,12 +326,40 @@ class VehicleInfo:
 
 
 @dataclass(frozen=True)
+class UploadReport:
+    """How an upload ended: :meth:`MissionClient.upload` returns it."""
+
+    items: int
+    transfers: int  # 1 unless the vehicle abandoned a transfer and it was begun again
+    resent: int  # answers and requests sent more than once (timeouts and nudges)
+    acknowledged: bool  # False: the final MISSION_ACK never came; the read-back decided
+    read_back: tuple[MissionItem, ...] | None  # the read-back that decided, if one did
+    elapsed_s: float
+
+
+@dataclass(frozen=True)
 class VerifyReport:
     """Result of :meth:`MissionClient.upload_verified`: what was sent and what came back."""
 
     sent: tuple[MissionItem, ...]
     received: tuple[MissionItem, ...]
     skipped_home_position: bool
+    upload: UploadReport
+    download_transfers: int  # read-back transfers (0 when the upload's own read-back served)
+    elapsed_s: float  # upload and read-back
+
+    def summary(self) -> str:
+        """One line for an operator: time, transfers, resends, and whether the ACK came."""
+        parts = [f"{self.elapsed_s:.1f} s"]
+        if self.upload.transfers > 1:
+            parts.append(f"{self.upload.transfers} upload transfers")
+        if self.download_transfers > 1:
+            parts.append(f"{self.download_transfers} read-back transfers")
+        if self.upload.resent:
+            parts.append(f"{self.upload.resent} messages resent")
+        if not self.upload.acknowledged:
+            parts.append("the final MISSION_ACK was lost: confirmed by reading the mission back")
+        return "; ".join(parts)
 
 
 def _is_item(seq: int) -> Callable[[Any], bool]:
@@ -268,6 +412,10 @@ class MissionClient:
         self._queue: deque[Any] = deque()
         self._last_heartbeat_s = -float("inf")
         self.vehicle: VehicleInfo | None = None
+        self.stats = LinkStats()  # kept across operations: the link is the same
+        self._transfer = 1  # of the operation under way, for progress reports
+        self._resent = 0
+        self.last_download_transfers = 0  # transfers the last download() took
 
     def __enter__(self) -> MissionClient:
         return self
@@ -346,7 +494,13 @@ class MissionClient:
 
     def _report(self, stage: str, done: int, total: int) -> None:
         if self._progress is not None:
-            self._progress(stage, done, total)
+            self._progress(TransferProgress(stage, done, total, self._transfer, self._resent))
+
+    def _timer(self, base_s: float) -> float:
+        return self.stats.timer(base_s, self.settings)
+
+    def _budget(self, base_s: float) -> float:
+        return self.stats.budget(base_s, self.settings)
 
     # --- operations ---------------------------------------------------------------------
 
@@ -385,80 +539,191 @@ class MissionClient:
         if self.vehicle is None:
             self.connect()
 
-    def upload(self, items: Sequence[MissionItem]) -> None:
-        """Upload `items` (seq = index) and wait for the vehicle's MISSION_ACK.
+    def upload(self, items: Sequence[MissionItem]) -> UploadReport:
+        """Upload `items` (seq = index) until the vehicle acknowledges or the read-back agrees.
 
         Raises
         ------
         MissionTimeoutError
-            The vehicle stopped asking for items (every retry timed out).
+            The vehicle never answered MISSION_COUNT, or abandoned every transfer.
         VehicleRejectedError
             MISSION_ACK with an error, e.g. MAV_MISSION_NO_SPACE.
+        UnconfirmedUploadError
+            No final MISSION_ACK after any transfer, and the vehicle holds something else.
         ProtocolError
             A request for an item that does not exist.
         """
         self._ensure_connected()
-        count = len(items)
         messages = [to_message(item, seq, **self._target()) for seq, item in enumerate(items)]
-        last_sent: Any = mavlink2.MAVLink_mission_count_message(
+        start = self._clock()
+        self._resent = 0
+        stalled: MissionTimeoutError | None = None
+        for transfer in range(1, self.settings.restarts + 2):
+            self._transfer = transfer
+            outcome = self._upload_once(messages)
+            if isinstance(outcome, MissionTimeoutError):
+                stalled = outcome
+                log.info("upload transfer %d abandoned (%s); starting again", transfer, outcome)
+                continue
+            if outcome == "acknowledged":
+                return UploadReport(
+                    items=len(items), transfers=transfer, resent=self._resent,
+                    acknowledged=True, read_back=None, elapsed_s=self._clock() - start,
+                )  # fmt: skip
+            # Every item was asked for, but no ACCEPTED came: what does the vehicle hold?
+            resent = self._resent
+            received = self.download()
+            self._resent, self._transfer = resent, transfer
+            differences = diff_items(items, received, skip_seq0_position=self._skip_home())
+            if not differences:
+                return UploadReport(
+                    items=len(items), transfers=transfer, resent=self._resent,
+                    acknowledged=False, read_back=tuple(received),
+                    elapsed_s=self._clock() - start,
+                )  # fmt: skip
+            if transfer > self.settings.restarts:
+                raise UnconfirmedUploadError(differences, transfer)
+            log.info("upload transfer %d unacknowledged and read back different", transfer)
+        assert stalled is not None
+        raise MissionTimeoutError(
+            stalled.stage, self._clock() - start, stalled.attempts, self.settings.restarts + 1
+        )
+
+    def _upload_once(self, messages: list[Any]) -> str | MissionTimeoutError:
+        """One transfer from MISSION_COUNT.
+
+        Returns "acknowledged", "unacknowledged" (every item asked for, then silence or an
+        error answer to a duplicate), or the stall as a MissionTimeoutError (the vehicle
+        asked for some items, then went silent or cancelled) for the caller to restart.
+        """
+        settings = self.settings
+        count = len(messages)
+        current: Any = mavlink2.MAVLink_mission_count_message(
             count=count, mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
         )
         stage = "MISSION_COUNT"
-        self._send(last_sent)
-        start = self._clock()
-        attempts = 1
-        deadline = start + self.settings.timeout_s
+        self._send(current)
+        sent_at = heard_at = self._clock()
         requested: set[int] = set()
+        first_try = True  # the step under way has had no resend and no re-request
+        duplicated = False  # this transfer has sent some message twice
+        attempts = 1
+
+        def first_resend(now: float) -> tuple[int, float]:
+            ready = settings.adaptive and self.stats.srtt_s is not None
+            nudges = settings.nudges if ready else 0
+            wait = self._timer(settings.timeout_s) if nudges else settings.timeout_s
+            return nudges, now + wait
+
+        nudges, resend_at = first_resend(sent_at)
         self._report("upload", 0, count)
         while True:
-            msg = self._recv_mission(deadline)
+            all_asked = len(requested) == count
+            if all_asked:  # the ACK is due within a round trip: do not wait a whole budget
+                silence = max(settings.timeout_s, 3 * self._timer(settings.timeout_s))
+            else:
+                silence = self._budget(settings.timeout_s)
+            give_up = heard_at + silence
+            msg = self._recv_mission(min(resend_at, give_up))
+            now = self._clock()
             if msg is None:
-                if attempts > self.settings.retries:
-                    raise MissionTimeoutError(stage, self._clock() - start, attempts)
-                self._send(last_sent)
-                attempts += 1
-                deadline = self._clock() + self.settings.timeout_s
+                if now >= give_up:
+                    if all_asked:
+                        return "unacknowledged"
+                    error = MissionTimeoutError(stage, now - heard_at, attempts, self._transfer)
+                    if not requested:
+                        raise error  # never started: nobody is there to restart with
+                    return error
+                if now >= resend_at:
+                    self._send(current)
+                    self._resent += 1
+                    attempts += 1
+                    first_try, duplicated = False, True
+                    nudges = max(0, nudges - 1)
+                    wait = self._timer(settings.timeout_s) if nudges else settings.timeout_s
+                    resend_at = now + wait
                 continue
             kind = msg.get_type()
             if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
                 seq = int(msg.seq)
                 if not 0 <= seq < count:
                     raise ProtocolError(f"vehicle asked for item {seq} of a {count}-item mission")
-                last_sent = messages[seq]
-                self._send(last_sent)
+                heard_at = now
+                if seq in requested:
+                    duplicated = True  # answering it again; its earlier answer may arrive too
+                if stage != f"MISSION_ITEM_INT {seq}":  # a new step: the last one was answered
+                    self.stats.observe(failed=not first_try, rtt_s=now - sent_at)
+                    first_try = True
+                else:
+                    first_try = False  # the vehicle's own retry: our answer or its ask was lost
+                current = messages[seq]
                 stage = f"MISSION_ITEM_INT {seq}"
+                self._send(current)
+                sent_at = now
+                attempts = 1
+                nudges, resend_at = first_resend(now)
                 if seq not in requested:
                     requested.add(seq)
                     self._report("upload", len(requested), count)
-                attempts = 1
-                start = self._clock()
-                deadline = start + self.settings.timeout_s
             elif kind == "MISSION_ACK":
-                if msg.type != mavlink2.MAV_MISSION_ACCEPTED:
+                result = int(msg.type)
+                if result == mavlink2.MAV_MISSION_ACCEPTED:
+                    # An ACCEPTED before every item was asked for is a late duplicate of an
+                    # earlier operation's ACK: ignore it.
+                    if all_asked:
+                        self.stats.observe(failed=not first_try, rtt_s=now - sent_at)
+                        self._report("upload", count, count)
+                        return "acknowledged"
+                elif not requested:  # the answer to MISSION_COUNT: a verdict
                     raise _rejected(msg, "upload")
-                # An ACCEPTED before every item was asked for is a late duplicate of an
-                # earlier operation's ACK: ignore it.
-                if len(requested) == count:
-                    self._report("upload", count, count)
-                    return
+                elif result == mavlink2.MAV_MISSION_OPERATION_CANCELLED:
+                    return MissionTimeoutError(stage, now - heard_at, attempts, self._transfer)
+                elif result == mavlink2.MAV_MISSION_INVALID_SEQUENCE or (
+                    duplicated and result == mavlink2.MAV_MISSION_ERROR
+                ):
+                    # ArduPilot's answers to an item it did not expect: INVALID_SEQUENCE to
+                    # a duplicate mid-transfer (ours or the link's; it keeps receiving),
+                    # ERROR to one after the transfer ended. At the end either may hide
+                    # the real ACK, so the read-back decides.
+                    if all_asked:
+                        return "unacknowledged"
+                else:
+                    raise _rejected(msg, "upload")
 
     def download(self) -> list[MissionItem]:
         """Read the vehicle's mission (MISSION_REQUEST_LIST ... our MISSION_ACK).
 
+        A download whose items stop coming is begun again from MISSION_REQUEST_LIST, at
+        most ``settings.restarts`` times.
+
         Raises
         ------
         MissionTimeoutError
-            MISSION_COUNT or an item did not come after every retry.
+            MISSION_COUNT never came, or items stopped coming in every transfer.
         VehicleRejectedError
             The vehicle answered with a MISSION_ACK error.
         """
         self._ensure_connected()
+        self._resent = 0
+        for transfer in range(1, self.settings.restarts + 2):
+            self._transfer = self.last_download_transfers = transfer
+            try:
+                return self._download_once()
+            except _ItemsStopped as stop:
+                if transfer > self.settings.restarts:
+                    raise MissionTimeoutError(
+                        stop.error.stage, stop.error.waited_s, stop.error.attempts, transfer
+                    ) from None
+                log.info("download transfer %d stalled (%s); starting again", transfer, stop.error)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _download_once(self) -> list[MissionItem]:
         request: Any = mavlink2.MAVLink_mission_request_list_message(
             mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
         )
         count_msg = self._exchange(
             request, lambda m: m.get_type() == "MISSION_COUNT", "MISSION_REQUEST_LIST",
-            self.settings.timeout_s,
+            self.settings.timeout_s, busy_retry=True,
         )  # fmt: skip
         count = int(count_msg.count)
         self._report("download", 0, count)
@@ -467,9 +732,13 @@ class MissionClient:
             request = mavlink2.MAVLink_mission_request_int_message(
                 seq=seq, mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
             )
-            item_msg = self._exchange(
-                request, _is_item(seq), f"MISSION_REQUEST_INT {seq}", self.settings.item_timeout_s
-            )
+            try:
+                item_msg = self._exchange(
+                    request, _is_item(seq), f"MISSION_REQUEST_INT {seq}",
+                    self.settings.item_timeout_s, busy_retry=True,
+                )  # fmt: skip
+            except MissionTimeoutError as error:
+                raise _ItemsStopped(error) from None
             items.append(from_message(item_msg))
             self._report("download", seq + 1, count)
         self._send(
@@ -484,6 +753,7 @@ class MissionClient:
     def clear(self) -> None:
         """Delete the vehicle's mission (MISSION_CLEAR_ALL -> MISSION_ACK)."""
         self._ensure_connected()
+        self._resent, self._transfer = 0, 1
         request: Any = mavlink2.MAVLink_mission_clear_all_message(
             mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
         )
@@ -498,29 +768,45 @@ class MissionClient:
         request: Any,
         wanted: Callable[[Any], bool],
         stage: str,
-        timeout_s: float,
+        base_s: float,
         *,
         accept_ack: bool = False,
+        busy_retry: bool = False,
     ) -> Any:
-        """Send `request` until a wanted answer comes; MISSION_ACK errors raise."""
+        """Send `request` until a wanted answer comes; MISSION_ACK errors raise.
+
+        `base_s` is the spec's timeout for this kind of step; the retry timer and the budget
+        follow from it and the link's measurements. With `busy_retry`, MAV_MISSION_DENIED
+        (ArduPilot while it still receives an upload) is asked again rather than raised.
+        """
         self._send(request)
-        start = self._clock()
+        start = sent_at = self._clock()
+        timer, budget = self._timer(base_s), self._budget(base_s)
         attempts = 1
-        deadline = start + timeout_s
         while True:
-            msg = self._recv_mission(deadline)
+            msg = self._recv_mission(min(sent_at + timer, start + budget))
+            now = self._clock()
             if msg is None:
-                if attempts > self.settings.retries:
-                    raise MissionTimeoutError(stage, self._clock() - start, attempts)
-                self._send(request)
-                attempts += 1
-                deadline = self._clock() + timeout_s
+                if now >= start + budget:
+                    raise MissionTimeoutError(stage, now - start, attempts, self._transfer)
+                if now >= sent_at + timer:
+                    self._send(request)
+                    self._resent += 1
+                    attempts += 1
+                    sent_at = now
                 continue
             if msg.get_type() == "MISSION_ACK" and msg.type != mavlink2.MAV_MISSION_ACCEPTED:
+                if busy_retry and msg.type == mavlink2.MAV_MISSION_DENIED:
+                    continue  # asked again when the timer runs out
                 raise _rejected(msg, stage)
             if wanted(msg) and (accept_ack or msg.get_type() != "MISSION_ACK"):
+                self.stats.observe(failed=attempts > 1, rtt_s=now - sent_at)
                 return msg
             # anything else (duplicates, stale ACKs, out-of-sequence items) is dropped
+
+    def _skip_home(self) -> bool:
+        assert self.vehicle is not None
+        return self.vehicle.is_ardupilot
 
     def upload_verified(
         self, items: Sequence[MissionItem], *, skip_seq0_position: bool | None = None
@@ -541,10 +827,26 @@ class MissionClient:
         """
         self._ensure_connected()
         assert self.vehicle is not None
-        skip = self.vehicle.is_ardupilot if skip_seq0_position is None else skip_seq0_position
-        self.upload(items)
-        received = self.download()
+        start = self._clock()
+        skip = self._skip_home() if skip_seq0_position is None else skip_seq0_position
+        report = self.upload(items)
+        if report.read_back is not None:
+            received, download_transfers = list(report.read_back), 0
+        else:
+            received = self.download()
+            download_transfers = self.last_download_transfers
         differences = diff_items(items, received, skip_seq0_position=skip)
         if differences:
             raise VerificationError(differences)
-        return VerifyReport(tuple(items), tuple(received), skip)
+        return VerifyReport(
+            tuple(items), tuple(received), skip, report, download_transfers,
+            self._clock() - start,
+        )  # fmt: skip
+
+
+class _ItemsStopped(Exception):
+    """A download's items stopped coming: restart it (internal to MissionClient.download)."""
+
+    def __init__(self, error: MissionTimeoutError) -> None:
+        super().__init__(str(error))
+        self.error = error

@@ -27,7 +27,7 @@ from mavlink.geojson import write_geojson
 from mavlink.mission import PROFILES
 from mavlink.plan_file import read_plan, write_plan
 from mavlink.qgc_wpl import read_qgc_wpl, write_qgc_wpl
-from mavlink.transfer import MissionClient, TransferSettings, open_link
+from mavlink.transfer import MissionClient, TransferProgress, TransferSettings, open_link
 
 
 class CliError(Exception):
@@ -118,8 +118,13 @@ def _say(text: str, *, err: bool = False) -> None:
     (sys.stderr if err else sys.stdout).write(text)
 
 
-def _progress(stage: str, done: int, total: int) -> None:
-    _say(f"\r{stage}: {done}/{total}" + ("\n" if done >= total else ""), err=True)
+def _progress(p: TransferProgress) -> None:
+    extra = [f"{p.resent} resent"] if p.resent else []
+    if p.transfer > 1:
+        extra.append(f"transfer {p.transfer}")
+    detail = f" ({', '.join(extra)})" if extra else ""
+    end = "\n" if p.done >= p.total else ""
+    _say(f"\r{p.stage}: {p.done}/{p.total}{detail}\x1b[K{end}", err=True)
 
 
 def cmd_mission(args: argparse.Namespace) -> int:
@@ -162,6 +167,7 @@ def _settings(args: argparse.Namespace) -> TransferSettings:
         timeout_s=args.timeout_s or defaults.timeout_s,
         item_timeout_s=args.item_timeout_s or defaults.item_timeout_s,
         retries=defaults.retries if args.retries is None else args.retries,
+        restarts=defaults.restarts if args.restarts is None else args.restarts,
         heartbeat_timeout_s=args.heartbeat_timeout_s or defaults.heartbeat_timeout_s,
     )
 
@@ -175,7 +181,7 @@ def cmd_upload(args: argparse.Namespace) -> int:
     home = " (seq 0 position: the vehicle's own home)" if report.skipped_home_position else ""
     _say(
         f"verified: {len(report.received)} items on system {vehicle.system_id}"
-        f" component {vehicle.component_id} match the upload{home}\n"
+        f" component {vehicle.component_id} match the upload{home} ({report.summary()})\n"
     )
     return 0
 
@@ -196,9 +202,21 @@ def _transfer_options(parser: argparse.ArgumentParser) -> None:
         "--connect", required=True, metavar="ADDR",
         help="udpout:HOST:PORT (send first), udpin:HOST:PORT (listen) or tcp:HOST:PORT",
     )  # fmt: skip
-    parser.add_argument("--timeout-s", type=float, help="reply timeout (default 1.5 s)")
+    parser.add_argument(
+        "--timeout-s", type=float,
+        help="reply timeout (default 1.5 s); a step is given up after timeout x (retries + 1) "
+        "of silence, longer when the link is measured to lose more",
+    )  # fmt: skip
     parser.add_argument("--item-timeout-s", type=float, help="item timeout (default 0.25 s)")
-    parser.add_argument("--retries", type=int, help="retries per step (default 5)")
+    parser.add_argument(
+        "--retries", type=int,
+        help="retries per step, counted per item (default 5); retry timers follow the "
+        "measured round trip",
+    )  # fmt: skip
+    parser.add_argument(
+        "--restarts", type=int,
+        help="times a transfer the vehicle abandons is begun again (default 5)",
+    )  # fmt: skip
     parser.add_argument("--heartbeat-timeout-s", type=float, help="wait for HEARTBEAT (5 s)")
 
 

@@ -26,6 +26,7 @@ from pydantic import (
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from mavlink import PROFILES
+from mavlink.transfer import TransferSettings
 
 AuthMode = Literal["token", "open"]
 
@@ -46,6 +47,21 @@ class VehicleConfig(BaseModel):
     )
     profile: str = Field(description="vehicle profile name (see mavlink.PROFILES)")
     description: str = ""
+    # The mission protocol's timers (mavlink.transfer.TransferSettings): its defaults are
+    # the spec's, and the floor of each step's budget; retry timers adapt to the link.
+    timeout_s: float = Field(default=1.5, gt=0, le=60, description="reply timeout (s)")
+    item_timeout_s: float = Field(default=0.25, gt=0, le=10, description="item timeout (s)")
+    retries: int = Field(default=5, ge=0, le=50, description="retries per step, per item")
+    restarts: int = Field(
+        default=5, ge=0, le=20, description="times an abandoned transfer is begun again"
+    )
+
+    def transfer_settings(self) -> TransferSettings:
+        """Return the transfer settings of uploads to this vehicle."""
+        return TransferSettings(
+            timeout_s=self.timeout_s, item_timeout_s=self.item_timeout_s,
+            retries=self.retries, restarts=self.restarts,
+        )  # fmt: skip
 
     @field_validator("connection")
     @classmethod
@@ -101,7 +117,10 @@ class Settings(BaseSettings):
     )
     vehicles: dict[str, VehicleConfig] = Field(
         default_factory=dict,
-        description="vehicle name -> {connection, profile, description} that uploads go to",
+        description=(
+            "vehicle name -> {connection, profile, description, timeout_s, item_timeout_s, "
+            "retries, restarts} that uploads go to"
+        ),
     )
 
     plan_timeout_s: float = Field(default=120.0, gt=0, description="wall time per plan attempt")
@@ -240,6 +259,7 @@ ops = "change-me-to-a-long-random-token"
 connection = "udpout:10.0.0.5:14550"
 profile = "ardupilot-copter"
 description = "survey copter"
+restarts = 5         # begin an abandoned transfer again up to 5 times
 """
 """An operator's settings file: tokens, a vehicle, limits, re-planning (in the README too)."""
 

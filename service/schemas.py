@@ -512,6 +512,14 @@ class UploadPublic(BaseModel):
     system_id: int
     component_id: int
     home_position_from_vehicle: bool
+    acknowledged: bool = Field(
+        description="false: the vehicle's final MISSION_ACK was lost and the read-back decided"
+    )
+    transfers: int = Field(description="upload transfers (more than 1: the vehicle abandoned one)")
+    read_back_transfers: int = Field(description="read-back transfers (0: the upload's served)")
+    resent: int = Field(description="messages the upload sent again (timeouts and nudges)")
+    elapsed_s: float = Field(description="upload and read-back, seconds")
+    summary: str = Field(description="the same in one line for an operator")
 
 
 # -- health ------------------------------------------------------------------------------

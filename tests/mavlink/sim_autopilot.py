@@ -52,6 +52,9 @@ class SimConfig:
     ardupilot_storage: bool = False
     home: tuple[float, float, float] = (47.3977419, 8.5455938, 488.0)  # lat, lon, alt AMSL
     reject_count_with: int | None = None  # answer MISSION_COUNT with this MAV_MISSION_RESULT
+    # ArduPilot's answers to items it did not ask for (GCS_Common / MissionItemProtocol):
+    # MAV_MISSION_INVALID_SEQUENCE mid-upload, MAV_MISSION_ERROR when not receiving at all
+    ardupilot_acks: bool = False
     initial_mission: list[MissionItem] = field(default_factory=list)
 
 
@@ -323,6 +326,10 @@ class SimAutopilot:
             self._request(0)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             seq = int(msg.seq)
+            if self.config.ardupilot_acks and (not self._receiving or seq != self._next):
+                self._ack(msg, mav.MAV_MISSION_INVALID_SEQUENCE if self._receiving
+                          else mav.MAV_MISSION_ERROR)  # fmt: skip
+                return
             if not self._receiving:
                 if seq == self._last_upload_count - 1:
                     self._ack(msg, mav.MAV_MISSION_ACCEPTED)  # our final ACK was lost

@@ -13,7 +13,13 @@ from pymavlink.dialects.v20 import common as mav
 from mavlink.errors import LinkError, MissionTimeoutError, VehicleRejectedError, VerificationError
 from mavlink.messages import diff_items
 from mavlink.mission import Command, Frame, MissionItem, MissionOptions, build_mission
-from mavlink.transfer import MissionClient, TransferSettings, UdpLink, open_link
+from mavlink.transfer import (
+    MissionClient,
+    TransferProgress,
+    TransferSettings,
+    UdpLink,
+    open_link,
+)
 from tests.mavlink.sim_autopilot import SimAutopilot, SimConfig
 
 # Loopback answers in well under a millisecond: tune the configurable timeouts down (the
@@ -53,8 +59,12 @@ def test_upload_download_clear_round_trip() -> None:
     items = waypoints(20)
     progress: list[tuple[str, int, int]] = []
     sim = SimAutopilot.udp_server(fast_sim(system_id=42, component_id=7))
+
+    def seen(p: TransferProgress) -> None:
+        progress.append((p.stage, p.done, p.total))
+
     with sim, MissionClient(open_link(f"udpout:127.0.0.1:{sim.port}"), settings=FAST,
-                            progress=lambda *a: progress.append(a)) as client:  # fmt: skip
+                            progress=seen) as client:  # fmt: skip
         info = client.connect()
         assert (info.system_id, info.component_id, info.mavlink1) == (42, 7, False)
         report = client.upload_verified(items)
@@ -240,3 +250,36 @@ def test_bad_addresses_are_link_errors() -> None:
     for address in ("serial:/dev/ttyS0", "udpout:127.0.0.1", "tcp:127.0.0.1:99999"):
         with pytest.raises(LinkError):
             open_link(address)
+
+
+def test_ardupilot_answers_to_duplicates_are_not_verdicts() -> None:
+    # ArduPilot answers a duplicate item with MAV_MISSION_INVALID_SEQUENCE and keeps
+    # receiving; a duplicating link must not end the upload.
+    items = waypoints(60)
+    sim = SimAutopilot.udp_server(fast_sim(ardupilot_acks=True, duplicate=0.3, seed=4))
+    with client_for(sim) as client:
+        report = client.upload_verified(items)
+    assert diff_items(items, sim.mission, skip_seq0_position=False) == []
+    assert report.upload.transfers == 1
+
+
+def test_an_error_answer_to_a_resent_last_item_is_settled_by_the_read_back() -> None:
+    # The final ACK is lost; the client's resend of the last item reaches a vehicle that
+    # is no longer receiving, and ArduPilot answers it with MAV_MISSION_ERROR.
+    items = waypoints(30)
+    sim = SimAutopilot.udp_server(fast_sim(ardupilot_acks=True))
+    original = sim._ack
+    lost = [False]
+
+    def lose_first_accept(msg: object, result: int) -> None:
+        if result == mav.MAV_MISSION_ACCEPTED and not lost[0]:
+            lost[0] = True
+            return
+        original(msg, result)
+
+    sim._ack = lose_first_accept  # type: ignore[method-assign]
+    with client_for(sim) as client:
+        report = client.upload_verified(items)
+    assert lost[0] and not report.upload.acknowledged
+    assert report.download_transfers == 0  # the upload's own read-back served
+    assert diff_items(items, list(report.received), skip_seq0_position=False) == []

@@ -98,3 +98,34 @@ def test_timeout_is_a_coded_error(tmp_path: Path) -> None:
             "--heartbeat-timeout-s", "0.2")  # fmt: skip
     assert info.value.code == "timeout"
     assert "\n" not in str(info.value)
+
+
+def test_upload_to_mavsdk_through_a_lossy_link_says_how_it_went(
+    path_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tests.mavlink.mavsdk_peer import MavsdkVehicle
+    from tests.mavlink.relay import LinkFaults, LossyRelay, mavlink_frame
+
+    out = tmp_path / "out"
+    run("mission", str(path_file), "--vehicle", "ardupilot-copter", "-o", str(out))
+    acks = [0]
+
+    def lose_first_ack(data: bytes) -> bool:  # the vehicle's final MISSION_ACK
+        if mavlink_frame(data)[0] != 47:
+            return False
+        acks[0] += 1
+        return acks[0] == 1
+
+    with (
+        MavsdkVehicle() as vehicle,
+        LossyRelay(vehicle.port, up=LinkFaults(0.1), down=LinkFaults(0.1), seed=3,
+                   drop_down=lose_first_ack) as relay,
+    ):  # fmt: skip
+        code = run("upload", str(out / "mission.waypoints"), "--connect",
+                   f"udpout:127.0.0.1:{relay.port}", "--restarts", "3")  # fmt: skip
+    assert code == 0
+    captured = capsys.readouterr()
+    assert "verified:" in captured.out
+    assert "final MISSION_ACK was lost: confirmed by reading the mission back" in captured.out
+    assert "upload: " in captured.err and "resent" in captured.err
+    assert [r for r, _ in vehicle.results() if r != "BUSY"] == ["SUCCESS"]

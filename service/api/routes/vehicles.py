@@ -53,7 +53,9 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
     if not lock.acquire(blocking=False):
         raise ApiError(409, "vehicle_busy", f"an upload to {name!r} is in progress")
     try:
-        with MissionClient(open_link(vehicle.connection)) as client:
+        with MissionClient(
+            open_link(vehicle.connection), settings=vehicle.transfer_settings()
+        ) as client:
             info = client.connect()
             report = client.upload_verified(mission.items)
     finally:
@@ -67,6 +69,12 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
         system_id=info.system_id,
         component_id=info.component_id,
         home_position_from_vehicle=report.skipped_home_position,
+        acknowledged=report.upload.acknowledged,
+        transfers=report.upload.transfers,
+        read_back_transfers=report.download_transfers,
+        resent=report.upload.resent,
+        elapsed_s=round(report.elapsed_s, 3),
+        summary=report.summary(),
     )
 
 

@@ -10,6 +10,7 @@ from starlette.testclient import TestClient
 
 from mavlink.messages import diff_items
 from service.main import create_app
+from tests.mavlink.relay import LinkFaults, LossyRelay, mavlink_frame
 from tests.mavlink.sim_autopilot import SimAutopilot, SimConfig
 from tests.service.conftest import local_lonlat, make_settings, upload, wait_for
 
@@ -27,13 +28,39 @@ def sim() -> Iterator[SimAutopilot]:
 
 
 @pytest.fixture(scope="module")
-def vehicle_client(tmp_path_factory, sim: SimAutopilot) -> Iterator[TestClient]:
+def mavsdk_relay() -> Iterator[LossyRelay]:
+    """MAVSDK's MissionRawServer behind a link that loses 10 % and the first MISSION_ACK."""
+    from tests.mavlink.mavsdk_peer import MavsdkVehicle
+
+    acks = [0]
+
+    def lose_first_ack(data: bytes) -> bool:
+        if mavlink_frame(data)[0] != mav.MAVLINK_MSG_ID_MISSION_ACK:
+            return False
+        acks[0] += 1
+        return acks[0] == 1
+
+    faults = LinkFaults(loss=0.1)
+    with (
+        MavsdkVehicle() as vehicle,
+        LossyRelay(vehicle.port, up=faults, down=faults, seed=8,
+                   drop_down=lose_first_ack) as relay,
+    ):  # fmt: skip
+        yield relay
+
+
+@pytest.fixture(scope="module")
+def vehicle_client(
+    tmp_path_factory: pytest.TempPathFactory, sim: SimAutopilot, mavsdk_relay: LossyRelay
+) -> Iterator[TestClient]:
     settings = make_settings(
         tmp_path_factory.mktemp("vehicles"),
         vehicles={
             "alpha": {"connection": f"udpout:127.0.0.1:{sim.port}", "profile": "ardupilot-copter",
                       "description": "simulated ArduCopter"},
             "ghost": {"connection": "udpout:127.0.0.1:9", "profile": "px4-multicopter"},
+            "bravo": {"connection": f"udpout:127.0.0.1:{mavsdk_relay.port}",
+                      "profile": "px4-multicopter", "restarts": 3},
         },
     )  # fmt: skip
     with TestClient(create_app(settings)) as client:
@@ -44,6 +71,7 @@ def test_vehicles_list_names_and_profiles_only(vehicle_client: TestClient) -> No
     listed = vehicle_client.get("/v1/vehicles").json()["items"]
     assert listed == [
         {"name": "alpha", "profile": "ardupilot-copter", "description": "simulated ArduCopter"},
+        {"name": "bravo", "profile": "px4-multicopter", "description": ""},
         {"name": "ghost", "profile": "px4-multicopter", "description": ""},
     ]
     assert "udpout" not in vehicle_client.get("/v1/vehicles").text
@@ -96,3 +124,23 @@ def test_only_configured_vehicles(vehicle_client: TestClient) -> None:
     assert extra.status_code == 422 and extra.json()["errors"][0]["field"] == "body.connection"
     missing = vehicle_client.post("/v1/vehicles/alpha/mission", json={"plan_id": "nope"})
     assert missing.status_code == 404
+
+
+def test_upload_to_mavsdk_over_a_bad_link_reports_the_lost_ack(
+    vehicle_client: TestClient, demo_bytes: bytes
+) -> None:
+    client = vehicle_client
+    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
+    body = {
+        "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.4),
+        "goal": local_lonlat(tile, 0.7, 0.6), "profile": "px4-multicopter", "tactic": "covert",
+    }  # fmt: skip
+    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "done", plan["error"]
+    response = client.post("/v1/vehicles/bravo/mission", json={"plan_id": plan["id"]})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["verified"] is True and report["acknowledged"] is False
+    assert report["read_back_transfers"] == 0  # the read-back that settled it served
+    assert "final MISSION_ACK was lost" in report["summary"]
+    assert report["items"] == plan["result"]["mission"]["items"]
