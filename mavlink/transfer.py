@@ -14,23 +14,26 @@ The protocol follows mavlink.io "Mission Protocol":
 A bad radio link is the normal case for a vehicle behind a ridge, so the client goes past
 the spec's fixed timers (see :class:`TransferSettings`):
 
-- **Timers sized for the link.** Retry timers follow the measured round-trip time (an
-  RFC 6298 estimator: ``srtt + 4 rttvar``), so a fast link retries in tens of milliseconds
-  and a slow one is not flooded. The time given to each step before it counts as stalled
+- **Timers sized for the link.** Retry timers follow the measured round-trip time
+  (``srtt + 4 rttvar`` as in RFC 6298, from the median and spread of recent samples; see
+  :class:`LinkStats`), so a fast link retries in tens of milliseconds and a slow one is
+  not flooded. The time given to each step before it counts as stalled
   never drops below the spec's (``timeout x (retries + 1)``) and grows with the measured
   first-try failure rate, so that a step gives up by chance with probability about
   ``failure_target``. Retries are counted per step, never per transfer.
 - **Nudges.** The vehicle drives an upload and re-requests on its own timer (0.5 s in
   MAVSDK, 1 s in ArduPilot); when our answer is lost we send it once more after one
   round-trip timer instead of waiting for that. A duplicate item is harmless: MAVSDK and
-  PX4 drop it, ArduPilot answers MAV_MISSION_INVALID_SEQUENCE, which we ignore whenever we
-  have sent something twice.
+  PX4 drop it, ArduPilot answers MAV_MISSION_INVALID_SEQUENCE (and keeps receiving), which
+  never ends an upload here; its MAV_MISSION_ERROR to an item after the transfer ended is
+  ignored whenever something was sent twice.
 - **Restarts.** A vehicle that abandons an upload (it falls silent, or says
   MAV_MISSION_OPERATION_CANCELLED) gets the transfer again from MISSION_COUNT; a download
   whose items stop coming starts again from MISSION_REQUEST_LIST. At most
   ``restarts`` times each; the reports say how many transfers it took.
 - **A lost final ACK.** When every item was asked for and the vehicle then falls silent
-  (or answers a duplicate with an error), the mission is read back: equal to what was sent
+  for a short wait (``timeout_s``, or three retry timers if longer), or answers an item
+  with MAV_MISSION_ERROR, the mission is read back: equal to what was sent
   is a success (:attr:`UploadReport.acknowledged` is False and says so), a difference
   restarts the upload or ends in :class:`~mavlink.errors.UnconfirmedUploadError`.
 
@@ -143,11 +146,17 @@ class LinkStats:
 
     @property
     def rttvar_s(self) -> float:
-        """Spread of the round trip (s): median absolute deviation of recent samples."""
+        """Spread of the round trip (s): median absolute deviation of recent samples.
+
+        At least half the median: round trips quantised to scheduler ticks have no
+        deviation at the median, and a timer at the median would resend every slower
+        half, whose samples Karn's rule then drops, so the timer could never learn them.
+        """
         centre = self.srtt_s
         if centre is None:
             return 0.0
-        return statistics.median(abs(x - centre) for x in self._samples)
+        spread = statistics.median(abs(x - centre) for x in self._samples)
+        return max(spread, 0.5 * centre)
 
     @property
     def loss(self) -> float:
@@ -371,6 +380,9 @@ def _is_item(seq: int) -> Callable[[Any], bool]:
 
 _RESULTS = mavlink2.enums["MAV_MISSION_RESULT"]
 
+# ArduPilot's answers to an item it did not expect: never the answer to a request of ours
+_ANSWERS_TO_DUPLICATES = (mavlink2.MAV_MISSION_INVALID_SEQUENCE, mavlink2.MAV_MISSION_ERROR)
+
 
 def _rejected(msg: Any, stage: str) -> VehicleRejectedError:
     entry = _RESULTS.get(int(msg.type))
@@ -390,7 +402,7 @@ class MissionClient:
     clock : callable
         Monotonic seconds; injectable for tests.
     progress : callable, optional
-        ``progress(stage, done, total)``, called as items move.
+        ``progress(TransferProgress)``, called as items move and messages are resent.
     """
 
     def __init__(
@@ -539,8 +551,12 @@ class MissionClient:
         if self.vehicle is None:
             self.connect()
 
-    def upload(self, items: Sequence[MissionItem]) -> UploadReport:
+    def upload(
+        self, items: Sequence[MissionItem], *, skip_seq0_position: bool | None = None
+    ) -> UploadReport:
         """Upload `items` (seq = index) until the vehicle acknowledges or the read-back agrees.
+
+        `skip_seq0_position` is as for :meth:`upload_verified`, for that read-back.
 
         Raises
         ------
@@ -552,8 +568,11 @@ class MissionClient:
             No final MISSION_ACK after any transfer, and the vehicle holds something else.
         ProtocolError
             A request for an item that does not exist.
+
+        A read-back that settles a missing ACK raises as :meth:`download` does.
         """
         self._ensure_connected()
+        skip = self._skip_home() if skip_seq0_position is None else skip_seq0_position
         messages = [to_message(item, seq, **self._target()) for seq, item in enumerate(items)]
         start = self._clock()
         self._resent = 0
@@ -574,7 +593,7 @@ class MissionClient:
             resent = self._resent
             received = self.download()
             self._resent, self._transfer = resent, transfer
-            differences = diff_items(items, received, skip_seq0_position=self._skip_home())
+            differences = diff_items(items, received, skip_seq0_position=skip)
             if not differences:
                 return UploadReport(
                     items=len(items), transfers=transfer, resent=self._resent,
@@ -608,6 +627,8 @@ class MissionClient:
         first_try = True  # the step under way has had no resend and no re-request
         duplicated = False  # this transfer has sent some message twice
         attempts = 1
+        asks = 0  # the vehicle's requests for the item under way
+        max_asks = 4 * (settings.retries + 1)  # then a vehicle that re-asks forever is stuck
 
         def first_resend(now: float) -> tuple[int, float]:
             ready = settings.adaptive and self.stats.srtt_s is not None
@@ -648,14 +669,17 @@ class MissionClient:
                 seq = int(msg.seq)
                 if not 0 <= seq < count:
                     raise ProtocolError(f"vehicle asked for item {seq} of a {count}-item mission")
-                heard_at = now
                 if seq in requested:
                     duplicated = True  # answering it again; its earlier answer may arrive too
                 if stage != f"MISSION_ITEM_INT {seq}":  # a new step: the last one was answered
                     self.stats.observe(failed=not first_try, rtt_s=now - sent_at)
-                    first_try = True
+                    first_try, asks = True, 1
                 else:
                     first_try = False  # the vehicle's own retry: our answer or its ask was lost
+                    asks += 1
+                    if asks > max_asks:
+                        return MissionTimeoutError(stage, now - heard_at, asks, self._transfer)
+                heard_at = now
                 current = messages[seq]
                 stage = f"MISSION_ITEM_INT {seq}"
                 self._send(current)
@@ -674,17 +698,19 @@ class MissionClient:
                         self.stats.observe(failed=not first_try, rtt_s=now - sent_at)
                         self._report("upload", count, count)
                         return "acknowledged"
-                elif not requested:  # the answer to MISSION_COUNT: a verdict
-                    raise _rejected(msg, "upload")
+                elif not requested:
+                    # The answer to MISSION_COUNT is a verdict, except, after a restart, an
+                    # ERROR or INVALID_SEQUENCE left over from the transfer before.
+                    if self._transfer == 1 or result not in _ANSWERS_TO_DUPLICATES:
+                        raise _rejected(msg, "upload")
                 elif result == mavlink2.MAV_MISSION_OPERATION_CANCELLED:
                     return MissionTimeoutError(stage, now - heard_at, attempts, self._transfer)
-                elif result == mavlink2.MAV_MISSION_INVALID_SEQUENCE or (
-                    duplicated and result == mavlink2.MAV_MISSION_ERROR
-                ):
-                    # ArduPilot's answers to an item it did not expect: INVALID_SEQUENCE to
-                    # a duplicate mid-transfer (ours or the link's; it keeps receiving),
-                    # ERROR to one after the transfer ended. At the end either may hide
-                    # the real ACK, so the read-back decides.
+                elif result == mavlink2.MAV_MISSION_INVALID_SEQUENCE:
+                    pass  # ArduPilot's answer to a duplicate item: it keeps receiving
+                elif result == mavlink2.MAV_MISSION_ERROR and (duplicated or all_asked):
+                    # ArduPilot's answer to an item after its transfer ended (a resend of
+                    # ours, or one the link duplicated). At the end it may hide the real
+                    # ACK, so the read-back decides.
                     if all_asked:
                         return "unacknowledged"
                 else:
@@ -797,7 +823,10 @@ class MissionClient:
                 continue
             if msg.get_type() == "MISSION_ACK" and msg.type != mavlink2.MAV_MISSION_ACCEPTED:
                 if busy_retry and msg.type == mavlink2.MAV_MISSION_DENIED:
-                    continue  # asked again when the timer runs out
+                    timer = max(timer, base_s)  # busy: ask again at the spec's pace
+                    continue
+                if busy_retry and msg.type in _ANSWERS_TO_DUPLICATES:
+                    continue  # a late answer to an upload's duplicate item, not to us
                 raise _rejected(msg, stage)
             if wanted(msg) and (accept_ack or msg.get_type() != "MISSION_ACK"):
                 self.stats.observe(failed=attempts > 1, rtt_s=now - sent_at)
@@ -829,7 +858,7 @@ class MissionClient:
         assert self.vehicle is not None
         start = self._clock()
         skip = self._skip_home() if skip_seq0_position is None else skip_seq0_position
-        report = self.upload(items)
+        report = self.upload(items, skip_seq0_position=skip)
         if report.read_back is not None:
             received, download_transfers = list(report.read_back), 0
         else:

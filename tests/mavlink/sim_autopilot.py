@@ -296,6 +296,14 @@ class SimAutopilot:
     def _on_upload_timeout(self) -> None:
         if self._attempts >= self.config.retries:
             self._receiving = False  # give up; the stored mission is unchanged
+            if self.config.ardupilot_acks:  # ArduPilot says so (MissionItemProtocol::update)
+                self._send(
+                    mav.MAVLink_mission_ack_message(
+                        target_system=self._gcs[0], target_component=self._gcs[1],
+                        type=mav.MAV_MISSION_OPERATION_CANCELLED,
+                        mission_type=mav.MAV_MISSION_TYPE_MISSION,
+                    )
+                )  # fmt: skip
             return
         self._attempts += 1
         self._request(self._next)

@@ -5,6 +5,7 @@ import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -256,11 +257,15 @@ def test_ardupilot_answers_to_duplicates_are_not_verdicts() -> None:
     # ArduPilot answers a duplicate item with MAV_MISSION_INVALID_SEQUENCE and keeps
     # receiving; a duplicating link must not end the upload.
     items = waypoints(60)
-    sim = SimAutopilot.udp_server(fast_sim(ardupilot_acks=True, duplicate=0.3, seed=4))
-    with client_for(sim) as client:
-        report = client.upload_verified(items)
-    assert diff_items(items, sim.mission, skip_seq0_position=False) == []
-    assert report.upload.transfers == 1
+    for seed in range(4, 16):
+        config = fast_sim(ardupilot_acks=True, duplicate=0.3, seed=seed,
+                          autopilot=mav.MAV_AUTOPILOT_ARDUPILOTMEGA)  # fmt: skip
+        sim = SimAutopilot.udp_server(config)
+        with client_for(sim) as client:
+            report = client.upload_verified(items)
+        assert report.skipped_home_position  # ArduPilot: seq 0 is the vehicle's home
+        assert diff_items(items, sim.mission, skip_seq0_position=False) == [], seed
+        assert report.upload.transfers == 1, seed
 
 
 def test_an_error_answer_to_a_resent_last_item_is_settled_by_the_read_back() -> None:
@@ -283,3 +288,18 @@ def test_an_error_answer_to_a_resent_last_item_is_settled_by_the_read_back() -> 
     assert lost[0] and not report.upload.acknowledged
     assert report.download_transfers == 0  # the upload's own read-back served
     assert diff_items(items, list(report.received), skip_seq0_position=False) == []
+
+
+def test_a_cancelled_upload_is_begun_again() -> None:
+    # A vehicle that gives up quickly (1 retry) and says MAV_MISSION_OPERATION_CANCELLED,
+    # as ArduPilot does; 8 % of what it hears is lost.
+    items = waypoints(80)
+    restarted = 0
+    for seed in range(10):
+        config = fast_sim(ardupilot_acks=True, retries=1, loss_in=0.08, seed=seed)
+        sim = SimAutopilot.udp_server(config)
+        with client_for(sim, replace(FAST, restarts=20)) as client:
+            report = client.upload_verified(items)
+        assert diff_items(items, sim.mission, skip_seq0_position=False) == [], seed
+        restarted += report.upload.transfers > 1
+    assert restarted >= 3  # the scenario does exercise restarts
