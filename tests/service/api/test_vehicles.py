@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
@@ -67,6 +68,27 @@ def vehicle_client(
         yield client
 
 
+def covert_plan(
+    client: TestClient, demo_bytes: bytes, profile: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A finished covert plan across the demo tile for `profile`, and its request body."""
+    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
+    body = {
+        "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.4),
+        "goal": local_lonlat(tile, 0.7, 0.6), "profile": profile, "tactic": "covert",
+    }  # fmt: skip
+    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "done", plan["error"]
+    return plan, body
+
+
+def upload_to(client: TestClient, vehicle: str, plan: dict[str, Any]) -> dict[str, Any]:
+    """POST the plan's mission to `vehicle`; the 200 response's report."""
+    response = client.post(f"/v1/vehicles/{vehicle}/mission", json={"plan_id": plan["id"]})
+    assert response.status_code == 200, response.text
+    return dict(response.json())
+
+
 def test_vehicles_list_names_and_profiles_only(vehicle_client: TestClient) -> None:
     listed = vehicle_client.get("/v1/vehicles").json()["items"]
     assert listed == [
@@ -81,16 +103,8 @@ def test_upload_to_the_simulated_autopilot(
     vehicle_client: TestClient, sim: SimAutopilot, demo_bytes: bytes
 ) -> None:
     client = vehicle_client
-    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
-    body = {
-        "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.4),
-        "goal": local_lonlat(tile, 0.7, 0.6), "profile": "ardupilot-copter", "tactic": "covert",
-    }  # fmt: skip
-    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
-    assert plan["status"] == "done", plan["error"]
-    response = client.post("/v1/vehicles/alpha/mission", json={"plan_id": plan["id"]})
-    assert response.status_code == 200, response.text
-    report = response.json()
+    plan, body = covert_plan(client, demo_bytes, "ardupilot-copter")
+    report = upload_to(client, "alpha", plan)
     assert report["verified"] is True
     assert report["home_position_from_vehicle"] is True  # ArduPilot keeps its own home
     assert report["items"] == plan["result"]["mission"]["items"] == len(sim.mission)
@@ -129,17 +143,8 @@ def test_only_configured_vehicles(vehicle_client: TestClient) -> None:
 def test_upload_to_mavsdk_over_a_bad_link_reports_the_lost_ack(
     vehicle_client: TestClient, demo_bytes: bytes
 ) -> None:
-    client = vehicle_client
-    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
-    body = {
-        "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.4),
-        "goal": local_lonlat(tile, 0.7, 0.6), "profile": "px4-multicopter", "tactic": "covert",
-    }  # fmt: skip
-    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
-    assert plan["status"] == "done", plan["error"]
-    response = client.post("/v1/vehicles/bravo/mission", json={"plan_id": plan["id"]})
-    assert response.status_code == 200, response.text
-    report = response.json()
+    plan, _ = covert_plan(vehicle_client, demo_bytes, "px4-multicopter")
+    report = upload_to(vehicle_client, "bravo", plan)
     assert report["verified"] is True and report["acknowledged"] is False
     assert report["read_back_transfers"] == 0  # the read-back that settled it served
     assert "final MISSION_ACK was lost" in report["summary"]
