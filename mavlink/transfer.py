@@ -15,7 +15,7 @@ A bad radio link is the normal case for a vehicle behind a ridge, so the client 
 the spec's fixed timers (see :class:`TransferSettings`):
 
 - **Timers sized for the link.** Retry timers follow the measured round-trip time
-  (``srtt + 4 rttvar`` as in RFC 6298, from the median and spread of recent samples; see
+  (``srtt + 4 rttvar`` as in RFC 6298, from a low quantile and the spread of recent samples; see
   :class:`LinkStats`), so a fast link retries in tens of milliseconds and a slow one is
   not flooded. The time given to each step before it counts as stalled
   never drops below the spec's (``timeout x (retries + 1)``) and grows with the measured
@@ -27,6 +27,11 @@ the spec's fixed timers (see :class:`TransferSettings`):
   PX4 drop it, ArduPilot answers MAV_MISSION_INVALID_SEQUENCE (and keeps receiving), which
   never ends an upload here; its MAV_MISSION_ERROR to an item after the transfer ended is
   ignored whenever something was sent twice.
+- **Lookahead.** When the vehicle's request for the next item is what was lost, only its
+  own timer would ask again; so a nudge also offers the next item. MAVSDK, ArduPilot and
+  PX4 all store an item that is next in line whether or not they asked for it (read from
+  their sources), and drop or soft-reject one that is not. ``lookahead=False`` sends
+  items only when asked, as the protocol's sequence diagrams show.
 - **Restarts.** A vehicle that abandons an upload (it falls silent, or says
   MAV_MISSION_OPERATION_CANCELLED) gets the transfer again from MISSION_COUNT; a download
   whose items stop coming starts again from MISSION_REQUEST_LIST. At most
@@ -104,7 +109,8 @@ class TransferSettings:
     item_timeout_s: float = 0.25  # "Timeout (mission items): 250 ms"
     retries: int = 5  # "Retries (max): 5"
     restarts: int = 5  # transfers begun again when the vehicle abandons one
-    nudges: int = 2  # early resends of an upload answer, one round-trip timer apart
+    nudges: int = 3  # early resends of an upload answer, one round-trip timer apart
+    lookahead: bool = True  # nudge k also offers the next k items (a request may be lost)
     adaptive: bool = True  # timers from the measured round trip, budgets from the loss
     min_timer_s: float = 0.02  # shortest retry timer (scheduling jitter on a loaded host)
     failure_target: float = 1e-3  # chance a healthy step gives up, given the measured loss
@@ -117,12 +123,13 @@ class TransferSettings:
 class LinkStats:
     """Round-trip time and first-try failures measured on one link.
 
-    The round trip is the median of the last 32 samples and its spread their median
-    absolute deviation, an RFC 6298 style ``srtt + 4 rttvar`` made robust: in an upload the
-    vehicle drives, and when its request is lost its own retry (0.5-1 s later) looks like a
-    slow answer to us. Up to half the samples can be such retries without moving the
-    median. Samples are taken only from exchanges answered on the first try of ours
-    (Karn's rule), so a late answer to a resend never shortens the timer.
+    The round trip is the lower quartile of the last 32 samples and its spread their
+    median absolute deviation from it: an RFC 6298 style ``srtt + 4 rttvar`` made robust.
+    In an upload the vehicle drives, and when its request is lost its own retry (0.5-1 s
+    later) looks like a slow answer to us; such samples are only ever too long, so a low
+    quantile ignores them, even the first ones. Samples are taken only from exchanges
+    answered on the first try of ours (Karn's rule), so a late answer to a resend never
+    shortens the timer.
     """
 
     WINDOW = 32
@@ -141,16 +148,18 @@ class LinkStats:
 
     @property
     def srtt_s(self) -> float | None:
-        """Typical round trip (s): the median of recent samples, None before any."""
-        return statistics.median(self._samples) if self._samples else None
+        """Typical round trip (s): the lower quartile of recent samples, None before any."""
+        if not self._samples:
+            return None
+        return sorted(self._samples)[len(self._samples) // 4]
 
     @property
     def rttvar_s(self) -> float:
-        """Spread of the round trip (s): median absolute deviation of recent samples.
+        """Spread of the round trip (s): median absolute deviation from :attr:`srtt_s`.
 
-        At least half the median: round trips quantised to scheduler ticks have no
-        deviation at the median, and a timer at the median would resend every slower
-        half, whose samples Karn's rule then drops, so the timer could never learn them.
+        At least half the round trip: round trips quantised to scheduler ticks have no
+        deviation, and a timer at the typical value would resend every slower answer,
+        whose samples Karn's rule then drops, so the timer could never learn them.
         """
         centre = self.srtt_s
         if centre is None:
@@ -576,6 +585,7 @@ class MissionClient:
         messages = [to_message(item, seq, **self._target()) for seq, item in enumerate(items)]
         start = self._clock()
         self._resent = 0
+        self._refusal: Any = None  # the last MAV_MISSION_ERROR heard during the upload
         stalled: MissionTimeoutError | None = None
         for transfer in range(1, self.settings.restarts + 2):
             self._transfer = transfer
@@ -601,9 +611,13 @@ class MissionClient:
                     elapsed_s=self._clock() - start,
                 )  # fmt: skip
             if transfer > self.settings.restarts:
+                if self._refusal is not None:
+                    raise _rejected(self._refusal, "upload")
                 raise UnconfirmedUploadError(differences, transfer)
             log.info("upload transfer %d unacknowledged and read back different", transfer)
         assert stalled is not None
+        if self._refusal is not None:  # the vehicle said why it stopped asking
+            raise _rejected(self._refusal, "upload")
         raise MissionTimeoutError(
             stalled.stage, self._clock() - start, stalled.attempts, self.settings.restarts + 1
         )
@@ -611,36 +625,49 @@ class MissionClient:
     def _upload_once(self, messages: list[Any]) -> str | MissionTimeoutError:
         """One transfer from MISSION_COUNT.
 
-        Returns "acknowledged", "unacknowledged" (every item asked for, then silence or an
-        error answer to a duplicate), or the stall as a MissionTimeoutError (the vehicle
-        asked for some items, then went silent or cancelled) for the caller to restart.
+        Returns "acknowledged", "unacknowledged" (every item sent, then silence or an
+        error answer that may hide the ACK), or the stall as a MissionTimeoutError (the
+        vehicle asked for some items, then went silent or cancelled) for the caller to
+        restart.
         """
         settings = self.settings
         count = len(messages)
         current: Any = mavlink2.MAVLink_mission_count_message(
             count=count, mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
         )
-        stage = "MISSION_COUNT"
+        stage, step = "MISSION_COUNT", -1  # step: the item the vehicle asked for last
         self._send(current)
         sent_at = heard_at = self._clock()
-        requested: set[int] = set()
+        sent: set[int] = set()  # items sent at least once in this transfer
+        started = False  # the vehicle has asked for an item
         first_try = True  # the step under way has had no resend and no re-request
         duplicated = False  # this transfer has sent some message twice
         attempts = 1
         asks = 0  # the vehicle's requests for the item under way
         max_asks = 4 * (settings.retries + 1)  # then a vehicle that re-asks forever is stuck
 
+        def nudge_timer() -> float:
+            # An item's answer (the next request) is due within the spec's item timeout,
+            # or what the link measured; MISSION_COUNT's within the spec's timeout.
+            return self._timer(settings.timeout_s if step < 0 else settings.item_timeout_s)
+
         def first_resend(now: float) -> tuple[int, float]:
-            ready = settings.adaptive and self.stats.srtt_s is not None
-            nudges = settings.nudges if ready else 0
-            wait = self._timer(settings.timeout_s) if nudges else settings.timeout_s
-            return nudges, now + wait
+            nudges = settings.nudges if settings.adaptive else 0
+            return nudges, now + (nudge_timer() if nudges else settings.timeout_s)
+
+        def send_item(seq: int) -> None:
+            nonlocal duplicated
+            duplicated |= seq in sent
+            self._send(messages[seq])
+            if seq not in sent:
+                sent.add(seq)
+                self._report("upload", len(sent), count)
 
         nudges, resend_at = first_resend(sent_at)
         self._report("upload", 0, count)
         while True:
-            all_asked = len(requested) == count
-            if all_asked:  # the ACK is due within a round trip: do not wait a whole budget
+            all_sent = len(sent) == count
+            if all_sent:  # the ACK is due within a round trip: do not wait a whole budget
                 silence = max(settings.timeout_s, 3 * self._timer(settings.timeout_s))
             else:
                 silence = self._budget(settings.timeout_s)
@@ -649,29 +676,37 @@ class MissionClient:
             now = self._clock()
             if msg is None:
                 if now >= give_up:
-                    if all_asked:
+                    if all_sent:
                         return "unacknowledged"
                     error = MissionTimeoutError(stage, now - heard_at, attempts, self._transfer)
-                    if not requested:
+                    if not started:
                         raise error  # never started: nobody is there to restart with
                     return error
                 if now >= resend_at:
-                    self._send(current)
+                    if step < 0:
+                        self._send(current)  # MISSION_COUNT again
+                        duplicated = True
+                    else:
+                        send_item(step)
+                        # Its request for the next item may be what was lost: offer the
+                        # next ones too, one further with each nudge, which all three
+                        # stacks take when next in line (and drop otherwise).
+                        depth = settings.nudges - nudges + 1 if settings.lookahead else 0
+                        for ahead in range(step + 1, min(step + 1 + depth * (nudges > 0), count)):
+                            send_item(ahead)
                     self._resent += 1
                     attempts += 1
-                    first_try, duplicated = False, True
+                    first_try = False
                     nudges = max(0, nudges - 1)
-                    wait = self._timer(settings.timeout_s) if nudges else settings.timeout_s
-                    resend_at = now + wait
+                    resend_at = now + (nudge_timer() if nudges else settings.timeout_s)
                 continue
             kind = msg.get_type()
             if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
                 seq = int(msg.seq)
                 if not 0 <= seq < count:
                     raise ProtocolError(f"vehicle asked for item {seq} of a {count}-item mission")
-                if seq in requested:
-                    duplicated = True  # answering it again; its earlier answer may arrive too
-                if stage != f"MISSION_ITEM_INT {seq}":  # a new step: the last one was answered
+                started = True
+                if seq != step:  # a new step: the last one was answered
                     self.stats.observe(failed=not first_try, rtt_s=now - sent_at)
                     first_try, asks = True, 1
                 else:
@@ -680,25 +715,21 @@ class MissionClient:
                     if asks > max_asks:
                         return MissionTimeoutError(stage, now - heard_at, asks, self._transfer)
                 heard_at = now
-                current = messages[seq]
-                stage = f"MISSION_ITEM_INT {seq}"
-                self._send(current)
+                stage, step = f"MISSION_ITEM_INT {seq}", seq
+                send_item(seq)
                 sent_at = now
                 attempts = 1
                 nudges, resend_at = first_resend(now)
-                if seq not in requested:
-                    requested.add(seq)
-                    self._report("upload", len(requested), count)
             elif kind == "MISSION_ACK":
                 result = int(msg.type)
                 if result == mavlink2.MAV_MISSION_ACCEPTED:
-                    # An ACCEPTED before every item was asked for is a late duplicate of an
+                    # An ACCEPTED before every item was sent is a late duplicate of an
                     # earlier operation's ACK: ignore it.
-                    if all_asked:
+                    if all_sent:
                         self.stats.observe(failed=not first_try, rtt_s=now - sent_at)
                         self._report("upload", count, count)
                         return "acknowledged"
-                elif not requested:
+                elif not started:
                     # The answer to MISSION_COUNT is a verdict, except, after a restart, an
                     # ERROR or INVALID_SEQUENCE left over from the transfer before.
                     if self._transfer == 1 or result not in _ANSWERS_TO_DUPLICATES:
@@ -706,12 +737,15 @@ class MissionClient:
                 elif result == mavlink2.MAV_MISSION_OPERATION_CANCELLED:
                     return MissionTimeoutError(stage, now - heard_at, attempts, self._transfer)
                 elif result == mavlink2.MAV_MISSION_INVALID_SEQUENCE:
-                    pass  # ArduPilot's answer to a duplicate item: it keeps receiving
-                elif result == mavlink2.MAV_MISSION_ERROR and (duplicated or all_asked):
-                    # ArduPilot's answer to an item after its transfer ended (a resend of
-                    # ours, or one the link duplicated). At the end it may hide the real
-                    # ACK, so the read-back decides.
-                    if all_asked:
+                    pass  # ArduPilot's answer to an item out of line: it keeps receiving
+                elif result == mavlink2.MAV_MISSION_ERROR:
+                    # ArduPilot's answer to an item after its transfer ended, PX4's to a
+                    # MISSION_COUNT repeated by the link; or a real failure, after which the
+                    # vehicle stops asking. At the end it may hide the real ACK, so the
+                    # read-back decides; before, silence will tell, and this is the reason
+                    # given if every transfer fails.
+                    self._refusal = msg
+                    if all_sent:
                         return "unacknowledged"
                 else:
                     raise _rejected(msg, "upload")

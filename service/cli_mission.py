@@ -168,6 +168,7 @@ def _settings(args: argparse.Namespace) -> TransferSettings:
         item_timeout_s=args.item_timeout_s or defaults.item_timeout_s,
         retries=defaults.retries if args.retries is None else args.retries,
         restarts=defaults.restarts if args.restarts is None else args.restarts,
+        lookahead=not args.no_lookahead,
         heartbeat_timeout_s=args.heartbeat_timeout_s or defaults.heartbeat_timeout_s,
     )
 
@@ -216,6 +217,11 @@ def _transfer_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--restarts", type=int,
         help="times a transfer the vehicle abandons is begun again (default 5)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-lookahead", action="store_true",
+        help="send an item only when the vehicle asks for it (default: a late request also "
+        "gets the next items offered, which MAVSDK, ArduPilot and PX4 accept when in line)",
     )  # fmt: skip
     parser.add_argument("--heartbeat-timeout-s", type=float, help="wait for HEARTBEAT (5 s)")
 

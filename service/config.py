@@ -55,12 +55,16 @@ class VehicleConfig(BaseModel):
     restarts: int = Field(
         default=5, ge=0, le=20, description="times an abandoned transfer is begun again"
     )
+    lookahead: bool = Field(
+        default=True, description="offer the next items when a request is late (false: only "
+        "when asked)",
+    )  # fmt: skip
 
     def transfer_settings(self) -> TransferSettings:
         """Return the transfer settings of uploads to this vehicle."""
         return TransferSettings(
             timeout_s=self.timeout_s, item_timeout_s=self.item_timeout_s,
-            retries=self.retries, restarts=self.restarts,
+            retries=self.retries, restarts=self.restarts, lookahead=self.lookahead,
         )  # fmt: skip
 
     @field_validator("connection")
@@ -119,7 +123,7 @@ class Settings(BaseSettings):
         default_factory=dict,
         description=(
             "vehicle name -> {connection, profile, description, timeout_s, item_timeout_s, "
-            "retries, restarts} that uploads go to"
+            "retries, restarts, lookahead} that uploads go to"
         ),
     )
 

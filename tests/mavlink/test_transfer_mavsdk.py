@@ -105,15 +105,25 @@ def test_a_lost_final_ack_is_settled_by_the_read_back() -> None:
 
 
 def test_an_abandoned_upload_starts_again_from_mission_count() -> None:
-    # Every request for item 9 in the first transfer is lost: MAVSDK gives up after 5.
+    # Item 9 never reaches MAVSDK until it has given up on the transfer (5 requests).
     items = mission(30)
+    results: list[list[tuple[str, int]]] = [[]]
+
+    def item_9_until_the_vehicle_gives_up(data: bytes) -> bool:
+        msgid = mavlink_frame(data)[0]
+        gave_up = any(r == "TIMEOUT" for r, _ in results[0])
+        return msgid == ITEM_INT and seq_of(data) == 9 and not gave_up
+
     settings = TransferSettings(timeout_s=0.5)  # wait 3 s of silence, not 9
-    with through_relay(drop_down=first_n(REQUEST_INT, 9, 5), settings=settings) as (client, v):
+    with through_relay(drop_up=item_9_until_the_vehicle_gives_up, settings=settings) as (
+        client, vehicle,
+    ):  # fmt: skip
+        results[0] = vehicle.incoming  # the list the server's callback appends to
         report = client.upload_verified(items)
     assert report.upload.transfers == 2
     assert "2 upload transfers" in report.summary()
     # (BUSY: a resent MISSION_COUNT while a transfer runs, which MAVSDK ignores)
-    assert [r for r, _ in v.results() if r != "BUSY"] == ["TIMEOUT", "SUCCESS"]
+    assert [r for r, _ in vehicle.results() if r != "BUSY"] == ["TIMEOUT", "SUCCESS"]
     assert wire_equal(items, list(report.received))
 
 
@@ -177,9 +187,20 @@ def _many(loss: float, seeds: range, duplicate: float = 0.0) -> list[tuple[bool,
 
 
 @pytest.mark.slow
-def test_ten_percent_loss_each_way_always_verifies() -> None:
+def test_ten_percent_loss_each_way_always_verifies_in_under_ten_seconds() -> None:
     runs = _many(0.10, range(20))
     assert all(ok for ok, _, _ in runs), [why for ok, _, why in runs if not ok]
+    # Waiting for the vehicle's own 0.5 s re-requests alone took 5-12 s here.
+    assert max(elapsed for _, elapsed, _ in runs) < 10.0, sorted(t for _, t, _ in runs)
+
+
+def test_without_lookahead_items_go_only_when_asked() -> None:
+    items = mission(60)
+    settings = TransferSettings(lookahead=False)
+    with through_relay(loss=0.1, seed=2, settings=settings) as (client, vehicle):
+        report = client.upload_verified(items)
+    assert wire_equal(items, list(report.received))
+    assert [r for r, _ in vehicle.results() if r != "BUSY"] == ["SUCCESS"]
 
 
 @pytest.mark.slow
