@@ -29,6 +29,7 @@ from mavlink.mission import (
     MissionOptions,
     VehicleProfile,
     build_mission,
+    build_missions,
     get_profile,
     mission_datum,
 )
@@ -54,6 +55,7 @@ __all__ = [
     "VehicleRejectedError",
     "VerificationError",
     "build_mission",
+    "build_missions",
     "diff_items",
     "from_message",
     "get_profile",

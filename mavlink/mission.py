@@ -465,6 +465,9 @@ class MissionOptions:
         ArduPilot home item), metres.
     leg_sample_spacing_m : float
         Spacing of the terrain samples used to check each leg, metres.
+    max_tolerance_m : float
+        How far `tolerance_m` may be raised, metres, when the mission would not fit the
+        vehicle otherwise (searched, smallest that fits); at most `tolerance_m` disables.
     """
 
     vertical_datum: str
@@ -477,6 +480,7 @@ class MissionOptions:
     capacity_items: int | None = None
     geoid_offset_m: float | None = None
     leg_sample_spacing_m: float = 10.0
+    max_tolerance_m: float = 25.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -656,13 +660,134 @@ def build_mission(
     DatumError
         The frame (or the ArduPilot home item) needs AMSL heights the datum cannot give.
     CapacityError
-        The mission needs more items than the vehicle stores.
+        The mission needs more items than the vehicle stores, even with the tolerance
+        raised to ``options.max_tolerance_m`` (:func:`build_missions` splits it then).
+
+    A mission over the vehicle's capacity at ``options.tolerance_m`` is built again with
+    the smallest tolerance up to ``options.max_tolerance_m`` that fits (a bisection on a
+    log scale, to 5 %); :attr:`Mission.notes` says so.
     """
     vehicle = get_profile(profile) if isinstance(profile, str) else profile
     lon = np.asarray(lon_deg, dtype=np.float64)
     lat = np.asarray(lat_deg, dtype=np.float64)
     ground = np.asarray(alt_m, dtype=np.float64)
     _check_path(lon, lat, ground)
+    home = (float(lon[0]), float(lat[0]), float(ground[0]))
+    return _fitted(lon, lat, ground, vehicle, options, terrain_height_m, home, True, True)
+
+
+def build_missions(
+    lon_deg: FloatArray,
+    lat_deg: FloatArray,
+    alt_m: FloatArray,
+    *,
+    profile: VehicleProfile | str,
+    options: MissionOptions,
+    terrain_height_m: TerrainHeightFn | None = None,
+) -> tuple[Mission, ...]:
+    """Like :func:`build_mission`, but a route too long for one mission becomes several.
+
+    When even the raised tolerance does not fit the vehicle, the dense path is cut at
+    equal lengths into consecutive parts, each a mission starting where the last one
+    ended: all keep the first path point as home (relative altitudes and ArduPilot's home
+    item refer to where the vehicle launched), only the first takes off, only the last
+    has the finish (RTL or land), and every part is checked as a whole mission is. Parts
+    are added until each fits. Returns one mission when one suffices.
+
+    Raises
+    ------
+    InvalidWaypointError, DatumError
+        As :func:`build_mission`.
+    CapacityError
+        Only if the vehicle cannot hold even a two-point part.
+    """
+    vehicle = get_profile(profile) if isinstance(profile, str) else profile
+    lon = np.asarray(lon_deg, dtype=np.float64)
+    lat = np.asarray(lat_deg, dtype=np.float64)
+    ground = np.asarray(alt_m, dtype=np.float64)
+    _check_path(lon, lat, ground)
+    home = (float(lon[0]), float(lat[0]), float(ground[0]))
+    try:
+        return (_fitted(lon, lat, ground, vehicle, options, terrain_height_m, home, True, True),)
+    except CapacityError as error:
+        needed = error.items
+    capacity = vehicle.capacity_items if options.capacity_items is None else options.capacity_items
+    xy_m = to_local_m(lon, lat, home[0], home[1])
+    along_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_m, axis=0).T))])
+    parts = max(2, math.ceil(needed / max(1, capacity - 4)))
+    while parts < len(lon):
+        # cut points: the path index nearest each equal share of the length
+        cuts = np.searchsorted(along_m, along_m[-1] * np.arange(1, parts) / parts)
+        bounds = np.unique(np.concatenate([[0], np.clip(cuts, 1, len(lon) - 2), [len(lon) - 1]]))
+        try:
+            missions = [
+                _fitted(
+                    lon[i : j + 1], lat[i : j + 1], ground[i : j + 1], vehicle, options,
+                    terrain_height_m, home, k == 0, k == len(bounds) - 2,
+                )
+                for k, (i, j) in enumerate(itertools.pairwise(bounds))
+            ]  # fmt: skip
+        except CapacityError:
+            parts = math.ceil(parts * 1.25)
+            continue
+        total = len(missions)
+        return tuple(
+            replace(m, notes=(*m.notes, f"part {k} of {total}: the route does not fit one mission"))
+            for k, m in enumerate(missions, start=1)
+        )
+    raise CapacityError(needed, capacity, "no split of the route fits the vehicle")
+
+
+def _fitted(
+    lon: FloatArray, lat: FloatArray, ground: FloatArray, vehicle: VehicleProfile,
+    options: MissionOptions, terrain_height_m: TerrainHeightFn | None,
+    home: tuple[float, float, float], first: bool, last: bool,
+) -> Mission:  # fmt: skip
+    """Build one mission, raising the tolerance (bisection) until it fits the vehicle."""
+
+    def build(tolerance_m: float) -> Mission:
+        return _build_one(
+            lon, lat, ground, vehicle, replace(options, tolerance_m=tolerance_m),
+            terrain_height_m, home, first, last,
+        )  # fmt: skip
+
+    try:
+        return build(options.tolerance_m)
+    except CapacityError as error:
+        if not options.max_tolerance_m > options.tolerance_m:
+            raise
+        first_error = error
+    lo, hi = options.tolerance_m, options.max_tolerance_m
+    try:
+        best = build(hi)
+    except CapacityError:
+        raise CapacityError(
+            first_error.items, first_error.capacity,
+            f"even at {hi:g} m tolerance (max_tolerance_m); build_missions splits it into "
+            "consecutive missions",
+        ) from None  # fmt: skip
+    while hi > 1.05 * lo:
+        mid = math.sqrt(lo * hi)
+        try:
+            best, hi = build(mid), mid
+        except CapacityError:
+            lo = mid
+    note = (
+        f"tolerance raised from {options.tolerance_m:g} m to {hi:.1f} m to fit "
+        f"{first_error.capacity} items"
+    )
+    return replace(best, notes=(*best.notes, note))
+
+
+def _build_one(
+    lon: FloatArray, lat: FloatArray, ground: FloatArray, vehicle: VehicleProfile,
+    options: MissionOptions, terrain_height_m: TerrainHeightFn | None,
+    home: tuple[float, float, float], first: bool, last: bool,
+) -> Mission:  # fmt: skip
+    """One mission for a checked path; `home` is (lon, lat, ground) of the launch point.
+
+    `first`: the mission takes off (aircraft); `last`: it has the finish action.
+    """
     if not options.tolerance_m > 0:
         raise InvalidWaypointError(f"tolerance_m must be > 0, got {options.tolerance_m}")
     if not options.leg_sample_spacing_m > 0:
@@ -682,6 +807,8 @@ def build_mission(
         raise InvalidWaypointError(
             f"{vehicle.name} cannot finish with {finish!r}; use {', '.join(vehicle.finishes)}"
         )
+    if not last:
+        finish = "none"  # a part that another one continues
     clearance_m = 0.0
     if vehicle.is_aircraft:
         clearance_m = (
@@ -722,7 +849,7 @@ def build_mission(
             waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity
         )
 
-    home_ground_m = float(ground[0])
+    home_ground_m = home[2]
     home_amsl = None if offset_m is None else home_ground_m - offset_m
 
     def frame_alt(target_m: float) -> float:
@@ -736,8 +863,8 @@ def build_mission(
         # float32 is what MISSION_ITEM_INT.z carries: files then hold what the vehicle stores.
         return ardupilot_alt_m(value) if vehicle.ardupilot_storage else float(np.float32(value))
 
-    home_lat = quantise_deg(lat0, limit_deg=90.0)
-    home_lon = quantise_deg(lon0, limit_deg=180.0)
+    home_lat = quantise_deg(home[1], limit_deg=90.0)
+    home_lon = quantise_deg(home[0], limit_deg=180.0)
     hold_s = float(
         round(options.hold_s) if vehicle.ardupilot_storage else np.float32(options.hold_s)
     )
@@ -755,7 +882,7 @@ def build_mission(
                 lon_deg=home_lon, alt_m=ardupilot_alt_m(home_amsl),
             )
         )  # fmt: skip
-    if vehicle.is_aircraft:
+    if vehicle.is_aircraft and first:
         items.append(
             MissionItem(
                 command=Command.NAV_TAKEOFF, frame=frame, lat_deg=home_lat, lon_deg=home_lon,
@@ -794,12 +921,12 @@ def build_mission(
     if finish == "rtl":
         items.append(MissionItem(command=Command.NAV_RETURN_TO_LAUNCH, frame=Frame.MISSION))
     elif finish == "land":
-        last = items[-1]
+        final = items[-1]
         # AP_Mission reports NAV_LAND param4 as +1/-1 (deepstall yaw direction), never 0.
         land_param4 = 1.0 if vehicle.ardupilot_storage else yaw
         items.append(
             MissionItem(
-                command=Command.NAV_LAND, frame=frame, lat_deg=last.lat_deg, lon_deg=last.lon_deg,
+                command=Command.NAV_LAND, frame=frame, lat_deg=final.lat_deg, lon_deg=final.lon_deg,
                 alt_m=frame_alt(waypoints[-1].ground_m) if frame is not Frame.GLOBAL_TERRAIN_ALT
                 else 0.0, param4=land_param4,
             )

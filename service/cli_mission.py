@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from mavlink import Frame, Mission, MissionItem, MissionOptions, build_mission, mission_datum
+from mavlink import Frame, Mission, MissionItem, MissionOptions, build_missions, mission_datum
 from mavlink.geojson import write_geojson
 from mavlink.mission import PROFILES
 from mavlink.plan_file import read_plan, write_plan
@@ -142,20 +142,28 @@ def cmd_mission(args: argparse.Namespace) -> int:
         clearance_m=args.clearance_m,
         frame=_FRAMES[args.frame] if args.frame else None,
         tolerance_m=args.tolerance_m,
+        max_tolerance_m=args.max_tolerance_m,
         speed_m_s=args.speed_m_s,
         finish=args.finish,
         geoid_offset_m=args.geoid_offset_m,
         capacity_items=args.capacity,
     )
     # --terrain-sampler none: legs are checked against the path's own elevations only.
-    mission = build_mission(lon, lat, elevation, profile=args.vehicle, options=options)
-    written = write_mission_files(Path(args.output), mission)
-    _say(
-        f"{mission.profile.name}: {len(mission.items)} items ({mission.waypoint_count} waypoints,"
-        f" max cross-track {mission.max_cross_track_m:.1f} m,"
-        f" {mission.clearance_waypoints_added} added for clearance)\n",
-        err=True,
-    )
+    missions = build_missions(lon, lat, elevation, profile=args.vehicle, options=options)
+    written: list[Path] = []
+    for k, mission in enumerate(missions, start=1):
+        stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
+        written += write_mission_files(Path(args.output), mission, stem=stem)
+        part = f" part {k} of {len(missions)}" if len(missions) > 1 else ""
+        _say(
+            f"{mission.profile.name}{part}: {len(mission.items)} items"
+            f" ({mission.waypoint_count} waypoints,"
+            f" max cross-track {mission.max_cross_track_m:.1f} m,"
+            f" {mission.clearance_waypoints_added} added for clearance)\n",
+            err=True,
+        )
+        for note in mission.notes:
+            _say(f"  {note}\n", err=True)
     for path in written:
         _say(f"{path}\n")
     return 0
@@ -243,6 +251,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     mission.add_argument("--clearance-m", type=float, help="aircraft height above terrain")
     mission.add_argument("--tolerance-m", type=float, default=5.0,
                          help="max cross-track deviation from the path (default 5 m)")  # fmt: skip
+    mission.add_argument(
+        "--max-tolerance-m", type=float, default=25.0,
+        help="how far the tolerance may be raised to fit the vehicle (default 25 m); beyond "
+        "it the route is split into consecutive missions mission_01, mission_02, ...",
+    )  # fmt: skip
     mission.add_argument("--frame", choices=list(_FRAMES), help="altitude frame")
     mission.add_argument("--speed-m-s", type=float, help="mission speed (0: none)")
     mission.add_argument("--finish", choices=["none", "rtl", "land"])

@@ -11,7 +11,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 import mavlink
-from mavlink import PROFILES, MissionOptions, get_profile, mission_datum
+from mavlink import PROFILES, MissionError, MissionOptions, get_profile, mission_datum
 from planner import FeatureLines, Mesh, Terrain
 from planner.export import plan_geojson
 from planner.geo import parse_crs
@@ -198,28 +198,46 @@ def run_plan(
         "mean_edge_length_m": round(model.mesh.mean_edge_length_m, 3),
         "feature_lines": feature_line_summary(model.features),
     }
-    mission_files: list[Path] = []
-    if vehicle is not None:
-        progress("mission", 0.0)
-        mission = build_vehicle_mission(path, model, vehicle, clearance_m)
-        mission_files = write_mission_files(out_dir, mission)
-        report["mission"] = {
-            "vehicle": vehicle,
-            "items": len(mission.items),
-            "vertical_datum": mission.vertical_datum,
-            "files": [p.name for p in mission_files],
-        }
+    # The path and its report are written before the mission is built, so a mission
+    # error never loses the plan; the report then names the error.
     atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
     progress("picture", 0.0)
     picture = write_preview(preview or out_dir / "preview.png", model, path, request, title=title)
+    mission_files: list[Path] = []
+    if vehicle is not None:
+        progress("mission", 0.0)
+        try:
+            missions = build_vehicle_mission(path, model, vehicle, clearance_m)
+        except MissionError as exc:
+            report["mission_error"] = {"code": exc.code, "detail": str(exc)}
+            atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
+            progress.close()
+            raise
+        for k, mission in enumerate(missions, start=1):
+            stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
+            mission_files += write_mission_files(out_dir, mission, stem=stem)
+        report["mission"] = {
+            "vehicle": vehicle,
+            "parts": len(missions),
+            "items": [len(m.items) for m in missions] if len(missions) > 1
+            else len(missions[0].items),
+            "vertical_datum": missions[0].vertical_datum,
+            "files": [p.name for p in mission_files],
+            "notes": [note for m in missions for note in m.notes],
+        }  # fmt: skip
+        atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)
 
 
 def build_vehicle_mission(
     path: PlannedPath, model: TerrainModel, vehicle: str, clearance_m: float | None
-) -> Any:
-    """Build the path's mission for `vehicle`, legs checked against the tile's terrain."""
+) -> tuple[Any, ...]:
+    """Build the path's missions for `vehicle`, legs checked against the tile's terrain.
+
+    One mission, or consecutive parts when the route does not fit the vehicle
+    (:func:`mavlink.build_missions`).
+    """
     georef = model.mesh.georef
     assert georef is not None
     locator = model.locator
@@ -234,7 +252,7 @@ def build_vehicle_mission(
     options = MissionOptions(
         vertical_datum=mission_datum(path.vertical_datum), clearance_m=clearance_m
     )
-    return mavlink.build_mission(
+    return mavlink.build_missions(
         path.lon_deg,
         path.lat_deg,
         path.xyz_m[:, 2],

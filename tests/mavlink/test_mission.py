@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,7 +23,9 @@ from mavlink.mission import (
     MissionOptions,
     ardupilot_alt_m,
     build_mission,
+    build_missions,
     get_profile,
+    max_cross_track_m,
     quantise_deg,
 )
 
@@ -188,10 +191,67 @@ def test_cross_track_bound_and_capacity() -> None:
         dist = np.linalg.norm(path[None] - (a + tt * ab), axis=-1).min(axis=0)
         assert dist.max() <= tol + 0.05  # + degE7 rounding (1 cm)
         assert m.max_cross_track_m <= tol
-    options = MissionOptions(vertical_datum="MSL", tolerance_m=1.0, capacity_items=40)
+    fixed = MissionOptions(vertical_datum="MSL", tolerance_m=1.0, capacity_items=40,
+                           max_tolerance_m=1.0)  # fmt: skip
     with pytest.raises(CapacityError, match="raise tolerance_m") as info:
-        build_mission(lon, lat, ground, profile="px4-rover", options=options)
+        build_mission(lon, lat, ground, profile="px4-rover", options=fixed)
     assert info.value.capacity == 40
+
+
+def _wiggle(n: int = 2001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.linspace(0.0, 1.0, n)
+    lon, lat = 8.0 + 0.05 * t, 47.0 + 0.002 * np.sin(40 * np.pi * t)  # 20 wiggles of ~220 m
+    return lon, lat, np.full_like(t, 100.0)
+
+
+def test_a_mission_over_capacity_raises_its_tolerance_as_little_as_needed() -> None:
+    lon, lat, ground = _wiggle()
+    options = MissionOptions(vertical_datum="MSL", tolerance_m=1.0, capacity_items=60,
+                             max_tolerance_m=200.0)  # fmt: skip
+    m = build_mission(lon, lat, ground, profile="px4-rover", options=options)
+    assert len(m.items) <= 60
+    assert any("tolerance raised from 1 m" in note for note in m.notes)
+    raised = m.max_cross_track_m
+    # the smallest that fits, to the search's 5 %: a bit less does not fit
+    tighter = replace(options, tolerance_m=raised * 0.9, max_tolerance_m=raised * 0.9)
+    with pytest.raises(CapacityError):
+        build_mission(lon, lat, ground, profile="px4-rover", options=tighter)
+    # beyond max_tolerance_m it refuses, naming the way out
+    capped = replace(options, max_tolerance_m=2.0)
+    with pytest.raises(CapacityError, match="splits it into consecutive missions"):
+        build_mission(lon, lat, ground, profile="px4-rover", options=capped)
+
+
+@pytest.mark.parametrize("profile", ["px4-rover", "ardupilot-copter", "ardupilot-plane"])
+def test_a_route_too_long_for_one_mission_is_split_into_consecutive_ones(profile: str) -> None:
+    lon, lat, ground = _wiggle()
+    options = MissionOptions(vertical_datum="EGM96 geoid", tolerance_m=1.0, capacity_items=40,
+                             max_tolerance_m=1.0)  # fmt: skip
+    parts = build_missions(lon, lat, ground, profile=profile, options=options)
+    assert len(parts) >= 3
+    whole = build_mission(lon, lat, ground, profile=profile,
+                          options=replace(options, capacity_items=10_000))  # fmt: skip
+    positions = []
+    for k, part in enumerate(parts):
+        assert len(part.items) <= 40
+        assert (part.home_lat_deg, part.home_lon_deg) == (whole.home_lat_deg, whole.home_lon_deg)
+        commands = [it.command for it in part.items]
+        assert (Command.NAV_TAKEOFF in commands) == (k == 0 and part.profile.is_aircraft)
+        finishes = Command.NAV_RETURN_TO_LAUNCH in commands or Command.NAV_LAND in commands
+        assert finishes == (k == len(parts) - 1 and whole.items[-1].command in (
+            Command.NAV_RETURN_TO_LAUNCH, Command.NAV_LAND))  # fmt: skip
+        skip = 1 if part.profile.home_item else 0  # ArduPilot's home item at seq 0
+        wps = [(it.lat_deg, it.lon_deg, it.alt_m) for it in part.items
+               if it.command == Command.NAV_WAYPOINT][skip:]  # fmt: skip
+        positions.append(wps)
+        assert f"part {k + 1} of {len(parts)}" in part.notes[-1]
+    for before, after in itertools.pairwise(positions):
+        assert before[-1] == after[0]  # each part starts where the last one ended
+    # same tolerance as one mission would have: every path point near a leg of some part
+    legs = np.array([(lo, la) for wps in positions for la, lo, _ in wps])
+    path = to_local_m(lon, lat, lon[0], lat[0])
+    flown = to_local_m(legs[:, 0], legs[:, 1], lon[0], lat[0])
+    assert max_cross_track_m(path, flown) <= 1.0 + 0.05
 
 
 def hill(lon: np.ndarray, lat: np.ndarray) -> np.ndarray:

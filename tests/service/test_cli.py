@@ -146,6 +146,21 @@ def test_plan_takes_western_coordinates_as_typed(tmp_path):
     assert "Traceback" not in bad.stderr + off.stderr
 
 
+def test_a_mission_error_keeps_the_path_and_the_report(tmp_path):
+    out = tmp_path / "plan"
+    result = run(
+        "plan", "demo", "--start", "-84.30,36.60", "--goal", "-84.20,36.55", "--tactic",
+        "covert", "--vehicle", "ardupilot-copter", "--clearance-m", "-5", "-o", str(out), "-q",
+    )  # fmt: skip
+    assert result.returncode != 0
+    assert "clearance_m must be > 0" in result.stderr.splitlines()[-1]
+    assert "Traceback" not in result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["mission_error"]["code"] == "invalid_waypoint"
+    assert report["report"]["length_m"] > 0 and (out / "path.geojson").is_file()
+    assert (out / "preview.png").is_file() and not (out / "mission.waypoints").exists()
+
+
 def test_plan_for_an_aircraft_on_a_geotiff_without_a_datum(tmp_path):
     """A user's GeoTIFF rarely names its vertical datum: the mission still comes out.
 

@@ -1,6 +1,8 @@
 from __future__ import annotations
 
 import argparse
+import io
+import itertools
 import json
 from pathlib import Path
 
@@ -129,3 +131,23 @@ def test_upload_to_mavsdk_through_a_lossy_link_says_how_it_went(
     assert "final MISSION_ACK was lost: confirmed by reading the mission back" in captured.out
     assert "upload: " in captured.err and "resent" in captured.err
     assert [r for r, _ in vehicle.results() if r != "BUSY"] == ["SUCCESS"]
+
+
+def test_a_route_too_long_for_the_vehicle_becomes_consecutive_missions(
+    path_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "parts"
+    tight = ("--tolerance-m", "0.05", "--max-tolerance-m", "0.05", "--capacity", "12")
+    assert run("mission", str(path_file), "--vehicle", "px4-rover", "-o", str(out), *tight) == 0
+    err = capsys.readouterr().err
+    parts = sorted(out.glob("mission_*.waypoints"))
+    assert len(parts) >= 2 and not (out / "mission.waypoints").exists()
+    assert "part 1 of" in err
+    files = [read_qgc_wpl(io.StringIO(p.read_text())) for p in parts]
+    assert all(len(items) <= 12 for items in files)
+    for before, after in itertools.pairwise(files):
+        last = [it for it in before if it.is_positional][-1]
+        first = next(it for it in after if it.is_positional)
+        assert (last.lat_deg, last.lon_deg) == (first.lat_deg, first.lon_deg)
+    for part in parts:  # QGC's .plan beside every .waypoints
+        assert read_plan(io.StringIO(part.with_suffix(".plan").read_text())).upload_items
