@@ -235,6 +235,12 @@ class VehicleProfile:
         Height above the terrain flown by aircraft when the options give none, metres.
     ardupilot_storage : bool
         Quantise values as ArduPilot stores them (integer params, centimetre altitudes).
+    max_climb_deg, max_descent_deg : float
+        Steepest climb and descent flown between waypoints (aircraft), degrees: the
+        autopilot's default climb and sink rates at the cruise speed (ArduCopter
+        WPNAV_SPEED_UP 2.5 / WPNAV_SPEED_DN 1.5 m/s, PX4 MPC_Z_V_AUTO_UP 3 /
+        MPC_Z_V_AUTO_DN 1.5 m/s, ArduPlane TECS_CLMB_MAX / TECS_SINK_MAX and PX4
+        FW_T_CLMB_MAX / FW_T_SINK_MAX 5 m/s); 90 for ground vehicles.
     description : str
         One line for ``--help``.
     """
@@ -260,6 +266,8 @@ class VehicleProfile:
     default_clearance_m: float
     ardupilot_storage: bool
     description: str
+    max_climb_deg: float = 90.0
+    max_descent_deg: float = 90.0
 
     @property
     def is_aircraft(self) -> bool:
@@ -301,6 +309,7 @@ PROFILES: dict[str, VehicleProfile] = {
             acceptance_radius_m=2.0, per_item_acceptance_radius=False, hold_supported=True,
             cruise_speed_m_s=5.0, hover_speed_m_s=5.0, speed_type=1, takeoff_pitch_deg=0.0,
             default_clearance_m=40.0, ardupilot_storage=True,
+            max_climb_deg=26.6, max_descent_deg=16.7,  # 2.5 / 1.5 m/s at 5 m/s
             description="ArduCopter: takeoff, clearance AGL (relative/AMSL/terrain frame), RTL",
         ),
         VehicleProfile(
@@ -312,6 +321,7 @@ PROFILES: dict[str, VehicleProfile] = {
             acceptance_radius_m=30.0, per_item_acceptance_radius=True, hold_supported=False,
             cruise_speed_m_s=15.0, hover_speed_m_s=15.0, speed_type=0, takeoff_pitch_deg=15.0,
             default_clearance_m=80.0, ardupilot_storage=True,
+            max_climb_deg=18.4, max_descent_deg=18.4,  # 5 / 5 m/s at 15 m/s
             description="ArduPlane: takeoff (15 deg pitch), clearance AGL, RTL",
         ),
         VehicleProfile(
@@ -332,6 +342,7 @@ PROFILES: dict[str, VehicleProfile] = {
             acceptance_radius_m=2.0, per_item_acceptance_radius=True, hold_supported=True,
             cruise_speed_m_s=5.0, hover_speed_m_s=5.0, speed_type=1, takeoff_pitch_deg=0.0,
             default_clearance_m=40.0, ardupilot_storage=False,
+            max_climb_deg=31.0, max_descent_deg=16.7,  # 3 / 1.5 m/s at 5 m/s
             description="PX4 multicopter: takeoff, clearance AGL (relative/AMSL), RTL",
         ),
         VehicleProfile(
@@ -342,6 +353,7 @@ PROFILES: dict[str, VehicleProfile] = {
             acceptance_radius_m=30.0, per_item_acceptance_radius=True, hold_supported=False,
             cruise_speed_m_s=15.0, hover_speed_m_s=15.0, speed_type=0, takeoff_pitch_deg=15.0,
             default_clearance_m=80.0, ardupilot_storage=False,
+            max_climb_deg=18.4, max_descent_deg=18.4,  # 5 / 5 m/s at 15 m/s
             description="PX4 fixed-wing: takeoff (15 deg pitch), clearance AGL, RTL",
         ),
     )
@@ -468,6 +480,9 @@ class MissionOptions:
     max_tolerance_m : float
         How far `tolerance_m` may be raised, metres, when the mission would not fit the
         vehicle otherwise (searched, smallest that fits); at most `tolerance_m` disables.
+    max_climb_deg, max_descent_deg : float or None
+        Steepest climb and descent of an aircraft between waypoints, degrees; None = the
+        profile's. Not enforced in the terrain frame (the autopilot follows the terrain).
     """
 
     vertical_datum: str
@@ -481,6 +496,8 @@ class MissionOptions:
     geoid_offset_m: float | None = None
     leg_sample_spacing_m: float = 10.0
     max_tolerance_m: float = 25.0
+    max_climb_deg: float | None = None
+    max_descent_deg: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -509,6 +526,11 @@ class Mission:
         Waypoints inserted to keep every leg above terrain + clearance.
     legs_raised : int
         Short legs whose end altitudes were raised instead.
+    min_agl_m, mean_agl_m : float or None
+        Lowest and mean height of the flown legs above the terrain samples, metres
+        (aircraft, relative and AMSL frames; None otherwise).
+    steepest_climb_deg, steepest_descent_deg : float or None
+        Of the flown legs, degrees (same cases).
     """
 
     items: tuple[MissionItem, ...]
@@ -524,6 +546,10 @@ class Mission:
     clearance_waypoints_added: int = 0
     legs_raised: int = 0
     notes: tuple[str, ...] = field(default=())
+    min_agl_m: float | None = None
+    mean_agl_m: float | None = None
+    steepest_climb_deg: float | None = None
+    steepest_descent_deg: float | None = None
 
 
 # --- quantisation ------------------------------------------------------------------------
@@ -844,10 +870,23 @@ def _build_one(
         for i, g in zip(kept, ground_kept, strict=True)
     ]
     added = raised = 0
+    flight: _FlightProfile | None = None
     if vehicle.is_aircraft and frame is not Frame.GLOBAL_TERRAIN_ALT:
         waypoints, added, raised = _keep_legs_clear(
             waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity
         )
+        climb = vehicle.max_climb_deg if options.max_climb_deg is None else options.max_climb_deg
+        descent = (
+            vehicle.max_descent_deg if options.max_descent_deg is None else options.max_descent_deg
+        )
+        for name, value in (("max_climb_deg", climb), ("max_descent_deg", descent)):
+            if not 0.0 < value <= 90.0:
+                raise InvalidWaypointError(f"{name} must be in (0, 90], got {value}")
+        waypoints, flight = _limit_climb(
+            waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity,
+            climb, descent,
+        )  # fmt: skip
+        added = sum(1 for w in waypoints if not float(w.path_index).is_integer())
 
     home_ground_m = home[2]
     home_amsl = None if offset_m is None else home_ground_m - offset_m
@@ -950,6 +989,10 @@ def _build_one(
         max_cross_track_m=max_cross_track_m(xy_m, flown),
         clearance_waypoints_added=added,
         legs_raised=raised,
+        min_agl_m=None if flight is None else flight.min_agl_m,
+        mean_agl_m=None if flight is None else flight.mean_agl_m,
+        steepest_climb_deg=None if flight is None else flight.steepest_climb_deg,
+        steepest_descent_deg=None if flight is None else flight.steepest_descent_deg,
     )
 
 
@@ -1050,6 +1093,163 @@ def _keep_legs_clear(
                 len(waypoints), capacity, "terrain clearance needs too many extra waypoints"
             )
     return waypoints, added, raised
+
+
+@dataclass(frozen=True)
+class _FlightProfile:
+    min_agl_m: float
+    mean_agl_m: float
+    steepest_climb_deg: float
+    steepest_descent_deg: float
+
+
+def lowest_profile_m(
+    along_m: FloatArray, floor_m: FloatArray, climb_deg: float, descent_deg: float
+) -> FloatArray:
+    """Return the lowest altitude profile above `floor_m` whose slopes respect both limits.
+
+    Parameters
+    ----------
+    along_m : ndarray of shape (S,), float64
+        Distance along the track, metres, non-decreasing.
+    floor_m : ndarray of shape (S,), float64
+        Lowest allowed altitude at each sample (terrain + clearance), metres.
+    climb_deg, descent_deg : float
+        Steepest climb and descent, degrees in (0, 90].
+
+    Returns
+    -------
+    ndarray of shape (S,), float64
+        ``p >= floor`` with ``p[j] - p[i] <= tan(climb) (s[j] - s[i])`` and
+        ``p[i] - p[j] <= tan(descent) (s[j] - s[i])`` for i < j; pointwise the lowest such
+        profile: it climbs as late and descends as early as the limits allow.
+
+    Both constraints are difference constraints, so the lowest solution is the max-plus
+    closure: a reverse running maximum (climb early enough for every later floor) and a
+    forward one (never descend faster than allowed), each one cumulative-max pass.
+    """
+    c = math.tan(math.radians(min(climb_deg, 89.999)))
+    d = math.tan(math.radians(min(descent_deg, 89.999)))
+    s = np.asarray(along_m, dtype=np.float64)
+    f = np.asarray(floor_m, dtype=np.float64)
+    climbed = c * s + np.maximum.accumulate((f - c * s)[::-1])[::-1]
+    return np.asarray(-d * s + np.maximum.accumulate(climbed + d * s))
+
+
+def _track_samples(
+    waypoints: list[_Waypoint], path_m: FloatArray, path_ground_m: FloatArray,
+    options: MissionOptions, terrain_height_m: TerrainHeightFn | None, lon0: float,
+    lat0: float,
+) -> tuple[list[tuple[FloatArray, FloatArray]], FloatArray]:  # fmt: skip
+    """Sample every leg; return ``[(points_m (S_k, 2), fraction (S_k,))]`` and the terrain.
+
+    With `terrain_height_m`: every ``leg_sample_spacing_m``, the terrain of all samples from
+    one call. Without: the dense path points between the two waypoints (projected on the
+    leg) with their own heights, as :func:`_keep_legs_clear` checks them.
+    """
+    if terrain_height_m is not None:
+        legs = [
+            sample_leg_m(a.xy_m, b.xy_m, options.leg_sample_spacing_m)
+            for a, b in itertools.pairwise(waypoints)
+        ]
+        points_m = np.concatenate([p for p, _ in legs])
+        s_lon, s_lat = from_local_m(points_m, lon0, lat0)
+        terrain_m = np.asarray(terrain_height_m(s_lon, s_lat), dtype=np.float64)
+        if terrain_m.shape != (len(points_m),) or not np.all(np.isfinite(terrain_m)):
+            raise InvalidWaypointError("terrain_height_m returned a bad array for the legs")
+        return legs, terrain_m
+    legs, heights = [], []
+    index = np.arange(len(path_ground_m), dtype=np.float64)
+    for a, b in itertools.pairwise(waypoints):
+        lo, hi = math.floor(a.path_index) + 1, math.ceil(b.path_index)
+        inner = path_m[lo:hi] if hi > lo else np.empty((0, 2))
+        ab = b.xy_m - a.xy_m
+        length2 = float(ab @ ab)
+        along = (inner - a.xy_m) @ ab / length2 if length2 > 0 else np.zeros(len(inner))
+        fraction = np.concatenate([[0.0], np.clip(along, 0.0, 1.0), [1.0]])
+        order = np.argsort(fraction, kind="stable")
+        legs.append((np.vstack([a.xy_m, inner, b.xy_m])[order], fraction[order]))
+        ends = np.interp([a.path_index, b.path_index], index, path_ground_m)
+        inner_h = path_ground_m[lo:hi] if hi > lo else np.empty(0)
+        heights.append(np.concatenate([[ends[0]], inner_h, [ends[1]]])[order])
+    return legs, np.concatenate(heights)
+
+
+def _limit_climb(
+    waypoints: list[_Waypoint], path_m: FloatArray, path_ground_m: FloatArray,
+    clearance_m: float,
+    options: MissionOptions, terrain_height_m: TerrainHeightFn | None, lon0: float,
+    lat0: float, capacity: int, climb_deg: float, descent_deg: float,
+) -> tuple[list[_Waypoint], _FlightProfile]:  # fmt: skip
+    """Fly the lowest profile that keeps the clearance and respects the climb limits.
+
+    The floor is terrain + clearance at samples along every leg (and each waypoint's
+    target); :func:`lowest_profile_m` lifts it into a flyable profile and the waypoints
+    take its altitudes. A chord of a slope-limited profile is itself within the limits,
+    so where a leg's straight line dips below the floor, or rises more than
+    ``options.tolerance_m`` above the profile, a waypoint is added on the profile at the
+    worst sample, until every leg keeps the clearance and follows the profile.
+    """
+    slack_m = 0.01
+    while True:
+        legs, terrain = _track_samples(
+            waypoints, path_m, path_ground_m, options, terrain_height_m, lon0, lat0
+        )
+        lengths = np.array([float(np.hypot(*(b.xy_m - a.xy_m))) for a, b in
+                            itertools.pairwise(waypoints)])  # fmt: skip
+        starts = np.concatenate([[0.0], np.cumsum(lengths)])
+        along = np.concatenate([starts[k] + f * lengths[k] for k, (_, f) in enumerate(legs)])
+        floor = terrain + clearance_m
+        ends = np.cumsum([len(f) for _, f in legs])
+        first = np.concatenate([[0], ends[:-1]])
+        # each waypoint's own target (raised legs, clearance already kept) is a floor too
+        floor[first] = np.maximum(floor[first], [w.target_m for w in waypoints[:-1]])
+        floor[ends - 1] = np.maximum(floor[ends - 1], [w.target_m for w in waypoints[1:]])
+        profile = lowest_profile_m(along, floor, climb_deg, descent_deg)
+        for k, w in enumerate(waypoints[:-1]):
+            w.target_m = float(profile[first[k]])
+        waypoints[-1].target_m = float(profile[-1])
+        inserted = False
+        for k in range(len(legs) - 1, -1, -1):  # from the end: indices ahead stay valid
+            a, b = waypoints[k], waypoints[k + 1]
+            points_m, fraction = legs[k]
+            chord = a.target_m + fraction * (b.target_m - a.target_m)
+            lo, hi = first[k], ends[k]
+            deficit = floor[lo:hi] - chord
+            worst = int(np.argmax(deficit))
+            if not (deficit[worst] > slack_m and 0.0 < fraction[worst] < 1.0):
+                # no dip below the floor: does the leg fly needlessly high (a chord over a
+                # convex stretch, e.g. a late climb)? keep within tolerance_m of the profile
+                excess = chord - profile[lo:hi]
+                worst = int(np.argmax(excess))
+                if excess[worst] <= options.tolerance_m:
+                    continue
+            if 0.0 < fraction[worst] < 1.0:
+                at = float(fraction[worst])
+                waypoints.insert(k + 1, _Waypoint(
+                    xy_m=points_m[worst], ground_m=float(terrain[lo + worst]),
+                    target_m=float(profile[lo + worst]),
+                    path_index=a.path_index + at * (b.path_index - a.path_index),
+                ))  # fmt: skip
+                inserted = True
+        if len(waypoints) > capacity:
+            raise CapacityError(
+                len(waypoints), capacity, "the climb limits need too many extra waypoints"
+            )
+        if not inserted:
+            break
+    flown = np.concatenate([
+        a.target_m + f * (b.target_m - a.target_m)
+        for (a, b), (_, f) in zip(itertools.pairwise(waypoints), legs, strict=True)
+    ])  # fmt: skip
+    rise = np.diff([w.target_m for w in waypoints])
+    angle = np.degrees(np.arctan2(rise, np.maximum(lengths, 1e-9)))
+    return waypoints, _FlightProfile(
+        min_agl_m=float(np.min(flown - terrain)),
+        mean_agl_m=float(np.mean(flown - terrain)),
+        steepest_climb_deg=float(max(0.0, angle.max())),
+        steepest_descent_deg=float(max(0.0, -angle.min())),
+    )
 
 
 def check_emittable(items: Sequence[MissionItem]) -> None:

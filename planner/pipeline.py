@@ -132,6 +132,22 @@ class TerrainModel:
         """The grid that sight lines run over (:attr:`sight`, or one made from the mesh)."""
         return self.sight if self.sight is not None else SightGrid.from_mesh(self.mesh)
 
+    def terrain_heights(self, xy_m: FloatArray, *, off_tile_m: float) -> FloatArray:
+        """(N,) terrain height under local points `xy_m` (N, 2), metres, for clearance checks.
+
+        The higher of the mesh's raw heights (linear on its triangles) and the raw source
+        grid read bilinearly (:attr:`sight_grid`, what sight lines run over): between two
+        DEM posts neither reading is the truth, and an aircraft must clear both. Points off
+        the terrain or on no-data get `off_tile_m`.
+        """
+        xy = np.atleast_2d(np.asarray(xy_m, dtype=np.float64))
+        on_mesh = self.locator.interpolate(self.mesh.raw_z_m, xy)
+        grid = self.sight_grid
+        rc = grid.index_of(xy)
+        on_grid = np.where(grid.inside(rc), grid.height_at(rc), -np.inf)
+        height = np.fmax(on_mesh, on_grid)  # fmax: a NaN (off the mesh) yields the other
+        return np.where(np.isfinite(height), height, off_tile_m)
+
     def viewshed(self, observer: Observer, options: SightOptions) -> BoolArray:
         """(H, W) bool: the cells `observer` sees a target on, computed once per observer."""
         cache: dict[tuple[Observer, SightOptions], BoolArray] = self.__dict__.setdefault(

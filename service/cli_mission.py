@@ -143,6 +143,8 @@ def cmd_mission(args: argparse.Namespace) -> int:
         frame=_FRAMES[args.frame] if args.frame else None,
         tolerance_m=args.tolerance_m,
         max_tolerance_m=args.max_tolerance_m,
+        max_climb_deg=args.max_climb_deg,
+        max_descent_deg=args.max_descent_deg,
         speed_m_s=args.speed_m_s,
         finish=args.finish,
         geoid_offset_m=args.geoid_offset_m,
@@ -249,6 +251,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                          help="vehicle profile: " + ", ".join(PROFILES))  # fmt: skip
     mission.add_argument("-o", "--output", required=True, metavar="OUT_DIR")
     mission.add_argument("--clearance-m", type=float, help="aircraft height above terrain")
+    for kind in ("climb", "descent"):
+        mission.add_argument(
+            f"--max-{kind}-deg", type=float, default=None,
+            help=f"steepest {kind} an aircraft flies between waypoints, degrees (default: the "
+            "profile's)",
+        )  # fmt: skip
     mission.add_argument("--tolerance-m", type=float, default=5.0,
                          help="max cross-track deviation from the path (default 5 m)")  # fmt: skip
     mission.add_argument(

@@ -179,6 +179,8 @@ def run_plan(
     progress: TerminalProgress,
     preview: Path | None = None,
     title: str | None = None,
+    max_climb_deg: float | None = None,
+    max_descent_deg: float | None = None,
 ) -> tuple[PlannedPath, PlanOutputs]:
     """Plan on a prepared tile; write path.geojson, report.json, preview.png, missions."""
     path = plan_path(model, request, progress=progress)
@@ -207,7 +209,10 @@ def run_plan(
     if vehicle is not None:
         progress("mission", 0.0)
         try:
-            missions = build_vehicle_mission(path, model, vehicle, clearance_m)
+            missions = build_vehicle_mission(
+                path, model, vehicle, clearance_m,
+                max_climb_deg=max_climb_deg, max_descent_deg=max_descent_deg,
+            )  # fmt: skip
         except MissionError as exc:
             report["mission_error"] = {"code": exc.code, "detail": str(exc)}
             atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
@@ -225,13 +230,30 @@ def run_plan(
             "files": [p.name for p in mission_files],
             "notes": [note for m in missions for note in m.notes],
         }  # fmt: skip
+        if missions[0].min_agl_m is not None:  # aircraft: the flown profile
+            report["mission"]["flight"] = {
+                "min_height_above_terrain_m": round(min(m.min_agl_m or 0.0 for m in missions), 2),
+                "mean_height_above_terrain_m": round(
+                    float(np.mean([m.mean_agl_m or 0.0 for m in missions])), 2
+                ),
+                "steepest_climb_deg": round(max(m.steepest_climb_deg or 0.0 for m in missions), 2),
+                "steepest_descent_deg": round(
+                    max(m.steepest_descent_deg or 0.0 for m in missions), 2
+                ),
+            }
         atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)
 
 
 def build_vehicle_mission(
-    path: PlannedPath, model: TerrainModel, vehicle: str, clearance_m: float | None
+    path: PlannedPath,
+    model: TerrainModel,
+    vehicle: str,
+    clearance_m: float | None,
+    *,
+    max_climb_deg: float | None = None,
+    max_descent_deg: float | None = None,
 ) -> tuple[Any, ...]:
     """Build the path's missions for `vehicle`, legs checked against the tile's terrain.
 
@@ -240,18 +262,16 @@ def build_vehicle_mission(
     """
     georef = model.mesh.georef
     assert georef is not None
-    locator = model.locator
-    raw = model.mesh.raw_z_m
+    off_tile_m = float(np.max(path.xyz_m[:, 2]))  # the API's rule: the path's highest ground
 
     def terrain_height_m(lon_deg: np.ndarray, lat_deg: np.ndarray) -> np.ndarray:
         x, y = georef.frame.from_lonlat(lon_deg, lat_deg)
-        z = locator.interpolate(raw, np.column_stack([x, y]))
-        # off the tile the mission's own heights are all there is: treat as no obstacle
-        return np.where(np.isfinite(z), z, -np.inf)
+        return model.terrain_heights(np.column_stack([x, y]), off_tile_m=off_tile_m)
 
     options = MissionOptions(
-        vertical_datum=mission_datum(path.vertical_datum), clearance_m=clearance_m
-    )
+        vertical_datum=mission_datum(path.vertical_datum), clearance_m=clearance_m,
+        max_climb_deg=max_climb_deg, max_descent_deg=max_descent_deg,
+    )  # fmt: skip
     return mavlink.build_missions(
         path.lon_deg,
         path.lat_deg,
@@ -315,6 +335,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         out,
         vehicle=args.vehicle,
         clearance_m=args.clearance_m,
+        max_climb_deg=args.max_climb_deg,
+        max_descent_deg=args.max_descent_deg,
         progress=progress,
         preview=Path(args.preview) if args.preview else None,
         title=f"{request.tactic.value} path on {Path(args.terrain).name}",
@@ -543,7 +565,18 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="aircraft height above terrain (default: the profile's)",
     )
+    add_climb_options(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+
+
+def add_climb_options(parser: argparse.ArgumentParser) -> None:
+    """``--max-climb-deg`` and ``--max-descent-deg`` (aircraft), for plan and mission."""
+    for kind in ("climb", "descent"):
+        parser.add_argument(
+            f"--max-{kind}-deg", type=float, default=None,
+            help=f"steepest {kind} an aircraft flies between waypoints, degrees (default: the "
+            "profile's, from its autopilot's default rates at cruise speed)",
+        )  # fmt: skip
 
 
 def register(subparsers: Any, add_terrain_options: Any) -> None:

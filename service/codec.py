@@ -173,11 +173,15 @@ _MISSION_SCALARS = (
     "clearance_waypoints_added",
     "legs_raised",
 )
+# the flown profile of aircraft (None for ground vehicles; absent in results stored before)
+_MISSION_FLIGHT = ("min_agl_m", "mean_agl_m", "steepest_climb_deg", "steepest_descent_deg")
 
 
 def mission_to_dict(mission: Mission) -> dict[str, Any]:
     """Return `mission` as JSON-ready data (NaN params stay NaN: dump with allow_nan)."""
-    out: dict[str, Any] = {name: getattr(mission, name) for name in _MISSION_SCALARS}
+    out: dict[str, Any] = {
+        name: getattr(mission, name) for name in (*_MISSION_SCALARS, *_MISSION_FLIGHT)
+    }
     out["profile"] = mission.profile.name
     out["frame"] = int(mission.frame)
     out["notes"] = list(mission.notes)
@@ -195,4 +199,8 @@ def mission_from_dict(data: dict[str, Any]) -> Mission:
         frame=Frame(data["frame"]),
         notes=tuple(data.get("notes", ())),
         **{name: data[name] for name in _MISSION_SCALARS},
+        min_agl_m=data.get("min_agl_m"),
+        mean_agl_m=data.get("mean_agl_m"),
+        steepest_climb_deg=data.get("steepest_climb_deg"),
+        steepest_descent_deg=data.get("steepest_descent_deg"),
     )

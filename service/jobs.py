@@ -302,7 +302,10 @@ def _finite_value(value: Any) -> Any:
 
 
 def _terrain_sampler(model: TerrainModel, path: PlannedPath) -> Any:
-    """``(lon, lat) -> height`` on the mesh's source heights, for the mission's leg checks."""
+    """Return ``(lon, lat) -> height`` for the mission's leg checks.
+
+    :meth:`TerrainModel.terrain_heights`, with the same off-tile rule as the CLI's.
+    """
     georef = model.mesh.georef
     if georef is None:
         return None
@@ -310,8 +313,7 @@ def _terrain_sampler(model: TerrainModel, path: PlannedPath) -> Any:
 
     def height(lon_deg: Any, lat_deg: Any) -> Any:
         x, y = georef.frame.from_lonlat(lon_deg, lat_deg)
-        z = model.locator.interpolate(model.mesh.raw_z_m, np.column_stack([x, y]))
-        return np.where(np.isfinite(z), z, fill)
+        return model.terrain_heights(np.column_stack([x, y]), off_tile_m=fill)
 
     return height
 

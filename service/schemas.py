@@ -230,6 +230,12 @@ class MissionOptionsIn(_Wire):
     finish: Literal["none", "rtl", "land"] | None = None
     hold_s: float = Field(default=0.0, ge=0, le=86_400)
     geoid_offset_m: float | None = Field(default=None, ge=-200, le=200)
+    max_climb_deg: float | None = Field(
+        default=None, gt=0, le=90, description="aircraft: steepest climb (default: the profile's)"
+    )
+    max_descent_deg: float | None = Field(
+        default=None, gt=0, le=90, description="aircraft: steepest descent (default: the profile's)"
+    )
 
 
 class ObserverIn(_Wire):
@@ -373,6 +379,15 @@ class MissionPublic(BaseModel):
     home_lat_deg: float
     home_lon_deg: float
     home_alt_amsl_m: float | None
+    min_height_above_terrain_m: float | None = Field(
+        default=None, description="aircraft: lowest height of the flown legs over the terrain"
+    )
+    mean_height_above_terrain_m: float | None = None
+    steepest_climb_deg: float | None = Field(
+        default=None, description="aircraft: of the flown legs (within the profile's limit)"
+    )
+    steepest_descent_deg: float | None = None
+    notes: list[str] = Field(default_factory=list, description="e.g. a raised tolerance")
     downloads: dict[str, str] = Field(description="format -> URL (waypoints, plan, geojson)")
 
 
@@ -598,8 +613,17 @@ def mission_public(plan_id: str, mission: dict[str, Any]) -> MissionPublic:
         home_lat_deg=mission["home_lat_deg"],
         home_lon_deg=mission["home_lon_deg"],
         home_alt_amsl_m=mission["home_alt_amsl_m"],
+        min_height_above_terrain_m=_rounded(mission.get("min_agl_m")),
+        mean_height_above_terrain_m=_rounded(mission.get("mean_agl_m")),
+        steepest_climb_deg=_rounded(mission.get("steepest_climb_deg")),
+        steepest_descent_deg=_rounded(mission.get("steepest_descent_deg")),
+        notes=list(mission.get("notes", [])),
         downloads={fmt: f"{base}?format={fmt}" for fmt in ("waypoints", "plan", "geojson")},
     )
+
+
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(float(value), 2)
 
 
 def path_feature(path_geojson: str) -> dict[str, Any]:
@@ -832,6 +856,8 @@ def mission_options(create: PlanCreate, vertical_datum: str) -> MissionOptions:
         finish=options.finish,
         hold_s=options.hold_s,
         geoid_offset_m=options.geoid_offset_m,
+        max_climb_deg=options.max_climb_deg,
+        max_descent_deg=options.max_descent_deg,
     )
 
 

@@ -15,7 +15,7 @@ from mavlink.errors import (
     InvalidWaypointError,
     UnknownProfileError,
 )
-from mavlink.geometry import to_local_m
+from mavlink.geometry import from_local_m, to_local_m
 from mavlink.mission import (
     PROFILES,
     Command,
@@ -25,6 +25,7 @@ from mavlink.mission import (
     build_mission,
     build_missions,
     get_profile,
+    lowest_profile_m,
     max_cross_track_m,
     quantise_deg,
 )
@@ -316,3 +317,69 @@ def test_ardupilot_altitude_survives_the_centimetre_store(alt_m: float) -> None:
     stored = float(f32(f32(int(f32(f32(z) * f32(100.0)))) * f32(0.01)))
     assert stored == z
     assert abs(z - alt_m) <= 0.1  # float32 spacing at 9 km is 1 mm; fixed points are sparse
+
+
+def _brute_force_lowest(s: np.ndarray, f: np.ndarray, climb_deg: float, descent_deg: float):
+    """p_i = max_j (f_j - w_ij): the closure of the difference constraints, pair by pair."""
+    c, d = math.tan(math.radians(climb_deg)), math.tan(math.radians(descent_deg))
+    gap = s[None, :] - s[:, None]  # s_j - s_i
+    weight = np.where(gap >= 0, c * gap, -d * gap)
+    return (f[None, :] - weight).max(axis=1)
+
+
+def test_lowest_profile_matches_the_pairwise_closure() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        s = np.sort(rng.uniform(0, 2000, 300))
+        f = np.cumsum(rng.normal(0, 8, 300)) + 100
+        climb, descent = rng.uniform(3, 40), rng.uniform(3, 40)
+        p = lowest_profile_m(s, f, climb, descent)
+        np.testing.assert_allclose(p, _brute_force_lowest(s, f, climb, descent), atol=1e-9)
+        rise, run = np.diff(p), np.diff(s)
+        assert np.all(p >= f - 1e-9)
+        assert np.all(rise <= math.tan(math.radians(climb)) * run + 1e-9)
+        assert np.all(-rise <= math.tan(math.radians(descent)) * run + 1e-9)
+
+
+@pytest.mark.parametrize("profile", ["ardupilot-copter", "px4-fixedwing"])
+def test_aircraft_fly_the_lowest_profile_their_climb_limits_allow(profile: str) -> None:
+    # A straight 3 km track over a 300 m ridge whose flanks (about 30 deg) are steeper
+    # than either aircraft may climb or descend.
+    lon, lat, _ = straight(301)
+    xy = to_local_m(lon, lat, lon[0], lat[0])
+
+    def terrain(lo: np.ndarray, la: np.ndarray) -> np.ndarray:
+        x = to_local_m(lo, la, lon[0], lat[0])[:, 0]
+        return 500.0 + 300.0 * np.exp(-(((x - 800.0) / 250.0) ** 2))
+
+    ground = terrain(lon, lat)
+    options = MissionOptions(vertical_datum="EGM96 geoid", clearance_m=40.0)
+    m = build_mission(lon, lat, ground, profile=profile, options=options,
+                      terrain_height_m=terrain)  # fmt: skip
+    vehicle = get_profile(profile)
+    wps = [it for it in m.items if it.command == Command.NAV_WAYPOINT and it.frame != Frame.GLOBAL]
+    home_ground = ground[0]
+    x = to_local_m(np.array([w.lon_deg for w in wps]), np.array([w.lat_deg for w in wps]),
+                   lon[0], lat[0])[:, 0]  # fmt: skip
+    alt = np.array([w.alt_m for w in wps]) + home_ground  # relative frame -> datum
+    slope = np.degrees(np.arctan2(np.diff(alt), np.diff(x)))
+    assert slope.max() <= vehicle.max_climb_deg + 0.05  # + centimetre storage
+    assert -slope.min() <= vehicle.max_descent_deg + 0.05
+    # clearance along the legs, checked on the raw terrain every metre
+    xs = np.linspace(x[0], x[-1], 3001)
+    flown = np.interp(xs, x, alt)
+    below = terrain(*from_local_m(np.column_stack([xs, np.zeros_like(xs)]), lon[0], lat[0]))
+    assert np.min(flown - below) >= 40.0 - 0.05
+    # lowest: no waypoint more than a metre above the exact lowest profile on a 0.25 m
+    # grid (the builder samples legs every 10 m and joins its waypoints by straight legs)
+    fine = np.linspace(0, xy[-1, 0], 6001)
+    floor = terrain(*from_local_m(np.column_stack([fine, np.zeros_like(fine)]), lon[0],
+                                  lat[0])) + 40.0  # fmt: skip
+    best = _brute_force_lowest(fine, floor, vehicle.max_climb_deg, vehicle.max_descent_deg)
+    assert np.all(alt <= np.interp(x, fine, best) + 1.0)
+    # and the legs between them follow it within the tolerance (5 m): no early climbs
+    assert np.max(np.interp(fine, x, alt) - best) <= 5.0 + 1.0
+    assert m.steepest_climb_deg is not None and m.steepest_climb_deg <= vehicle.max_climb_deg + 0.01
+    assert m.min_agl_m is not None and m.min_agl_m >= 40.0 - 0.01
+    # the ridge forces a climb that starts well before the crest: not at the foot
+    assert m.steepest_climb_deg > 0.9 * vehicle.max_climb_deg

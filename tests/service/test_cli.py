@@ -125,6 +125,39 @@ def test_demo_plans_on_the_embedded_dem(tmp_path):
     waypoints = (out / "mission.waypoints").read_text().splitlines()
     assert waypoints[0] == "QGC WPL 110" and len(waypoints) > 4
     assert (out / "mission.plan").is_file()
+    _check_flown_profile_against_the_raw_dem(out, report)
+
+
+def _check_flown_profile_against_the_raw_dem(out, report):
+    """The copter's legs keep 40 m over the raw DEM and never climb or dive too steeply."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    from mavlink.geometry import to_local_m
+    from service.files import DemoDEM
+
+    with np.load(DemoDEM.path()) as dem:  # cell centres; row 0 is the north edge
+        z, dx, dy = dem["elevation"], float(dem["dx"]), float(dem["dy"])
+        west, north = min(dem["xmin"], dem["xmax"]), max(dem["ymin"], dem["ymax"])
+    lons = west + (np.arange(z.shape[1]) + 0.5) * dx
+    lats = north - (np.arange(z.shape[0]) + 0.5) * dy
+    terrain = RegularGridInterpolator((lats[::-1], lons), z[::-1], method="linear")
+    rows = [line.split("\t") for line in (out / "mission.waypoints").read_text().splitlines()[1:]]
+    home_amsl = float(rows[0][10])
+    legs = np.array([(float(r[8]), float(r[9]), float(r[10]) + home_amsl) for r in rows
+                     if r[3] == "16" and r[2] == "3"])  # fmt: skip  # relative NAV_WAYPOINTs
+    xy = to_local_m(legs[:, 1], legs[:, 0], legs[0, 1], legs[0, 0])
+    run = np.hypot(*np.diff(xy, axis=0).T)
+    slope = np.degrees(np.arctan2(np.diff(legs[:, 2]), run))
+    assert slope.max() <= 26.6 + 0.1 and -slope.min() <= 16.7 + 0.1  # ArduCopter's limits
+    f = np.linspace(0, 1, 60)[:, None]
+    lat = (legs[:-1, 0] + f * (legs[1:, 0] - legs[:-1, 0])).ravel()
+    lon = (legs[:-1, 1] + f * (legs[1:, 1] - legs[:-1, 1])).ravel()
+    flown = (legs[:-1, 2] + f * (legs[1:, 2] - legs[:-1, 2])).ravel()
+    agl = flown - terrain(np.column_stack([lat, lon]))
+    assert agl.min() >= 40.0 - 1.5  # the builder samples legs every 10 m; ridges crest between
+    flight = report["mission"]["flight"]
+    assert flight["steepest_climb_deg"] <= 26.6 + 0.01
+    assert flight["min_height_above_terrain_m"] >= 40.0 - 0.01
 
 
 def test_plan_takes_western_coordinates_as_typed(tmp_path):
