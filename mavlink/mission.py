@@ -531,6 +531,9 @@ class Mission:
         (aircraft, relative and AMSL frames; None otherwise).
     steepest_climb_deg, steepest_descent_deg : float or None
         Of the flown legs, degrees (same cases).
+    end_altitudes_m : tuple of float or None
+        Altitude of the first and last waypoint in `vertical_datum`, metres (aircraft);
+        consecutive parts of a split route meet at one altitude.
     """
 
     items: tuple[MissionItem, ...]
@@ -550,6 +553,7 @@ class Mission:
     mean_agl_m: float | None = None
     steepest_climb_deg: float | None = None
     steepest_descent_deg: float | None = None
+    end_altitudes_m: tuple[float, float] | None = None
 
 
 # --- quantisation ------------------------------------------------------------------------
@@ -611,8 +615,10 @@ def ardupilot_alt_m(alt_m: float) -> float:
 class _Waypoint:
     xy_m: FloatArray  # (2,) local east/north metres
     ground_m: float  # terrain height under the waypoint, input datum
-    target_m: float  # altitude flown, input datum (ground + clearance for aircraft)
+    target_m: float  # altitude flown, input datum (aircraft: at least ground + clearance)
     path_index: float  # position along the dense path (fractional for inserted points)
+    inserted: bool = False  # added to keep the clearance or follow the climb profile
+    on_path: bool = True  # xy_m is exactly the dense path point path_index
 
 
 def _check_path(lon_deg: FloatArray, lat_deg: FloatArray, alt_m: FloatArray) -> None:
@@ -660,8 +666,12 @@ def build_mission(
     dips below terrain + clearance, a waypoint is inserted at the worst sample (on the
     leg, so the horizontal track is unchanged; with the path's point there when no callback
     is given) and both halves are checked again; a leg shorter than two sample spacings is
-    instead raised, both ends lifted by the deficit. The terrain frame is not checked: the
-    vehicle follows its own terrain data between waypoints.
+    instead raised, both ends lifted by the deficit. Then aircraft fly the lowest profile
+    above terrain + clearance (and those targets) that respects the climb and descent
+    limits (:func:`lowest_profile_m`); waypoints are added until every leg keeps the
+    clearance and stays within ``max(tolerance_m, clearance / 4)`` of that profile. The
+    terrain frame is not checked: the vehicle follows its own terrain data between
+    waypoints.
 
     Parameters
     ----------
@@ -740,21 +750,48 @@ def build_missions(
     capacity = vehicle.capacity_items if options.capacity_items is None else options.capacity_items
     xy_m = to_local_m(lon, lat, home[0], home[1])
     along_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_m, axis=0).T))])
-    parts = max(2, math.ceil(needed / max(1, capacity - 4)))
-    while parts < len(lon):
+    most = len(lon) - 1  # every part two points
+    parts = min(most, max(2, math.ceil(needed / max(1, capacity - 4))))
+    while True:
         # cut points: the path index nearest each equal share of the length
         cuts = np.searchsorted(along_m, along_m[-1] * np.arange(1, parts) / parts)
         bounds = np.unique(np.concatenate([[0], np.clip(cuts, 1, len(lon) - 2), [len(lon) - 1]]))
+        spans = list(itertools.pairwise(bounds))
+        pins = [(-math.inf, -math.inf)] * len(spans)
+
+        def part(
+            k: int,
+            spans: list[tuple[int, int]] = spans,
+            pins: list[tuple[float, float]] = pins,
+        ) -> Mission:  # this loop's spans and pins
+            i, j = spans[k]
+            return _fitted(
+                lon[i : j + 1], lat[i : j + 1], ground[i : j + 1], vehicle, options,
+                terrain_height_m, home, k == 0, k == len(spans) - 1, pins[k],
+            )  # fmt: skip
+
         try:
-            missions = [
-                _fitted(
-                    lon[i : j + 1], lat[i : j + 1], ground[i : j + 1], vehicle, options,
-                    terrain_height_m, home, k == 0, k == len(bounds) - 2,
-                )
-                for k, (i, j) in enumerate(itertools.pairwise(bounds))
-            ]  # fmt: skip
+            missions = [part(k) for k in range(len(spans))]
+            # Each part flies its own lowest profile; where two meet, both take the higher
+            # altitude (a plane cannot climb on the spot), until they agree.
+            for _ in range(8):
+                stale = set()
+                for k in range(len(missions) - 1):
+                    ends_a, ends_b = missions[k].end_altitudes_m, missions[k + 1].end_altitudes_m
+                    if ends_a is None or ends_b is None or abs(ends_a[1] - ends_b[0]) < 0.005:
+                        continue
+                    meet = max(ends_a[1], ends_b[0])
+                    pins[k] = (pins[k][0], meet)
+                    pins[k + 1] = (meet, pins[k + 1][1])
+                    stale |= {k, k + 1}
+                if not stale:
+                    break
+                for k in sorted(stale):
+                    missions[k] = part(k)
         except CapacityError:
-            parts = math.ceil(parts * 1.25)
+            if parts >= most:
+                break
+            parts = min(most, max(parts + 1, math.ceil(parts * 1.25)))
             continue
         total = len(missions)
         return tuple(
@@ -768,13 +805,19 @@ def _fitted(
     lon: FloatArray, lat: FloatArray, ground: FloatArray, vehicle: VehicleProfile,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None,
     home: tuple[float, float, float], first: bool, last: bool,
+    pins: tuple[float, float] = (-math.inf, -math.inf),
 ) -> Mission:  # fmt: skip
-    """Build one mission, raising the tolerance (bisection) until it fits the vehicle."""
+    """Build one mission, raising the tolerance (bisection) until it fits the vehicle.
+
+    The search assumes a larger tolerance never needs more items, which holds for the
+    simplification but not always for the clearance waypoints: it finds a tolerance
+    that fits, within 5 % of the smallest one where that assumption holds.
+    """
 
     def build(tolerance_m: float) -> Mission:
         return _build_one(
             lon, lat, ground, vehicle, replace(options, tolerance_m=tolerance_m),
-            terrain_height_m, home, first, last,
+            terrain_height_m, home, first, last, pins,
         )  # fmt: skip
 
     try:
@@ -809,10 +852,12 @@ def _build_one(
     lon: FloatArray, lat: FloatArray, ground: FloatArray, vehicle: VehicleProfile,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None,
     home: tuple[float, float, float], first: bool, last: bool,
+    pins: tuple[float, float] = (-math.inf, -math.inf),
 ) -> Mission:  # fmt: skip
     """One mission for a checked path; `home` is (lon, lat, ground) of the launch point.
 
-    `first`: the mission takes off (aircraft); `last`: it has the finish action.
+    `first`: the mission takes off (aircraft); `last`: it has the finish action; `pins`:
+    floors for the altitude of its first and last waypoint (input datum, metres).
     """
     if not options.tolerance_m > 0:
         raise InvalidWaypointError(f"tolerance_m must be > 0, got {options.tolerance_m}")
@@ -884,9 +929,9 @@ def _build_one(
                 raise InvalidWaypointError(f"{name} must be in (0, 90], got {value}")
         waypoints, flight = _limit_climb(
             waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity,
-            climb, descent,
+            climb, descent, max(options.tolerance_m, clearance_m / 4), pins,
         )  # fmt: skip
-        added = sum(1 for w in waypoints if not float(w.path_index).is_integer())
+        added = sum(1 for w in waypoints if w.inserted)
 
     home_ground_m = home[2]
     home_amsl = None if offset_m is None else home_ground_m - offset_m
@@ -945,7 +990,7 @@ def _build_one(
     # Kept path points are re-projected from the same local frame; use the exact input
     # coordinates for them so only inserted points carry projection round-off.
     for k, w in enumerate(waypoints):
-        if float(w.path_index).is_integer():
+        if w.on_path:
             wp_lon[k], wp_lat[k] = lon[int(w.path_index)], lat[int(w.path_index)]
     for k, w in enumerate(waypoints):
         items.append(
@@ -993,7 +1038,9 @@ def _build_one(
         mean_agl_m=None if flight is None else flight.mean_agl_m,
         steepest_climb_deg=None if flight is None else flight.steepest_climb_deg,
         steepest_descent_deg=None if flight is None else flight.steepest_descent_deg,
-    )
+        end_altitudes_m=(waypoints[0].target_m, waypoints[-1].target_m)
+        if vehicle.is_aircraft else None,
+    )  # fmt: skip
 
 
 def max_cross_track_m(path_m: FloatArray, legs_m: FloatArray) -> float:
@@ -1071,12 +1118,14 @@ def _keep_legs_clear(
             point = _Waypoint(
                 xy_m=path_m[index], ground_m=float(path_ground_m[index]),
                 target_m=float(path_ground_m[index]) + clearance_m, path_index=index,
+                inserted=True,
             )  # fmt: skip
         elif terrain_height_m is not None and interior and length_m > 2 * spacing_m:
             point = _Waypoint(
                 xy_m=samples_m[worst], ground_m=float(terrain_m[worst]),
                 target_m=float(terrain_m[worst]) + clearance_m,
                 path_index=a.path_index + float(fraction[worst]) * (b.path_index - a.path_index),
+                inserted=True, on_path=False,
             )  # fmt: skip
         else:
             # Too short to split: lift both ends; a higher end never hurts the neighbour legs.
@@ -1140,38 +1189,44 @@ def _track_samples(
     waypoints: list[_Waypoint], path_m: FloatArray, path_ground_m: FloatArray,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None, lon0: float,
     lat0: float,
-) -> tuple[list[tuple[FloatArray, FloatArray]], FloatArray]:  # fmt: skip
-    """Sample every leg; return ``[(points_m (S_k, 2), fraction (S_k,))]`` and the terrain.
+) -> tuple[list[tuple[FloatArray, FloatArray, FloatArray]], FloatArray]:  # fmt: skip
+    """Sample every leg: ``[(points_m (S_k, 2), fraction (S_k,), index (S_k,))]``, terrain.
 
-    With `terrain_height_m`: every ``leg_sample_spacing_m``, the terrain of all samples from
-    one call. Without: the dense path points between the two waypoints (projected on the
-    leg) with their own heights, as :func:`_keep_legs_clear` checks them.
+    The terrain under all samples comes concatenated, in leg order.
+
+    With `terrain_height_m`: every ``leg_sample_spacing_m`` along the leg, with one call for
+    the whole track; `index` is interpolated along the path. Without: the dense path
+    points between the two waypoints, ordered by their position along the leg, with their
+    own heights and indices, as :func:`_keep_legs_clear` checks them.
     """
+    pairs = list(itertools.pairwise(waypoints))
     if terrain_height_m is not None:
-        legs = [
-            sample_leg_m(a.xy_m, b.xy_m, options.leg_sample_spacing_m)
-            for a, b in itertools.pairwise(waypoints)
-        ]
-        points_m = np.concatenate([p for p, _ in legs])
-        s_lon, s_lat = from_local_m(points_m, lon0, lat0)
+        legs = []
+        for a, b in pairs:
+            points_m, fraction = sample_leg_m(a.xy_m, b.xy_m, options.leg_sample_spacing_m)
+            index = a.path_index + fraction * (b.path_index - a.path_index)
+            legs.append((points_m, fraction, index))
+        s_lon, s_lat = from_local_m(np.concatenate([p for p, _, _ in legs]), lon0, lat0)
         terrain_m = np.asarray(terrain_height_m(s_lon, s_lat), dtype=np.float64)
-        if terrain_m.shape != (len(points_m),) or not np.all(np.isfinite(terrain_m)):
+        if terrain_m.shape != s_lon.shape or not np.all(np.isfinite(terrain_m)):
             raise InvalidWaypointError("terrain_height_m returned a bad array for the legs")
         return legs, terrain_m
     legs, heights = [], []
-    index = np.arange(len(path_ground_m), dtype=np.float64)
-    for a, b in itertools.pairwise(waypoints):
+    positions = np.arange(len(path_ground_m), dtype=np.float64)
+    for a, b in pairs:
         lo, hi = math.floor(a.path_index) + 1, math.ceil(b.path_index)
-        inner = path_m[lo:hi] if hi > lo else np.empty((0, 2))
+        inner = np.arange(lo, hi) if hi > lo else np.empty(0, dtype=np.int64)
         ab = b.xy_m - a.xy_m
         length2 = float(ab @ ab)
-        along = (inner - a.xy_m) @ ab / length2 if length2 > 0 else np.zeros(len(inner))
+        along = (path_m[inner] - a.xy_m) @ ab / length2 if length2 > 0 else np.zeros(len(inner))
         fraction = np.concatenate([[0.0], np.clip(along, 0.0, 1.0), [1.0]])
         order = np.argsort(fraction, kind="stable")
-        legs.append((np.vstack([a.xy_m, inner, b.xy_m])[order], fraction[order]))
-        ends = np.interp([a.path_index, b.path_index], index, path_ground_m)
-        inner_h = path_ground_m[lo:hi] if hi > lo else np.empty(0)
-        heights.append(np.concatenate([[ends[0]], inner_h, [ends[1]]])[order])
+        index = np.concatenate([[a.path_index], inner, [b.path_index]])
+        ends = np.interp([a.path_index, b.path_index], positions, path_ground_m)
+        legs.append((
+            np.vstack([a.xy_m, path_m[inner], b.xy_m])[order], fraction[order], index[order],
+        ))  # fmt: skip
+        heights.append(np.concatenate([[ends[0]], path_ground_m[inner], [ends[1]]])[order])
     return legs, np.concatenate(heights)
 
 
@@ -1180,6 +1235,7 @@ def _limit_climb(
     clearance_m: float,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None, lon0: float,
     lat0: float, capacity: int, climb_deg: float, descent_deg: float,
+    vertical_tolerance_m: float, pins: tuple[float, float],
 ) -> tuple[list[_Waypoint], _FlightProfile]:  # fmt: skip
     """Fly the lowest profile that keeps the clearance and respects the climb limits.
 
@@ -1187,8 +1243,11 @@ def _limit_climb(
     target); :func:`lowest_profile_m` lifts it into a flyable profile and the waypoints
     take its altitudes. A chord of a slope-limited profile is itself within the limits,
     so where a leg's straight line dips below the floor, or rises more than
-    ``options.tolerance_m`` above the profile, a waypoint is added on the profile at the
-    worst sample, until every leg keeps the clearance and follows the profile.
+    `vertical_tolerance_m` above the profile, a waypoint is added on the profile at the
+    worst sample, until every leg keeps the clearance and follows the profile. `pins`
+    are floors for the first and last waypoint (-inf: none), so consecutive parts of a
+    split route meet at one altitude. Each waypoint's target from :func:`_keep_legs_clear`
+    (terrain + clearance, or a raised short leg) is a floor as well.
     """
     slack_m = 0.01
     while True:
@@ -1198,13 +1257,15 @@ def _limit_climb(
         lengths = np.array([float(np.hypot(*(b.xy_m - a.xy_m))) for a, b in
                             itertools.pairwise(waypoints)])  # fmt: skip
         starts = np.concatenate([[0.0], np.cumsum(lengths)])
-        along = np.concatenate([starts[k] + f * lengths[k] for k, (_, f) in enumerate(legs)])
+        along = np.concatenate([starts[k] + f * lengths[k] for k, (_, f, _) in enumerate(legs)])
         floor = terrain + clearance_m
-        ends = np.cumsum([len(f) for _, f in legs])
+        ends = np.cumsum([len(f) for _, f, _ in legs])
         first = np.concatenate([[0], ends[:-1]])
         # each waypoint's own target (raised legs, clearance already kept) is a floor too
         floor[first] = np.maximum(floor[first], [w.target_m for w in waypoints[:-1]])
         floor[ends - 1] = np.maximum(floor[ends - 1], [w.target_m for w in waypoints[1:]])
+        floor[0] = max(floor[0], pins[0])
+        floor[-1] = max(floor[-1], pins[1])
         profile = lowest_profile_m(along, floor, climb_deg, descent_deg)
         for k, w in enumerate(waypoints[:-1]):
             w.target_m = float(profile[first[k]])
@@ -1212,7 +1273,7 @@ def _limit_climb(
         inserted = False
         for k in range(len(legs) - 1, -1, -1):  # from the end: indices ahead stay valid
             a, b = waypoints[k], waypoints[k + 1]
-            points_m, fraction = legs[k]
+            points_m, fraction, index = legs[k]
             chord = a.target_m + fraction * (b.target_m - a.target_m)
             lo, hi = first[k], ends[k]
             deficit = floor[lo:hi] - chord
@@ -1222,14 +1283,13 @@ def _limit_climb(
                 # convex stretch, e.g. a late climb)? keep within tolerance_m of the profile
                 excess = chord - profile[lo:hi]
                 worst = int(np.argmax(excess))
-                if excess[worst] <= options.tolerance_m:
+                if excess[worst] <= vertical_tolerance_m:
                     continue
             if 0.0 < fraction[worst] < 1.0:
-                at = float(fraction[worst])
                 waypoints.insert(k + 1, _Waypoint(
                     xy_m=points_m[worst], ground_m=float(terrain[lo + worst]),
-                    target_m=float(profile[lo + worst]),
-                    path_index=a.path_index + at * (b.path_index - a.path_index),
+                    target_m=float(profile[lo + worst]), path_index=float(index[worst]),
+                    inserted=True, on_path=terrain_height_m is None,
                 ))  # fmt: skip
                 inserted = True
         if len(waypoints) > capacity:
@@ -1240,7 +1300,7 @@ def _limit_climb(
             break
     flown = np.concatenate([
         a.target_m + f * (b.target_m - a.target_m)
-        for (a, b), (_, f) in zip(itertools.pairwise(waypoints), legs, strict=True)
+        for (a, b), (_, f, _) in zip(itertools.pairwise(waypoints), legs, strict=True)
     ])  # fmt: skip
     rise = np.diff([w.target_m for w in waypoints])
     angle = np.degrees(np.arctan2(rise, np.maximum(lengths, 1e-9)))

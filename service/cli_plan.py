@@ -208,6 +208,8 @@ def run_plan(
     mission_files: list[Path] = []
     if vehicle is not None:
         progress("mission", 0.0)
+        for old in [*out_dir.glob("mission.*"), *out_dir.glob("mission_[0-9][0-9].*")]:
+            old.unlink()  # an earlier run's missions must not sit beside this report
         try:
             missions = build_vehicle_mission(
                 path, model, vehicle, clearance_m,
@@ -224,8 +226,8 @@ def run_plan(
         report["mission"] = {
             "vehicle": vehicle,
             "parts": len(missions),
-            "items": [len(m.items) for m in missions] if len(missions) > 1
-            else len(missions[0].items),
+            "items": sum(len(m.items) for m in missions),
+            "items_per_part": [len(m.items) for m in missions],
             "vertical_datum": missions[0].vertical_datum,
             "files": [p.name for p in mission_files],
             "notes": [note for m in missions for note in m.notes],
@@ -233,8 +235,15 @@ def run_plan(
         if missions[0].min_agl_m is not None:  # aircraft: the flown profile
             report["mission"]["flight"] = {
                 "min_height_above_terrain_m": round(min(m.min_agl_m or 0.0 for m in missions), 2),
+                # parts weighted by their waypoints (one part: its own mean)
                 "mean_height_above_terrain_m": round(
-                    float(np.mean([m.mean_agl_m or 0.0 for m in missions])), 2
+                    float(
+                        np.average(
+                            [m.mean_agl_m or 0.0 for m in missions],
+                            weights=[m.waypoint_count for m in missions],
+                        )
+                    ),
+                    2,
                 ),
                 "steepest_climb_deg": round(max(m.steepest_climb_deg or 0.0 for m in missions), 2),
                 "steepest_descent_deg": round(

@@ -199,10 +199,11 @@ def test_cross_track_bound_and_capacity() -> None:
     assert info.value.capacity == 40
 
 
-def _wiggle(n: int = 2001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _wiggle(n: int = 2001, relief_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = np.linspace(0.0, 1.0, n)
     lon, lat = 8.0 + 0.05 * t, 47.0 + 0.002 * np.sin(40 * np.pi * t)  # 20 wiggles of ~220 m
-    return lon, lat, np.full_like(t, 100.0)
+    ridges = relief_m * np.sin(7 * np.pi * t) ** 8  # steep ridges across the track
+    return lon, lat, 100.0 + ridges
 
 
 def test_a_mission_over_capacity_raises_its_tolerance_as_little_as_needed() -> None:
@@ -223,11 +224,17 @@ def test_a_mission_over_capacity_raises_its_tolerance_as_little_as_needed() -> N
         build_mission(lon, lat, ground, profile="px4-rover", options=capped)
 
 
-@pytest.mark.parametrize("profile", ["px4-rover", "ardupilot-copter", "ardupilot-plane"])
-def test_a_route_too_long_for_one_mission_is_split_into_consecutive_ones(profile: str) -> None:
-    lon, lat, ground = _wiggle()
+@pytest.mark.parametrize(
+    ("profile", "frame"),
+    [("px4-rover", None), ("ardupilot-copter", None), ("ardupilot-copter", Frame.GLOBAL),
+     ("ardupilot-plane", None)],
+)  # fmt: skip
+def test_a_route_too_long_for_one_mission_is_split_into_consecutive_ones(
+    profile: str, frame: Frame | None
+) -> None:
+    lon, lat, ground = _wiggle(relief_m=250.0)
     options = MissionOptions(vertical_datum="EGM96 geoid", tolerance_m=1.0, capacity_items=40,
-                             max_tolerance_m=1.0)  # fmt: skip
+                             max_tolerance_m=1.0, frame=frame)  # fmt: skip
     parts = build_missions(lon, lat, ground, profile=profile, options=options)
     assert len(parts) >= 3
     whole = build_mission(lon, lat, ground, profile=profile,
@@ -247,7 +254,17 @@ def test_a_route_too_long_for_one_mission_is_split_into_consecutive_ones(profile
         positions.append(wps)
         assert f"part {k + 1} of {len(parts)}" in part.notes[-1]
     for before, after in itertools.pairwise(positions):
-        assert before[-1] == after[0]  # each part starts where the last one ended
+        # each part starts where the last one ended, at the same altitude (home is shared)
+        assert before[-1] == after[0]
+    if get_profile(profile).is_aircraft:  # one altitude rule across the parts: the limits
+        vehicle = get_profile(profile)
+        flat = [p for wps in positions for p in wps]
+        xy = to_local_m(np.array([p[1] for p in flat]), np.array([p[0] for p in flat]),
+                        lon[0], lat[0])  # fmt: skip
+        run, rise = np.hypot(*np.diff(xy, axis=0).T), np.diff([p[2] for p in flat])
+        cm = 0.03  # centimetre-truncated altitudes and degE7 positions at both ends of a leg
+        assert np.all(rise <= math.tan(math.radians(vehicle.max_climb_deg)) * run + cm)
+        assert np.all(-rise <= math.tan(math.radians(vehicle.max_descent_deg)) * run + cm)
     # same tolerance as one mission would have: every path point near a leg of some part
     legs = np.array([(lo, la) for wps in positions for la, lo, _ in wps])
     path = to_local_m(lon, lat, lon[0], lat[0])
@@ -383,3 +400,22 @@ def test_aircraft_fly_the_lowest_profile_their_climb_limits_allow(profile: str) 
     assert m.min_agl_m is not None and m.min_agl_m >= 40.0 - 0.01
     # the ridge forces a climb that starts well before the crest: not at the foot
     assert m.steepest_climb_deg > 0.9 * vehicle.max_climb_deg
+
+
+def test_without_a_callback_every_path_point_is_cleared_on_an_uneven_path() -> None:
+    # Unevenly spaced points over rough ground: the climb profile's inserted waypoints must
+    # keep track of which path points each leg spans.
+    rng = np.random.default_rng(3)
+    t = np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0, 1, 400)]))
+    lon, lat = 8.0 + 0.03 * t, np.full_like(t, 47.0)
+    ground = 500.0 + np.cumsum(rng.normal(0, 6, t.size))
+    options = MissionOptions(vertical_datum="EGM96 geoid", clearance_m=40.0)
+    m = build_mission(lon, lat, ground, profile="ardupilot-copter", options=options)
+    wps = [it for it in m.items if it.command == Command.NAV_WAYPOINT and it.frame != Frame.GLOBAL]
+    x = np.array([w.lon_deg for w in wps])
+    flown = np.interp(lon, x, [w.alt_m + m.home_ground_m for w in wps])
+    agl = flown - ground
+    assert agl.min() >= 40.0 - 0.02
+    assert m.min_agl_m is not None and abs(m.min_agl_m - agl.min()) < 0.05
+    inserted = len(wps) - len({round(v, 9) for v in lon} & {round(v, 9) for v in x})
+    assert m.clearance_waypoints_added >= inserted >= 0

@@ -156,8 +156,9 @@ def _check_flown_profile_against_the_raw_dem(out, report):
     agl = flown - terrain(np.column_stack([lat, lon]))
     assert agl.min() >= 40.0 - 1.5  # the builder samples legs every 10 m; ridges crest between
     flight = report["mission"]["flight"]
-    assert flight["steepest_climb_deg"] <= 26.6 + 0.01
-    assert flight["min_height_above_terrain_m"] >= 40.0 - 0.01
+    assert flight["steepest_climb_deg"] == pytest.approx(slope.max(), abs=0.1)
+    assert flight["steepest_descent_deg"] == pytest.approx(-slope.min(), abs=0.1)
+    assert flight["min_height_above_terrain_m"] == pytest.approx(agl.min(), abs=1.5)
 
 
 def test_plan_takes_western_coordinates_as_typed(tmp_path):
