@@ -703,12 +703,7 @@ def build_mission(
     the smallest tolerance up to ``options.max_tolerance_m`` that fits (a bisection on a
     log scale, to 5 %); :attr:`Mission.notes` says so.
     """
-    vehicle = get_profile(profile) if isinstance(profile, str) else profile
-    lon = np.asarray(lon_deg, dtype=np.float64)
-    lat = np.asarray(lat_deg, dtype=np.float64)
-    ground = np.asarray(alt_m, dtype=np.float64)
-    _check_path(lon, lat, ground)
-    home = (float(lon[0]), float(lat[0]), float(ground[0]))
+    vehicle, lon, lat, ground, home = _prepared(lon_deg, lat_deg, alt_m, profile)
     return _fitted(lon, lat, ground, vehicle, options, terrain_height_m, home, True, True)
 
 
@@ -737,12 +732,7 @@ def build_missions(
     CapacityError
         Only if the vehicle cannot hold even a two-point part.
     """
-    vehicle = get_profile(profile) if isinstance(profile, str) else profile
-    lon = np.asarray(lon_deg, dtype=np.float64)
-    lat = np.asarray(lat_deg, dtype=np.float64)
-    ground = np.asarray(alt_m, dtype=np.float64)
-    _check_path(lon, lat, ground)
-    home = (float(lon[0]), float(lat[0]), float(ground[0]))
+    vehicle, lon, lat, ground, home = _prepared(lon_deg, lat_deg, alt_m, profile)
     try:
         return (_fitted(lon, lat, ground, vehicle, options, terrain_height_m, home, True, True),)
     except CapacityError as error:
@@ -799,6 +789,18 @@ def build_missions(
             for k, m in enumerate(missions, start=1)
         )
     raise CapacityError(needed, capacity, "no split of the route fits the vehicle")
+
+
+def _prepared(
+    lon_deg: FloatArray, lat_deg: FloatArray, alt_m: FloatArray, profile: VehicleProfile | str
+) -> tuple[VehicleProfile, FloatArray, FloatArray, FloatArray, tuple[float, float, float]]:
+    """Return the profile, the checked float64 path arrays and home ``(lon, lat, ground)``."""
+    vehicle = get_profile(profile) if isinstance(profile, str) else profile
+    lon = np.asarray(lon_deg, dtype=np.float64)
+    lat = np.asarray(lat_deg, dtype=np.float64)
+    ground = np.asarray(alt_m, dtype=np.float64)
+    _check_path(lon, lat, ground)
+    return vehicle, lon, lat, ground, (float(lon[0]), float(lat[0]), float(ground[0]))
 
 
 def _fitted(

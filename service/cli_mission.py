@@ -236,6 +236,16 @@ def _transfer_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heartbeat-timeout-s", type=float, help="wait for HEARTBEAT (5 s)")
 
 
+def add_climb_options(parser: argparse.ArgumentParser) -> None:
+    """``--max-climb-deg`` and ``--max-descent-deg`` (aircraft), for plan and mission."""
+    for kind in ("climb", "descent"):
+        parser.add_argument(
+            f"--max-{kind}-deg", type=float, default=None,
+            help=f"steepest {kind} an aircraft flies between waypoints, degrees (default: the "
+            "profile's, from its autopilot's default rates at cruise speed)",
+        )  # fmt: skip
+
+
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``mission``, ``upload`` and ``download`` subcommands to `subparsers`."""
     profiles = "\n".join(f"  {name:18s} {p.description}" for name, p in PROFILES.items())
@@ -251,12 +261,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                          help="vehicle profile: " + ", ".join(PROFILES))  # fmt: skip
     mission.add_argument("-o", "--output", required=True, metavar="OUT_DIR")
     mission.add_argument("--clearance-m", type=float, help="aircraft height above terrain")
-    for kind in ("climb", "descent"):
-        mission.add_argument(
-            f"--max-{kind}-deg", type=float, default=None,
-            help=f"steepest {kind} an aircraft flies between waypoints, degrees (default: the "
-            "profile's)",
-        )  # fmt: skip
+    add_climb_options(mission)
     mission.add_argument("--tolerance-m", type=float, default=5.0,
                          help="max cross-track deviation from the path (default 5 m)")  # fmt: skip
     mission.add_argument(

@@ -19,7 +19,7 @@ from planner.params import ExposureParams, FeatureParams, MeshParams, SearchPara
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
 from planner.visibility import Observer, RouteExposure
-from service.cli_mission import write_mission_files
+from service.cli_mission import add_climb_options, write_mission_files
 from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import write_preview
 from service.progress import TerminalProgress
@@ -576,16 +576,6 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
     )
     add_climb_options(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
-
-
-def add_climb_options(parser: argparse.ArgumentParser) -> None:
-    """``--max-climb-deg`` and ``--max-descent-deg`` (aircraft), for plan and mission."""
-    for kind in ("climb", "descent"):
-        parser.add_argument(
-            f"--max-{kind}-deg", type=float, default=None,
-            help=f"steepest {kind} an aircraft flies between waypoints, degrees (default: the "
-            "profile's, from its autopilot's default rates at cruise speed)",
-        )  # fmt: skip
 
 
 def register(subparsers: Any, add_terrain_options: Any) -> None:
