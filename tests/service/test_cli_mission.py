@@ -149,5 +149,9 @@ def test_a_route_too_long_for_the_vehicle_becomes_consecutive_missions(
         last = [it for it in before if it.is_positional][-1]
         first = next(it for it in after if it.is_positional)
         assert (last.lat_deg, last.lon_deg) == (first.lat_deg, first.lon_deg)
-    for part in parts:  # QGC's .plan beside every .waypoints
+    from pymavlink import mavwp
+
+    for part, items in zip(parts, files, strict=True):
+        # QGC's .plan beside every .waypoints; pymavlink's own loader reads each part
         assert read_plan(io.StringIO(part.with_suffix(".plan").read_text())).upload_items
+        assert mavwp.MAVWPLoader().load(str(part)) == len(items)
