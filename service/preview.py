@@ -56,6 +56,26 @@ STRAIGHT_COLOUR = "#222222"
 SHORTEST_COLOUR = "#7b3294"
 NODATA_COLOUR = "#d9d9d9"
 EXPOSED_COLOUR = "#ff3d00"  # stretches an observer sees: on the path and the profile
+FLIGHT_COLOUR = "#00838f"  # an aircraft's flown altitude (teal: apart from the baselines)
+CLEARANCE_COLOUR = "#78909c"  # terrain + the asked clearance under it
+
+
+@dataclass(frozen=True)
+class FlightProfile:
+    """An aircraft mission's altitude along the planned path, for the profile panel.
+
+    Attributes
+    ----------
+    altitude_m : ndarray of shape (P,), float64
+        Altitude flown over each path point (the mission's legs), in the path's datum.
+    clearance_m : float
+        The asked height above the terrain, metres.
+    """
+
+    altitude_m: FloatArray
+    clearance_m: float
+
+
 OBSERVER_COLOUR = "#ff3d00"
 RANDOM_OBSERVER_COLOUR = "#555555"
 
@@ -338,12 +358,13 @@ def render_preview(
     *,
     title: str | None = None,
     dpi: int = 100,
+    flight: FlightProfile | None = None,
 ) -> bytes:
     """Draw the plan as a PNG: map, legend and key figures, and the elevation profile.
 
     See :func:`preview_figure` for the parameters; returns the PNG file's bytes.
     """
-    fig = preview_figure(model, path, request, title=title, dpi=dpi)
+    fig = preview_figure(model, path, request, title=title, dpi=dpi, flight=flight)
     buffer = io.BytesIO()
     # zlib level 3: a quarter of the encoding time of the default for a few % more bytes
     fig.savefig(buffer, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
@@ -357,6 +378,7 @@ def preview_figure(
     *,
     title: str | None = None,
     dpi: int = 100,
+    flight: FlightProfile | None = None,
 ) -> Figure:
     """Build the preview figure (``fig.axes[0]`` is the map, in km of the local frame).
 
@@ -372,6 +394,9 @@ def preview_figure(
         First line of the title, e.g. the tile's name.
     dpi : int
         Pixels per inch; the figure is 12.8 inches wide (1280 px at the default).
+    flight : FlightProfile, optional
+        An aircraft mission's flown altitude and clearance along the path, drawn on the
+        profile.
 
     Returns
     -------
@@ -615,11 +640,17 @@ def preview_figure(
             label="shortest path",
         )
     prof.plot(d_km, z_m, color=PATH_COLOUR, lw=2.4, path_effects=_cased(2.4), label="path")
+    if flight is not None:
+        prof.plot(d_km, z_m + flight.clearance_m, color=CLEARANCE_COLOUR, lw=1.0, ls=(0, (2, 2)),
+                  label=f"terrain + {flight.clearance_m:g} m")  # fmt: skip
+        prof.plot(d_km, flight.altitude_m, color=FLIGHT_COLOUR, lw=1.8, label="flown")
     for i, (a_km, b_km) in enumerate(_exposed_km(exposure)):
         prof.axvspan(
             a_km, b_km, color=EXPOSED_COLOUR, alpha=0.22, lw=0, label="seen" if i == 0 else None
         )
     everything = [z_m, *(b[:, 2] for b in path.baseline_xyz_m.values() if len(b))]
+    if flight is not None:
+        everything.append(flight.altitude_m)
     z_lo = min(float(np.min(v)) for v in everything)
     z_hi = max(float(np.max(v)) for v in everything)
     pad = 0.06 * max(z_hi - z_lo, 10.0)
@@ -770,10 +801,11 @@ def write_preview(
     request: PlanRequest,
     *,
     title: str | None = None,
+    flight: FlightProfile | None = None,
 ) -> Path:
     """Render the preview of a plan and write it to `out` atomically; return `out`."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(out, render_preview(model, path, request, title=title))
+    atomic_write(out, render_preview(model, path, request, title=title, flight=flight))
     return out
 
 

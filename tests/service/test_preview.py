@@ -30,6 +30,7 @@ from service.config import Settings
 from service.main import create_app
 from service.preview import (
     PATH_COLOUR,
+    FlightProfile,
     elevation_grid,
     preview_figure,
     render_preview,
@@ -118,6 +119,18 @@ def test_covert_path_is_drawn_in_the_valley_half(planned: Any) -> None:
     cols = np.flatnonzero(is_path_colour(band).any(axis=0))
     inside = cols[(cols > x_crest) & (cols < x_valley + 20)]
     assert inside.size and np.median(inside) > x_mid
+
+
+def test_an_aircraft_flight_is_drawn_on_the_profile(planned: Any) -> None:
+    model, path, request = planned
+    altitude = path.xyz_m[:, 2] + 40.0 + np.linspace(0.0, 25.0, len(path.xyz_m))
+    fig = preview_figure(model, path, request, flight=FlightProfile(altitude, 40.0))
+    profile = next(ax for ax in fig.axes if ax.get_title(loc="left") == "Elevation profile")
+    lines = {line.get_label(): line for line in profile.get_lines()}
+    np.testing.assert_allclose(lines["flown"].get_ydata(), altitude)
+    np.testing.assert_allclose(lines["terrain + 40 m"].get_ydata(), path.xyz_m[:, 2] + 40.0)
+    plain = preview_figure(model, path, request)
+    assert all(line.get_label() != "flown" for ax in plain.axes for line in ax.get_lines())
 
 
 def test_write_preview_writes_the_file(planned: Any, tmp_path: Path) -> None:
