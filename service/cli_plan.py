@@ -11,15 +11,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 import mavlink
-from mavlink import (
-    PROFILES,
-    Command,
-    Frame,
-    MissionError,
-    MissionOptions,
-    get_profile,
-    mission_datum,
-)
+from mavlink import PROFILES, MissionError, MissionOptions, get_profile, mission_datum
 from planner import FeatureLines, Mesh, Terrain
 from planner.export import plan_geojson
 from planner.geo import parse_crs
@@ -29,7 +21,7 @@ from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanReque
 from planner.visibility import Observer, RouteExposure
 from service.cli_mission import add_climb_options, write_mission_files
 from service.files import atomic_write, load_terrain, read_bytes
-from service.preview import FlightProfile, write_preview
+from service.preview import flight_profile, write_preview
 from service.progress import TerminalProgress
 
 
@@ -267,46 +259,6 @@ def run_plan(
             )  # fmt: skip
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)
-
-
-def flight_profile(
-    path: PlannedPath, model: TerrainModel, missions: tuple[Any, ...], clearance_m: float | None
-) -> FlightProfile | None:
-    """Return the aircraft missions' altitude over every path point, for the picture.
-
-    None for ground vehicles and the terrain frame (it follows the autopilot's own terrain
-    data). Each path point takes the altitude of the nearest leg, where it projects.
-    """
-    first = missions[0]
-    georef = model.mesh.georef
-    if not first.profile.is_aircraft or first.frame is Frame.GLOBAL_TERRAIN_ALT or georef is None:
-        return None
-    lon, lat, alt = [], [], []
-    for m in missions:
-        offset = m.home_ground_m if m.frame is Frame.GLOBAL_RELATIVE_ALT else (
-            m.home_ground_m - (m.home_alt_amsl_m if m.home_alt_amsl_m is not None else 0.0)
-        )  # fmt: skip
-        for item in m.items[1 if m.profile.home_item else 0 :]:
-            if item.command == Command.NAV_WAYPOINT:
-                lon.append(item.lon_deg)
-                lat.append(item.lat_deg)
-                alt.append(item.alt_m + offset)
-    wx, wy = georef.frame.from_lonlat(np.array(lon), np.array(lat))
-    legs_a = np.column_stack([wx, wy])[:-1]
-    legs_ab = np.diff(np.column_stack([wx, wy]), axis=0)  # (L, 2)
-    length2 = np.maximum(np.einsum("ij,ij->i", legs_ab, legs_ab), 1e-12)
-    alt_a, alt_b = np.array(alt[:-1]), np.array(alt[1:])
-    xy = path.xyz_m[:, :2]
-    flown = np.empty(len(xy))
-    for lo in range(0, len(xy), 2048):  # (chunk, L) at a time: memory stays bounded
-        p = xy[lo : lo + 2048, None, :] - legs_a[None]
-        t = np.clip(np.einsum("pij,ij->pi", p, legs_ab) / length2, 0.0, 1.0)
-        gap = np.linalg.norm(p - t[..., None] * legs_ab[None], axis=-1)
-        leg = np.argmin(gap, axis=1)
-        tt = t[np.arange(len(leg)), leg]
-        flown[lo : lo + 2048] = alt_a[leg] + tt * (alt_b[leg] - alt_a[leg])
-    asked = first.profile.default_clearance_m if clearance_m is None else clearance_m
-    return FlightProfile(altitude_m=flown, clearance_m=float(asked))
 
 
 def build_vehicle_mission(

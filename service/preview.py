@@ -38,6 +38,7 @@ from matplotlib.patheffects import Normal, Stroke, withStroke
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # type: ignore[import-untyped]
 from scipy.ndimage import gaussian_filter, map_coordinates
 
+from mavlink import Command, Frame
 from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath, PlanRequest, Tactic
 from planner.types import FloatArray, Mesh, Terrain, fill_nodata
@@ -792,6 +793,46 @@ def _lat(value: float) -> str:
 
 def _lon(value: float) -> str:
     return f"{abs(value):.4f}°{'E' if value >= 0 else 'W'}"
+
+
+def flight_profile(
+    path: PlannedPath, model: TerrainModel, missions: tuple[Any, ...], clearance_m: float | None
+) -> FlightProfile | None:
+    """Return the aircraft missions' altitude over every path point, for the picture.
+
+    None for ground vehicles and the terrain frame (it follows the autopilot's own terrain
+    data). Each path point takes the altitude of the nearest leg, where it projects.
+    """
+    first = missions[0]
+    georef = model.mesh.georef
+    if not first.profile.is_aircraft or first.frame is Frame.GLOBAL_TERRAIN_ALT or georef is None:
+        return None
+    lon, lat, alt = [], [], []
+    for m in missions:
+        offset = m.home_ground_m if m.frame is Frame.GLOBAL_RELATIVE_ALT else (
+            m.home_ground_m - (m.home_alt_amsl_m if m.home_alt_amsl_m is not None else 0.0)
+        )  # fmt: skip
+        for item in m.items[1 if m.profile.home_item else 0 :]:
+            if item.command == Command.NAV_WAYPOINT:
+                lon.append(item.lon_deg)
+                lat.append(item.lat_deg)
+                alt.append(item.alt_m + offset)
+    wx, wy = georef.frame.from_lonlat(np.array(lon), np.array(lat))
+    legs_a = np.column_stack([wx, wy])[:-1]
+    legs_ab = np.diff(np.column_stack([wx, wy]), axis=0)  # (L, 2)
+    length2 = np.maximum(np.einsum("ij,ij->i", legs_ab, legs_ab), 1e-12)
+    alt_a, alt_b = np.array(alt[:-1]), np.array(alt[1:])
+    xy = path.xyz_m[:, :2]
+    flown = np.empty(len(xy))
+    for lo in range(0, len(xy), 2048):  # (chunk, L) at a time: memory stays bounded
+        p = xy[lo : lo + 2048, None, :] - legs_a[None]
+        t = np.clip(np.einsum("pij,ij->pi", p, legs_ab) / length2, 0.0, 1.0)
+        gap = np.linalg.norm(p - t[..., None] * legs_ab[None], axis=-1)
+        leg = np.argmin(gap, axis=1)
+        tt = t[np.arange(len(leg)), leg]
+        flown[lo : lo + 2048] = alt_a[leg] + tt * (alt_b[leg] - alt_a[leg])
+    asked = first.profile.default_clearance_m if clearance_m is None else clearance_m
+    return FlightProfile(altitude_m=flown, clearance_m=float(asked))
 
 
 def write_preview(

@@ -29,6 +29,7 @@ from service.api.routes import ui as ui_routes
 from service.config import Settings
 from service.main import create_app
 from service.preview import (
+    FLIGHT_COLOUR,
     PATH_COLOUR,
     FlightProfile,
     elevation_grid,
@@ -247,6 +248,18 @@ def test_plan_preview_route(client: TestClient, tile: dict[str, Any]) -> None:
     assert Image.open(io.BytesIO(response.content)).size[0] == 1280
     again = client.get(f"/v1/plans/{plan['id']}/preview.png")  # from the picture cache
     assert again.content == response.content
+    # a copter's plan: the profile also shows the flown altitude, a rover's does not
+    copter = wait_for(client, client.post(
+        "/v1/plans", json={**body, "profile": "px4-multicopter"}).headers["Location"])  # fmt: skip
+    assert copter["status"] == "done", copter
+    flown = client.get(f"/v1/plans/{copter['id']}/preview.png")
+    assert _flight_pixels(flown.content) > 200 and _flight_pixels(response.content) == 0
+
+
+def _flight_pixels(png: bytes) -> int:
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int64)
+    target = np.array([int(FLIGHT_COLOUR[i : i + 2], 16) for i in (1, 3, 5)])
+    return int((np.abs(rgb - target).sum(axis=-1) < 40).sum())
 
 
 def test_plan_preview_of_an_unknown_plan_is_404(client: TestClient) -> None:

@@ -33,7 +33,8 @@ from planner.pipeline_types import PathReport, PlannedPath
 from service import jobs, schemas
 from service.api.deps import JobsDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.preview import TerrainImage, render_preview, terrain_image
+from service.codec import mission_from_dict
+from service.preview import TerrainImage, flight_profile, render_preview, terrain_image
 from service.store import PlanResult, Store, TileRecord
 
 router = APIRouter(tags=["pictures"])
@@ -151,7 +152,14 @@ def _render_plan_preview(spec: PreviewSpec) -> bytes:
         replanned = plan_path(model, request, should_stop=should_stop)
         frame = model.mesh.georef.frame if model.mesh.georef is not None else None
         path = _stored_path(replanned, result, frame)
-        return render_preview(model, path, request, title=f"{tile.name}  ·  plan {plan.id[:12]}")
+        flight = None
+        if result.mission is not None:  # an aircraft's flown altitude, as the CLI draws it
+            mission = mission_from_dict(result.mission)
+            clearance = schemas.mission_options(create, path.vertical_datum).clearance_m
+            flight = flight_profile(path, model, (mission,), clearance)
+        return render_preview(
+            model, path, request, title=f"{tile.name}  ·  plan {plan.id[:12]}", flight=flight
+        )
 
 
 def _stored_path(
