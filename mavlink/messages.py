@@ -32,8 +32,18 @@ def encode_xy(item: MissionItem) -> tuple[int, int]:
     return round(item.lat_deg), round(item.lon_deg)
 
 
-def to_message(item: MissionItem, seq: int, *, target_system: int, target_component: int) -> Any:
-    """Encode one item as a MISSION_ITEM_INT message (``MAVLink_mission_item_int_message``)."""
+def to_message(
+    item: MissionItem,
+    seq: int,
+    *,
+    target_system: int,
+    target_component: int,
+    mission_type: int = mavlink2.MAV_MISSION_TYPE_MISSION,
+) -> Any:
+    """Encode one item as a MISSION_ITEM_INT message (``MAVLink_mission_item_int_message``).
+
+    `mission_type` is MAV_MISSION_TYPE: 0 mission, 1 geofence, 2 rally points.
+    """
     x, y = encode_xy(item)
     return mavlink2.MAVLink_mission_item_int_message(
         target_system=target_system,
@@ -50,7 +60,7 @@ def to_message(item: MissionItem, seq: int, *, target_system: int, target_compon
         x=x,
         y=y,
         z=item.alt_m,
-        mission_type=mavlink2.MAV_MISSION_TYPE_MISSION,
+        mission_type=mission_type,
     )
 
 

@@ -61,6 +61,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -79,11 +80,19 @@ from mavlink.mission import MissionItem
 log = logging.getLogger(__name__)
 
 
+class MissionType(IntEnum):
+    """MAV_MISSION_TYPE: which of the vehicle's three lists an operation reads or writes."""
+
+    MISSION = 0
+    FENCE = 1  # geofence: inclusion / exclusion polygons and circles
+    RALLY = 2  # rally points
+
+
 @dataclass(frozen=True)
 class TransferProgress:
     """How far an operation has come: `done` of `total` items in `stage`."""
 
-    stage: str  # "upload", "download" or "clear"
+    stage: str  # "upload", "download" or "clear", with " fence" / " rally" for those lists
     done: int
     total: int
     transfer: int  # 1 for the first transfer; 2 after one restart, ...
@@ -437,6 +446,7 @@ class MissionClient:
         self._transfer = 1  # of the operation under way, for progress reports
         self._resent = 0
         self.last_download_transfers = 0  # transfers the last download() took
+        self._mission_type = MissionType.MISSION  # the list the operation under way is on
 
     def __enter__(self) -> MissionClient:
         return self
@@ -502,7 +512,7 @@ class MissionClient:
             target = getattr(msg, "target_system", None)
             if target is None or target not in (0, self.settings.gcs_system_id):
                 continue
-            if getattr(msg, "mission_type", 0) != mavlink2.MAV_MISSION_TYPE_MISSION:
+            if getattr(msg, "mission_type", 0) != self._mission_type:
                 continue
             return msg
 
@@ -514,6 +524,8 @@ class MissionClient:
         }
 
     def _report(self, stage: str, done: int, total: int) -> None:
+        if self._mission_type is not MissionType.MISSION:
+            stage = f"{stage} {self._mission_type.name.lower()}"
         if self._progress is not None:
             self._progress(TransferProgress(stage, done, total, self._transfer, self._resent))
 
@@ -561,11 +573,16 @@ class MissionClient:
             self.connect()
 
     def upload(
-        self, items: Sequence[MissionItem], *, skip_seq0_position: bool | None = None
+        self,
+        items: Sequence[MissionItem],
+        *,
+        skip_seq0_position: bool | None = None,
+        mission_type: MissionType = MissionType.MISSION,
     ) -> UploadReport:
         """Upload `items` (seq = index) until the vehicle acknowledges or the read-back agrees.
 
-        `skip_seq0_position` is as for :meth:`upload_verified`, for that read-back.
+        `skip_seq0_position` is as for :meth:`upload_verified`, for that read-back;
+        `mission_type` picks the vehicle's list (mission, geofence or rally points).
 
         Raises
         ------
@@ -581,8 +598,12 @@ class MissionClient:
         A read-back that settles a missing ACK raises as :meth:`download` does.
         """
         self._ensure_connected()
+        self._mission_type = MissionType(mission_type)
         skip = self._skip_home() if skip_seq0_position is None else skip_seq0_position
-        messages = [to_message(item, seq, **self._target()) for seq, item in enumerate(items)]
+        messages = [
+            to_message(item, seq, mission_type=self._mission_type, **self._target())
+            for seq, item in enumerate(items)
+        ]
         start = self._clock()
         self._resent = 0
         self._refusal: Any = None  # the last MAV_MISSION_ERROR heard during the upload
@@ -601,7 +622,7 @@ class MissionClient:
                 )  # fmt: skip
             # Every item was asked for, but no ACCEPTED came: what does the vehicle hold?
             resent = self._resent
-            received = self.download()
+            received = self.download(mission_type=self._mission_type)
             self._resent, self._transfer = resent, transfer
             differences = diff_items(items, received, skip_seq0_position=skip)
             if not differences:
@@ -633,7 +654,7 @@ class MissionClient:
         settings = self.settings
         count = len(messages)
         current: Any = mavlink2.MAVLink_mission_count_message(
-            count=count, mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
+            count=count, mission_type=self._mission_type, **self._target()
         )
         stage, step = "MISSION_COUNT", -1  # step: the item the vehicle asked for last
         self._send(current)
@@ -750,8 +771,10 @@ class MissionClient:
                 else:
                     raise _rejected(msg, "upload")
 
-    def download(self) -> list[MissionItem]:
+    def download(self, *, mission_type: MissionType = MissionType.MISSION) -> list[MissionItem]:
         """Read the vehicle's mission (MISSION_REQUEST_LIST ... our MISSION_ACK).
+
+        `mission_type` picks the list: the mission, the geofence or the rally points.
 
         A download whose items stop coming is begun again from MISSION_REQUEST_LIST, at
         most ``settings.restarts`` times.
@@ -764,6 +787,7 @@ class MissionClient:
             The vehicle answered with a MISSION_ACK error.
         """
         self._ensure_connected()
+        self._mission_type = MissionType(mission_type)
         self._resent = 0
         for transfer in range(1, self.settings.restarts + 2):
             self._transfer = self.last_download_transfers = transfer
@@ -779,7 +803,7 @@ class MissionClient:
 
     def _download_once(self) -> list[MissionItem]:
         request: Any = mavlink2.MAVLink_mission_request_list_message(
-            mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
+            mission_type=self._mission_type, **self._target()
         )
         count_msg = self._exchange(
             request, lambda m: m.get_type() == "MISSION_COUNT", "MISSION_REQUEST_LIST",
@@ -790,7 +814,7 @@ class MissionClient:
         items: list[MissionItem] = []
         for seq in range(count):
             request = mavlink2.MAVLink_mission_request_int_message(
-                seq=seq, mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
+                seq=seq, mission_type=self._mission_type, **self._target()
             )
             try:
                 item_msg = self._exchange(
@@ -804,18 +828,19 @@ class MissionClient:
         self._send(
             mavlink2.MAVLink_mission_ack_message(
                 type=mavlink2.MAV_MISSION_ACCEPTED,
-                mission_type=mavlink2.MAV_MISSION_TYPE_MISSION,
+                mission_type=self._mission_type,
                 **self._target(),
             )
         )
         return items
 
-    def clear(self) -> None:
-        """Delete the vehicle's mission (MISSION_CLEAR_ALL -> MISSION_ACK)."""
+    def clear(self, *, mission_type: MissionType = MissionType.MISSION) -> None:
+        """Delete one of the vehicle's lists (MISSION_CLEAR_ALL -> MISSION_ACK)."""
         self._ensure_connected()
+        self._mission_type = MissionType(mission_type)
         self._resent, self._transfer = 0, 1
         request: Any = mavlink2.MAVLink_mission_clear_all_message(
-            mission_type=mavlink2.MAV_MISSION_TYPE_MISSION, **self._target()
+            mission_type=self._mission_type, **self._target()
         )
         self._exchange(
             request, lambda m: m.get_type() == "MISSION_ACK", "MISSION_CLEAR_ALL",
@@ -868,11 +893,16 @@ class MissionClient:
             # anything else (duplicates, stale ACKs, out-of-sequence items) is dropped
 
     def _skip_home(self) -> bool:
+        # ArduPilot's home sits at seq 0 of the mission only, never of the fence or rally list
         assert self.vehicle is not None
-        return self.vehicle.is_ardupilot
+        return self.vehicle.is_ardupilot and self._mission_type is MissionType.MISSION
 
     def upload_verified(
-        self, items: Sequence[MissionItem], *, skip_seq0_position: bool | None = None
+        self,
+        items: Sequence[MissionItem],
+        *,
+        skip_seq0_position: bool | None = None,
+        mission_type: MissionType = MissionType.MISSION,
     ) -> VerifyReport:
         """Upload, read back, and compare item by item at wire precision.
 
@@ -880,8 +910,10 @@ class MissionClient:
         ----------
         items : sequence of MissionItem
         skip_seq0_position : bool, optional
-            Ignore item 0's position (the vehicle's own home). Default: True for ArduPilot
-            (detected from the heartbeat), else False.
+            Ignore item 0's position (the vehicle's own home). Default: True for an
+            ArduPilot mission (detected from the heartbeat), else False.
+        mission_type : MissionType
+            The vehicle's list to write: the mission, the geofence or the rally points.
 
         Raises
         ------
@@ -891,12 +923,13 @@ class MissionClient:
         self._ensure_connected()
         assert self.vehicle is not None
         start = self._clock()
+        self._mission_type = MissionType(mission_type)
         skip = self._skip_home() if skip_seq0_position is None else skip_seq0_position
-        report = self.upload(items, skip_seq0_position=skip)
+        report = self.upload(items, skip_seq0_position=skip, mission_type=mission_type)
         if report.read_back is not None:
             received, download_transfers = list(report.read_back), 0
         else:
-            received = self.download()
+            received = self.download(mission_type=mission_type)
             download_transfers = self.last_download_transfers
         differences = diff_items(items, received, skip_seq0_position=skip)
         if differences:

@@ -20,7 +20,13 @@ from pymavlink.dialects.v20 import common as mav
 
 from mavlink.errors import MissionError, MissionTimeoutError
 from mavlink.mission import Command, Frame, MissionItem
-from mavlink.transfer import MissionClient, TransferProgress, TransferSettings, open_link
+from mavlink.transfer import (
+    MissionClient,
+    MissionType,
+    TransferProgress,
+    TransferSettings,
+    open_link,
+)
 from tests.mavlink.mavsdk_peer import MavsdkVehicle, wire_equal
 from tests.mavlink.relay import DropFn, LinkFaults, LossyRelay, mavlink_frame
 
@@ -207,3 +213,31 @@ def test_without_lookahead_items_go_only_when_asked() -> None:
 def test_twenty_percent_loss_each_way_with_duplication_verifies() -> None:
     runs = _many(0.20, range(100, 120), duplicate=0.05)
     assert sum(ok for ok, _, _ in runs) >= 19, [why for ok, _, why in runs if not ok]
+
+
+def test_fence_and_rally_lists_travel_beside_the_mission() -> None:
+    # MAVSDK keeps the three lists apart (MissionRawServer declares MISSION_FENCE and
+    # MISSION_RALLY): each goes up on its own mission_type and reads back on it alone.
+    square = [(36.50, -84.10), (36.50, -84.09), (36.51, -84.09), (36.51, -84.10)]
+    fence = [
+        MissionItem(command=Command.NAV_FENCE_POLYGON_VERTEX_EXCLUSION, frame=Frame.GLOBAL,
+                    lat_deg=la, lon_deg=lo, param1=float(len(square)))
+        for la, lo in square
+    ]  # fmt: skip
+    rally = [MissionItem(command=Command.NAV_RALLY_POINT, frame=Frame.GLOBAL_RELATIVE_ALT,
+                         lat_deg=36.505, lon_deg=-84.12, alt_m=30.0)]  # fmt: skip
+    items = mission(20)
+    seen: list[str] = []
+    with through_relay(loss=0.1, seed=5, progress=lambda p: seen.append(p.stage)) as (
+        client, _vehicle,
+    ):  # fmt: skip
+        client.upload_verified(items)
+        report = client.upload_verified(fence, mission_type=MissionType.FENCE)
+        client.upload_verified(rally, mission_type=MissionType.RALLY)
+        assert wire_equal(fence, list(report.received))
+        assert wire_equal(items, client.download())  # the mission is still the mission
+        assert wire_equal(rally, client.download(mission_type=MissionType.RALLY))
+        client.clear(mission_type=MissionType.FENCE)
+        assert client.download(mission_type=MissionType.FENCE) == []
+        assert wire_equal(items, client.download())
+    assert {"upload fence", "download rally", "clear fence"} <= set(seen)
