@@ -106,10 +106,12 @@ class VerificationError(MissionError):
 
     code = "verification_failed"
 
-    def __init__(self, differences: list[str]) -> None:
+    def __init__(
+        self, differences: list[str], lead: str = "read-back differs from the upload"
+    ) -> None:
         shown = "; ".join(differences[:3])
         more = f" (+{len(differences) - 3} more)" if len(differences) > 3 else ""
-        super().__init__(f"read-back differs from the upload: {shown}{more}")
+        super().__init__(f"{lead}: {shown}{more}")
         self.differences = differences
 
 
@@ -119,9 +121,9 @@ class UnconfirmedUploadError(VerificationError):
     code = "upload_unconfirmed"
 
     def __init__(self, differences: list[str], transfers: int) -> None:
-        super().__init__(differences)
-        self.args = (
+        super().__init__(
+            differences,
             f"the vehicle never acknowledged the upload ({transfers} transfers) and its "
-            f"mission differs: {self.args[0].removeprefix('read-back differs from the upload: ')}",
+            "mission differs",
         )
         self.transfers = transfers

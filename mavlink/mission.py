@@ -47,6 +47,7 @@ from mavlink.geometry import (
 )
 
 FloatArray: TypeAlias = NDArray[np.float64]
+IndexArray: TypeAlias = NDArray[np.int64]
 
 TerrainHeightFn: TypeAlias = Callable[[FloatArray, FloatArray], FloatArray]
 """``terrain_height_m(lon_deg, lat_deg) -> height_m``: (S,) float64 arrays in and out,
@@ -1100,19 +1101,13 @@ def _keep_legs_clear(
                 raise InvalidWaypointError("terrain_height_m returned a bad array for a leg")
         else:
             # Dense path points between the two waypoints, placed by projection on the leg.
-            lo, hi = math.floor(a.path_index) + 1, math.ceil(b.path_index)
-            if hi <= lo:
+            inner, fraction = _path_points_on_leg(a, b, path_m)
+            if not inner.size:
                 k += 1
                 continue
-            samples_m = path_m[lo:hi]
-            ab = b.xy_m - a.xy_m
-            length2 = float(ab @ ab)
-            fraction = (
-                np.clip((samples_m - a.xy_m) @ ab / length2, 0.0, 1.0)
-                if length2 > 0
-                else np.zeros(hi - lo)
-            )
-            terrain_m = path_ground_m[lo:hi]
+            lo = int(inner[0])
+            samples_m = path_m[inner]
+            terrain_m = path_ground_m[inner]
         flown_m = a.target_m + fraction * (b.target_m - a.target_m)
         deficit_m = terrain_m + clearance_m - flown_m
         worst = int(np.argmax(deficit_m))
@@ -1193,6 +1188,23 @@ def lowest_profile_m(
     return np.asarray(-d * s + np.maximum.accumulate(climbed + d * s))
 
 
+def _path_points_on_leg(
+    a: _Waypoint, b: _Waypoint, path_m: FloatArray
+) -> tuple[IndexArray, FloatArray]:
+    """Return the dense path points strictly between two waypoints, placed on the leg.
+
+    Returns ``(index (K,), fraction (K,))``: path indices, and each point's projection on
+    the leg ``a -> b`` as a fraction in [0, 1] (0 for a leg of no length).
+    """
+    lo, hi = math.floor(a.path_index) + 1, math.ceil(b.path_index)
+    inner = np.arange(lo, hi) if hi > lo else np.empty(0, dtype=np.int64)
+    ab = b.xy_m - a.xy_m
+    length2 = float(ab @ ab)
+    if length2 <= 0:
+        return inner, np.zeros(len(inner))
+    return inner, np.clip((path_m[inner] - a.xy_m) @ ab / length2, 0.0, 1.0)
+
+
 def _track_samples(
     waypoints: list[_Waypoint], path_m: FloatArray, path_ground_m: FloatArray,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None, lon0: float,
@@ -1222,12 +1234,8 @@ def _track_samples(
     legs, heights = [], []
     positions = np.arange(len(path_ground_m), dtype=np.float64)
     for a, b in pairs:
-        lo, hi = math.floor(a.path_index) + 1, math.ceil(b.path_index)
-        inner = np.arange(lo, hi) if hi > lo else np.empty(0, dtype=np.int64)
-        ab = b.xy_m - a.xy_m
-        length2 = float(ab @ ab)
-        along = (path_m[inner] - a.xy_m) @ ab / length2 if length2 > 0 else np.zeros(len(inner))
-        fraction = np.concatenate([[0.0], np.clip(along, 0.0, 1.0), [1.0]])
+        inner, along = _path_points_on_leg(a, b, path_m)
+        fraction = np.concatenate([[0.0], along, [1.0]])
         order = np.argsort(fraction, kind="stable")
         index = np.concatenate([[a.path_index], inner, [b.path_index]])
         ends = np.interp([a.path_index, b.path_index], positions, path_ground_m)

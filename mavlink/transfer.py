@@ -447,6 +447,7 @@ class MissionClient:
         self._resent = 0
         self.last_download_transfers = 0  # transfers the last download() took
         self._mission_type = MissionType.MISSION  # the list the operation under way is on
+        self._refusal: Any = None  # the last MAV_MISSION_ERROR heard during an upload
 
     def __enter__(self) -> MissionClient:
         return self
@@ -599,14 +600,14 @@ class MissionClient:
         """
         self._ensure_connected()
         self._mission_type = MissionType(mission_type)
-        skip = self._skip_home() if skip_seq0_position is None else skip_seq0_position
+        skip = self._skip_home(mission_type) if skip_seq0_position is None else skip_seq0_position
         messages = [
             to_message(item, seq, mission_type=self._mission_type, **self._target())
             for seq, item in enumerate(items)
         ]
         start = self._clock()
         self._resent = 0
-        self._refusal: Any = None  # the last MAV_MISSION_ERROR heard during the upload
+        self._refusal = None
         stalled: MissionTimeoutError | None = None
         for transfer in range(1, self.settings.restarts + 2):
             self._transfer = transfer
@@ -892,10 +893,10 @@ class MissionClient:
                 return msg
             # anything else (duplicates, stale ACKs, out-of-sequence items) is dropped
 
-    def _skip_home(self) -> bool:
+    def _skip_home(self, mission_type: MissionType) -> bool:
         # ArduPilot's home sits at seq 0 of the mission only, never of the fence or rally list
         assert self.vehicle is not None
-        return self.vehicle.is_ardupilot and self._mission_type is MissionType.MISSION
+        return self.vehicle.is_ardupilot and mission_type == MissionType.MISSION
 
     def upload_verified(
         self,
@@ -923,8 +924,7 @@ class MissionClient:
         self._ensure_connected()
         assert self.vehicle is not None
         start = self._clock()
-        self._mission_type = MissionType(mission_type)
-        skip = self._skip_home() if skip_seq0_position is None else skip_seq0_position
+        skip = self._skip_home(mission_type) if skip_seq0_position is None else skip_seq0_position
         report = self.upload(items, skip_seq0_position=skip, mission_type=mission_type)
         if report.read_back is not None:
             received, download_transfers = list(report.read_back), 0

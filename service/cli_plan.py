@@ -200,12 +200,15 @@ def run_plan(
         "mean_edge_length_m": round(model.mesh.mean_edge_length_m, 3),
         "feature_lines": feature_line_summary(model.features),
     }
+
+    def save_report() -> None:
+        atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
+
     # The path and its report are written before the mission is built, so a mission
     # error never loses the plan; the report then names the error.
-    atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
-    progress("picture", 0.0)
-    picture = write_preview(preview or out_dir / "preview.png", model, path, request, title=title)
-    mission_files: list[Path] = []
+    save_report()
+    missions: tuple[Any, ...] = ()
+    mission_error: MissionError | None = None
     if vehicle is not None:
         progress("mission", 0.0)
         for old in [*out_dir.glob("mission.*"), *out_dir.glob("mission_[0-9][0-9].*")]:
@@ -216,49 +219,57 @@ def run_plan(
                 max_climb_deg=max_climb_deg, max_descent_deg=max_descent_deg,
             )  # fmt: skip
         except MissionError as exc:
+            mission_error = exc
             report["mission_error"] = {"code": exc.code, "detail": str(exc)}
-            atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
-            progress.close()
-            raise
-        for k, mission in enumerate(missions, start=1):
-            stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
-            mission_files += write_mission_files(out_dir, mission, stem=stem)
-        report["mission"] = {
-            "vehicle": vehicle,
-            "parts": len(missions),
-            "items": sum(len(m.items) for m in missions),
-            "items_per_part": [len(m.items) for m in missions],
-            "vertical_datum": missions[0].vertical_datum,
-            "files": [p.name for p in mission_files],
-            "notes": [note for m in missions for note in m.notes],
-        }  # fmt: skip
-        if missions[0].min_agl_m is not None:  # aircraft: the flown profile
-            report["mission"]["flight"] = {
-                "min_height_above_terrain_m": round(min(m.min_agl_m or 0.0 for m in missions), 2),
-                # parts weighted by their waypoints (one part: its own mean)
-                "mean_height_above_terrain_m": round(
-                    float(
-                        np.average(
-                            [m.mean_agl_m or 0.0 for m in missions],
-                            weights=[m.waypoint_count for m in missions],
-                        )
-                    ),
-                    2,
-                ),
-                "steepest_climb_deg": round(max(m.steepest_climb_deg or 0.0 for m in missions), 2),
-                "steepest_descent_deg": round(
-                    max(m.steepest_descent_deg or 0.0 for m in missions), 2
-                ),
-            }
-        atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
-        flight = flight_profile(path, model, missions, clearance_m)
-        if flight is not None:  # the picture again, with the flown altitude on the profile
-            picture = write_preview(
-                preview or out_dir / "preview.png", model, path, request, title=title,
-                flight=flight,
-            )  # fmt: skip
+            save_report()
+    progress("picture", 0.0)
+    flight = flight_profile(path, model, missions, clearance_m) if missions else None
+    picture = write_preview(
+        preview or out_dir / "preview.png", model, path, request, title=title, flight=flight
+    )
+    if mission_error is not None:
+        progress.close()
+        raise mission_error
+    mission_files: list[Path] = []
+    for k, mission in enumerate(missions, start=1):
+        stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
+        mission_files += write_mission_files(out_dir, mission, stem=stem)
+    if missions:
+        assert vehicle is not None
+        report["mission"] = _mission_summary(vehicle, missions, mission_files)
+        save_report()
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)
+
+
+def _mission_summary(vehicle: str, missions: tuple[Any, ...], files: list[Path]) -> dict[str, Any]:
+    """Return the report's ``mission`` entry: parts, items, files, notes, an aircraft's flight."""
+    summary: dict[str, Any] = {
+        "vehicle": vehicle,
+        "parts": len(missions),
+        "items": sum(len(m.items) for m in missions),
+        "items_per_part": [len(m.items) for m in missions],
+        "vertical_datum": missions[0].vertical_datum,
+        "files": [p.name for p in files],
+        "notes": [note for m in missions for note in m.notes],
+    }
+    if missions[0].min_agl_m is not None:  # aircraft: the flown profile
+        summary["flight"] = {
+            "min_height_above_terrain_m": round(min(m.min_agl_m for m in missions), 2),
+            # parts weighted by their waypoints (one part: its own mean)
+            "mean_height_above_terrain_m": round(
+                float(
+                    np.average(
+                        [m.mean_agl_m for m in missions],
+                        weights=[m.waypoint_count for m in missions],
+                    )
+                ),
+                2,
+            ),
+            "steepest_climb_deg": round(max(m.steepest_climb_deg for m in missions), 2),
+            "steepest_descent_deg": round(max(m.steepest_descent_deg for m in missions), 2),
+        }
+    return summary
 
 
 def build_vehicle_mission(

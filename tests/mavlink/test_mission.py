@@ -417,5 +417,6 @@ def test_without_a_callback_every_path_point_is_cleared_on_an_uneven_path() -> N
     agl = flown - ground
     assert agl.min() >= 40.0 - 0.02
     assert m.min_agl_m is not None and abs(m.min_agl_m - agl.min()) < 0.05
-    inserted = len(wps) - len({round(v, 9) for v in lon} & {round(v, 9) for v in x})
-    assert m.clearance_waypoints_added >= inserted >= 0
+    # without a callback, waypoints (kept or inserted) are path points, at their own place
+    assert {round(v, 7) for v in x} <= {round(v, 7) for v in lon}
+    assert m.clearance_waypoints_added > 0  # rough ground needs some
