@@ -1,18 +1,26 @@
 """Steepest descent of a potential over a terrain surface (paper III-E, eq. 8-9).
 
 ``q(k) = q(k-1) + omega F / |F|``: the walk moves freely inside faces and across them,
-not from vertex to vertex. The force inside a face is the gradient of a quadratic fitted
-to the potential at the face's three corners and the far corners of its (up to) three
-edge neighbours (paper eq. 9; six values, six coefficients), so it varies smoothly and
-the path is smooth, where a per-face constant gradient would zigzag.
+not from vertex to vertex. The force is continuous across faces: every vertex gets the
+gradient of a quadratic fitted by least squares to the potential over its one-ring (the
+paper's local quadratic of eq. 9, centred on vertices rather than faces; a plane where a
+boundary ring is too short for six coefficients), and inside a face the three corner
+gradients are blended by barycentric weights. A per-face constant gradient would zigzag,
+and a per-face fit jumps at every edge.
 
 The walk runs in plan view (x, y) on the surface's metric: on a face with height
 gradient ``h``, the first fundamental form is ``G = I + h h^T``; the steepest descent
 direction of ``U`` on the surface is ``-G^-1 grad U`` and a step of surface length
 ``omega`` is a plan step ``d`` with ``d^T G d = omega^2``. Because a terrain is a height
 field, crossing an edge needs no unfolding: the plan point simply enters the next face.
+The first step runs along the start-to-goal direction (paper: projected onto the
+start's one-ring; in plan view that is the direction itself).
 
-One iteration is a handful of float operations on per-face data cached on first
+The walk ends when it enters a goal face, and fails, saying why, when the potential
+stops falling for ``patience`` steps or the force vanishes (a local minimum), when it
+settles (less than ``3 omega`` of net travel over 100 steps: it goes back and forth
+about a minimum), when the force pushes it off the mesh, or when its step budget is
+spent. One iteration is a handful of float operations on per-face data cached on first
 visit, so the loop over steps (not over vertices) costs microseconds per step.
 """
 
@@ -44,9 +52,11 @@ class DescentResult:
     faces : ndarray of shape (P,), int64
         Face holding each point.
     status : str
-        ``reached``; ``trapped`` (no new low of the potential for ``patience`` steps:
-        a local minimum); ``oscillating`` (the walk keeps reversing); ``left_terrain``
-        (the force points off the mesh); ``too_long`` (step budget spent).
+        ``reached``; ``trapped`` (no new low of the potential for ``patience`` steps,
+        or a vanishing force: a local minimum); ``oscillating`` (less than ``3 omega``
+        of net travel over the last 100 steps: the walk goes back and forth on the
+        spot); ``left_terrain`` (the force points off the mesh); ``too_long`` (step
+        budget spent).
     reason : str
         One line for humans; ``xy_m[-1]`` says where it happened.
     """
@@ -57,8 +67,59 @@ class DescentResult:
     reason: str
 
 
+@dataclass(frozen=True, slots=True)
+class _Face:
+    """What the walk needs of one face, as plain floats (no array indexing in the loop).
+
+    Corner ``j`` is at plan position ``(xj, yj)`` (local ENU metres), where the
+    potential is ``uj`` and its fitted gradient ``(gxj, gyj)`` (per metre); ``(hx, hy)``
+    is the height gradient of the face's plane (m/m), which sets the surface metric.
+    """
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    hx: float
+    hy: float
+    gx0: float
+    gy0: float
+    gx1: float
+    gy1: float
+    gx2: float
+    gy2: float
+    u0: float
+    u1: float
+    u2: float
+
+    def barycentric(self, x: float, y: float) -> tuple[float, float, float]:
+        """Return the weights of the three corners at plan point (x, y)."""
+        x0, y0, x1, y1, x2, y2 = self.x0, self.y0, self.x1, self.y1, self.x2, self.y2
+        det = (y1 - y2) * (x0 - x2) + (x2 - x1) * (y0 - y2)
+        w0 = ((y1 - y2) * (x - x2) + (x2 - x1) * (y - y2)) / det
+        w1 = ((y2 - y0) * (x - x2) + (x0 - x2) * (y - y2)) / det
+        return w0, w1, 1.0 - w0 - w1
+
+    def contains(self, x: float, y: float) -> bool:
+        """Return True if plan point (x, y) lies in the face (its edges included)."""
+        x0, y0, x1, y1, x2, y2 = self.x0, self.y0, self.x1, self.y1, self.x2, self.y2
+        eps = -1e-9 * ((x1 - x0) ** 2 + (y1 - y0) ** 2)
+        return (
+            (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) >= eps
+            and (x2 - x1) * (y - y1) - (y2 - y1) * (x - x1) >= eps
+            and (x0 - x2) * (y - y2) - (y0 - y2) * (x - x2) >= eps
+        )
+
+    def potential_at(self, x: float, y: float) -> float:
+        """Return the potential at (x, y), linear between the corners."""
+        w0, w1, w2 = self.barycentric(x, y)
+        return w0 * self.u0 + w1 * self.u1 + w2 * self.u2
+
+
 class _FaceData:
-    """Per-face data of the walk, cached on first visit.
+    """Per-face data of the walk (:class:`_Face`), built on first visit and kept.
 
     The force is C0 across faces: each vertex gets the gradient of a quadratic fitted
     by least squares to the potential over its one-ring (the paper's local quadratic,
@@ -76,30 +137,31 @@ class _FaceData:
         self._ring = mesh.adjacency.indices
         self._u = potential
         self._scale = scale_m
-        self._cache: dict[int, tuple[float, ...]] = {}
+        self._cache: dict[int, _Face] = {}
         self._vertex_grad: dict[int, tuple[float, float]] = {}
 
-    def get(self, f: int) -> tuple[float, ...]:
-        """Return (x0, y0, x1, y1, x2, y2, hx, hy, gx0, gy0, gx1, gy1, gx2, gy2, u0, u1, u2)."""
+    def get(self, f: int) -> _Face:
+        """Return the data of face `f`."""
         data = self._cache.get(f)
         if data is None:
             data = self._build(f)
             self._cache[f] = data
         return data
 
-    def _build(self, f: int) -> tuple[float, ...]:
+    def _build(self, f: int) -> _Face:
         corners = [int(v) for v in self._faces[f]]
         p = self._xy[corners]
         z = self._z[corners]
         plane = np.linalg.solve(np.column_stack([p, np.ones(3)]), z)  # height gradient, m/m
-        grads = [self._gradient(v) for v in corners]
-        return (
-            *(float(c) for c in p.ravel()),
-            float(plane[0]),
-            float(plane[1]),
-            *(g for grad in grads for g in grad),
-            *(float(self._u[v]) for v in corners),
-        )
+        (gx0, gy0), (gx1, gy1), (gx2, gy2) = (self._gradient(v) for v in corners)
+        u0, u1, u2 = (float(self._u[v]) for v in corners)
+        (x0, y0), (x1, y1), (x2, y2) = p.tolist()
+        return _Face(
+            x0=x0, y0=y0, x1=x1, y1=y1, x2=x2, y2=y2,
+            hx=float(plane[0]), hy=float(plane[1]),
+            gx0=gx0, gy0=gy0, gx1=gx1, gy1=gy1, gx2=gx2, gy2=gy2,
+            u0=u0, u1=u1, u2=u2,
+        )  # fmt: skip
 
     def _gradient(self, v: int) -> tuple[float, float]:
         grad = self._vertex_grad.get(v)
@@ -118,24 +180,6 @@ class _FaceData:
             grad = (float(coef[0]) / s, float(coef[1]) / s)
             self._vertex_grad[v] = grad
         return grad
-
-
-def _barycentric(data: tuple[float, ...], x: float, y: float) -> tuple[float, float, float]:
-    x0, y0, x1, y1, x2, y2 = data[:6]
-    det = (y1 - y2) * (x0 - x2) + (x2 - x1) * (y0 - y2)
-    w0 = ((y1 - y2) * (x - x2) + (x2 - x1) * (y - y2)) / det
-    w1 = ((y2 - y0) * (x - x2) + (x0 - x2) * (y - y2)) / det
-    return w0, w1, 1.0 - w0 - w1
-
-
-def _inside(data: tuple[float, ...], x: float, y: float) -> bool:
-    x0, y0, x1, y1, x2, y2 = data[:6]
-    eps = -1e-9 * ((x1 - x0) ** 2 + (y1 - y0) ** 2)
-    return (
-        (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) >= eps
-        and (x2 - x1) * (y - y1) - (y2 - y1) * (x - x1) >= eps
-        and (x0 - x2) * (y - y2) - (y0 - y2) * (x - x2) >= eps
-    )
 
 
 def descend(
@@ -187,18 +231,18 @@ def descend(
     dx0, dy0 = goal_xy_m[0] - x, goal_xy_m[1] - y
     norm0 = math.hypot(dx0, dy0) or 1.0
     direction: tuple[float, float] | None = (dx0 / norm0, dy0 / norm0)
-    best_u = _potential_at(faces_data.get(f), x, y)
+    best_u = faces_data.get(f).potential_at(x, y)
     best_k = 0
     window = 100  # steps over which the walk must get somewhere
     for k in range(1, max_steps + 1):
         if k % check_every == 0 and should_stop():
             raise PlanningTimeout("planning stopped during the potential descent")
-        data = faces_data.get(f)
-        hx, hy = data[6], data[7]
+        face = faces_data.get(f)
+        hx, hy = face.hx, face.hy
         if direction is None:
-            w0, w1, w2 = _barycentric(data, x, y)
-            gx = w0 * data[8] + w1 * data[10] + w2 * data[12]
-            gy = w0 * data[9] + w1 * data[11] + w2 * data[13]
+            w0, w1, w2 = face.barycentric(x, y)
+            gx = w0 * face.gx0 + w1 * face.gx1 + w2 * face.gx2
+            gy = w0 * face.gy0 + w1 * face.gy1 + w2 * face.gy2
             # -G^-1 grad U with G = I + h h^T  (Sherman-Morrison)
             hg = hx * gx + hy * gy
             denom = 1.0 + hx * hx + hy * hy
@@ -241,7 +285,7 @@ def descend(
             ys.append(float(goal_xy_m[1]))
             fs.append(int(locator.locate(np.array([goal_xy_m]))[0][0]))
             return _result(xs, ys, fs, "reached", "reached the goal")
-        u_here = _potential_at(faces_data.get(f), x, y)
+        u_here = faces_data.get(f).potential_at(x, y)
         if u_here < best_u - 1e-12 * max(1.0, abs(best_u)):
             best_u, best_k = u_here, k
         elif k - best_k > patience:
@@ -255,11 +299,6 @@ def descend(
     return _result(xs, ys, fs, "too_long", f"no arrival within {max_steps} steps")
 
 
-def _potential_at(data: tuple[float, ...], x: float, y: float) -> float:
-    w0, w1, w2 = _barycentric(data, x, y)
-    return w0 * data[14] + w1 * data[15] + w2 * data[16]
-
-
 def _find_face(
     faces_data: _FaceData,
     neighbours: IndexArray,
@@ -269,15 +308,15 @@ def _find_face(
     y: float,
 ) -> int:
     """Face holding (x, y): this one, a neighbour, a neighbour's neighbour, else a search."""
-    if _inside(faces_data.get(f), x, y):
+    if faces_data.get(f).contains(x, y):
         return f
     ring = [int(g) for g in neighbours[f] if g >= 0]
     for g in ring:
-        if _inside(faces_data.get(g), x, y):
+        if faces_data.get(g).contains(x, y):
             return g
     for g in ring:
         for h in neighbours[g]:
-            if h >= 0 and h != f and _inside(faces_data.get(int(h)), x, y):
+            if h >= 0 and h != f and faces_data.get(int(h)).contains(x, y):
                 return int(h)
     return int(locator.locate(np.array([[x, y]]))[0][0])
 

@@ -68,7 +68,15 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
         orient_up(xyz, faces) if params.simplify_m is not None else _orient_like_first(xyz, faces)
     )
     normals = raster_normals(terrain.x_m, terrain.y_m, z).reshape(-1, 3)[cells]
-    mesh = Mesh(
+    edge_table = None
+    if params.simplify_m is None:
+        # grid faces join raster neighbours: their edges follow from the cells in O(F)
+        if len(cells) == z.size:  # no holes: from the diagonal split alone
+            edges, counts = full_grid_edges(diagonal_split(z, terrain.valid))
+        else:
+            edges, counts = grid_edges(cells[faces], terrain.shape)
+        edge_table = (renumber[edges], counts)
+    return Mesh(
         vertices=xyz,
         faces=faces,
         raw_z_m=terrain.elevation_m.ravel()[cells],
@@ -76,17 +84,8 @@ def build_mesh(terrain: Terrain | Mesh, params: MeshParams | None = None) -> Mes
         vertex_cell=cells,
         grid_shape=terrain.shape,
         georef=terrain.georef,
+        edge_table=edge_table,
     )
-    if params.simplify_m is None:
-        if len(cells) == z.size:  # no holes: the edges follow from the grid alone
-            edges, counts = full_grid_edges(diagonal_split(z, terrain.valid))
-        else:
-            edges, counts = grid_edges(cells[faces], terrain.shape)
-        mesh.__dict__["edges"] = edges_readonly = renumber[edges]
-        edges_readonly.flags.writeable = False
-        counts.flags.writeable = False
-        mesh.__dict__["edge_face_counts"] = counts
-    return mesh
 
 
 def grid_edges(faces: IndexArray, shape: tuple[int, int]) -> tuple[IndexArray, IndexArray]:

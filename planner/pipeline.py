@@ -13,7 +13,7 @@ Termination follows OMPL: every stage takes ``should_stop`` and raises
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -108,6 +108,11 @@ class TerrainModel:
         mesh on first use (exact for a full grid, interpolated for a TIN).
     visibility_index : VisibilityField or None
         The tile's visibility index at the vertices; None: computed on first use.
+    prebuilt_solver : GeodesicSolver or None
+        The geodesic solver of `mesh` when the caller already built one (computing the
+        obstacle fields does); None: :attr:`solver` builds it on first use.
+    prebuilt_locator : SurfaceLocator or None
+        Likewise the point location on `mesh` behind :attr:`locator`.
     """
 
     mesh: Mesh
@@ -115,6 +120,13 @@ class TerrainModel:
     fields: ObstacleFields
     sight: SightGrid | None = None
     visibility_index: VisibilityField | None = None
+    prebuilt_solver: GeodesicSolver | None = field(default=None, repr=False)
+    prebuilt_locator: SurfaceLocator | None = field(default=None, repr=False)
+    # memo tables of the per-request products, filled by viewshed() and relief_m()
+    _viewsheds: dict[tuple[Observer, SightOptions], BoolArray] = field(
+        default_factory=dict, init=False, repr=False
+    )
+    _relief: dict[float, FloatArray] = field(default_factory=dict, init=False, repr=False)
 
     @cached_property
     def visibility(self) -> FloatArray:
@@ -150,13 +162,10 @@ class TerrainModel:
 
     def viewshed(self, observer: Observer, options: SightOptions) -> BoolArray:
         """(H, W) bool: the cells `observer` sees a target on, computed once per observer."""
-        cache: dict[tuple[Observer, SightOptions], BoolArray] = self.__dict__.setdefault(
-            "_viewsheds", {}
-        )
         key = (observer, options)
-        if key not in cache:
-            cache[key] = viewshed(self.sight_grid, observer, options)
-        return cache[key]
+        if key not in self._viewsheds:
+            self._viewsheds[key] = viewshed(self.sight_grid, observer, options)
+        return self._viewsheds[key]
 
     def remember_viewshed(self, observer: Observer, options: SightOptions, seen: BoolArray) -> None:
         """Keep a viewshed computed elsewhere (the service's cache) for later plans."""
@@ -164,17 +173,19 @@ class TerrainModel:
             raise InvalidInputError(
                 f"viewshed of shape {np.shape(seen)} for a {self.sight_grid.shape} grid"
             )
-        self.__dict__.setdefault("_viewsheds", {})[(observer, options)] = np.asarray(seen, bool)
+        self._viewsheds[(observer, options)] = np.asarray(seen, bool)
 
     @cached_property
     def solver(self) -> GeodesicSolver:
-        """The geodesic solver of the mesh, built on first use and kept (in memory only)."""
-        return GeodesicSolver(self.mesh)
+        """The geodesic solver of the mesh (:attr:`prebuilt_solver`, or built on first use)."""
+        given = self.prebuilt_solver
+        return given if given is not None else GeodesicSolver(self.mesh)
 
     @cached_property
     def locator(self) -> SurfaceLocator:
-        """Point location on the mesh, built on first use and kept."""
-        return SurfaceLocator(self.mesh)
+        """Point location on the mesh (:attr:`prebuilt_locator`, or built on first use)."""
+        given = self.prebuilt_locator
+        return given if given is not None else SurfaceLocator(self.mesh)
 
     @cached_property
     def graph(self) -> SurfaceGraph:
@@ -193,10 +204,9 @@ class TerrainModel:
 
     def relief_m(self, radius_m: float) -> FloatArray:
         """(V,) metres: raw height minus the mean around it at `radius_m` (TPI), kept per radius."""
-        cache: dict[float, FloatArray] = self.__dict__.setdefault("_relief", {})
-        if radius_m not in cache:
-            cache[radius_m] = local_relief_m(self.mesh, radius_m)
-        return cache[radius_m]
+        if radius_m not in self._relief:
+            self._relief[radius_m] = local_relief_m(self.mesh, radius_m)
+        return self._relief[radius_m]
 
     @cached_property
     def slope_window_m(self) -> float:
@@ -295,9 +305,14 @@ def prepare_terrain(
         mesh, features, solver=solver, locator=locator, should_stop=should_stop
     )
     sight = SightGrid.from_terrain(terrain) if isinstance(terrain, Terrain) else None
-    model = TerrainModel(mesh=mesh, features=features, fields=fields, sight=sight)
-    model.__dict__["solver"] = solver  # keep what is already built
-    model.__dict__["locator"] = locator
+    model = TerrainModel(
+        mesh=mesh,
+        features=features,
+        fields=fields,
+        sight=sight,
+        prebuilt_solver=solver,  # keep what is already built
+        prebuilt_locator=locator,
+    )
     progress("distance fields", 1.0)
     return model
 

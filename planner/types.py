@@ -16,7 +16,7 @@ keep and change their own arrays without affecting a terrain or mesh.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, TypeAlias
 
@@ -69,6 +69,22 @@ def frozen_copy(
 def _readonly(array: NDArray[Any]) -> NDArray[Any]:
     array.flags.writeable = False
     return array
+
+
+def _checked_edge_table(
+    table: tuple[IndexArray, IndexArray], n_vertices: int, faces: IndexArray
+) -> tuple[IndexArray, IndexArray]:
+    """Return a builder's (edges, counts) as read-only int64 arrays, or raise if malformed."""
+    edges, counts = (np.asarray(a, dtype=np.int64) for a in table)
+    if edges.ndim != 2 or edges.shape[1] != 2 or counts.shape != (len(edges),):
+        raise InvalidInputError(
+            f"edge_table must be (E, 2) edges and (E,) counts, got {edges.shape} and {counts.shape}"
+        )
+    if len(edges) and not (edges.min() >= 0 and edges.max() < n_vertices):
+        raise InvalidInputError("edge_table references vertices that do not exist")
+    if int(counts.sum()) != 3 * len(faces):
+        raise InvalidInputError("edge_table counts do not add up to three edges per face")
+    return _readonly(edges), _readonly(counts)
 
 
 @dataclass(frozen=True)
@@ -250,6 +266,15 @@ class Mesh:
     grid_shape : (int, int), optional
         (H, W) of the source raster when ``vertex_cell`` is set.
     georef : GeoReference or None
+
+    Other Parameters
+    ----------------
+    edge_table : (ndarray of shape (E, 2), int64, ndarray of shape (E,), int64), optional
+        :attr:`edges` and :attr:`edge_face_counts` when the builder already knows them
+        (a raster grid's follow from its cells in O(F), without the generic pass). Taken
+        without a copy and made read-only; checked for shape, index range and
+        ``sum(counts) == 3 F``. Not stored by the cache codec: a decoded mesh finds
+        them again.
     """
 
     vertices: FloatArray
@@ -259,8 +284,12 @@ class Mesh:
     vertex_cell: IndexArray | None = None
     grid_shape: tuple[int, int] | None = None
     georef: GeoReference | None = field(default=None)
+    edge_table: InitVar[tuple[IndexArray, IndexArray] | None] = None
+    _given_edge_table: tuple[IndexArray, IndexArray] | None = field(
+        default=None, init=False, repr=False
+    )
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, edge_table: tuple[IndexArray, IndexArray] | None) -> None:
         vertices = frozen_copy(self.vertices, np.float64, (None, 3), "vertices")
         faces = frozen_copy(self.faces, np.int64, (None, 3), "faces")
         n = len(vertices)
@@ -282,6 +311,8 @@ class Mesh:
             object.__setattr__(self, "vertex_cell", cells)
             if self.grid_shape is None:
                 raise InvalidInputError("vertex_cell needs grid_shape")
+        if edge_table is not None:
+            object.__setattr__(self, "_given_edge_table", _checked_edge_table(edge_table, n, faces))
 
     # -- sizes -------------------------------------------------------------------------
 
@@ -311,9 +342,21 @@ class Mesh:
 
     # -- edges -------------------------------------------------------------------------
 
-    @cached_property
+    @property
     def edges(self) -> IndexArray:
         """Ndarray of shape (E, 2), int64: unique undirected edges, rows sorted, in row order."""
+        return self._edge_table[0]
+
+    @property
+    def edge_face_counts(self) -> IndexArray:
+        """Ndarray of shape (E,), int64: faces using each edge (1: boundary or hole, 2: inside)."""
+        return self._edge_table[1]
+
+    @cached_property
+    def _edge_table(self) -> tuple[IndexArray, IndexArray]:
+        """(E, 2) edges and (E,) faces per edge: one pass finds both (or the builder did)."""
+        if self._given_edge_table is not None:
+            return self._given_edge_table
         from scipy.sparse import coo_matrix
 
         # A sparse matrix merges duplicates by a counting sort: O(E) where np.unique sorts.
@@ -323,18 +366,8 @@ class Mesh:
         count = coo_matrix((np.ones(len(lo), np.int32), (lo, hi)), shape=(n, n)).tocsr()
         count.sum_duplicates()
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(count.indptr))
-        self.__dict__["edge_face_counts"] = _readonly(count.data.astype(np.int64))
-        return _readonly(np.column_stack([rows, count.indices.astype(np.int64)]))
-
-    @cached_property
-    def edge_face_counts(self) -> IndexArray:
-        """Ndarray of shape (E,), int64: faces using each edge (1: boundary or hole, 2: inside).
-
-        Found in the same pass as :attr:`edges`, which stores it.
-        """
-        _ = self.edges
-        counts: IndexArray = self.__dict__["edge_face_counts"]
-        return counts
+        edges = _readonly(np.column_stack([rows, count.indices.astype(np.int64)]))
+        return edges, _readonly(count.data.astype(np.int64))
 
     @cached_property
     def face_edges(self) -> IndexArray:

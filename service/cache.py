@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
@@ -224,13 +223,6 @@ def _fields_fit(mesh: Mesh) -> Callable[[ObstacleFields], None]:
     return check
 
 
-@dataclass
-class StageReport:
-    """What each stage did: ``{stage: {"state": "cached" | "computed", "seconds": s}}``."""
-
-    stages: dict[str, dict[str, object]] = field(default_factory=dict)
-
-
 def _no_progress(stage: str, state: str, fraction: float) -> None:
     """Ignore progress reports."""
 
@@ -313,11 +305,16 @@ def prepare_model_cached(
     visibility = stage(
         "visibility", keys.visibility, VisibilityField, compute_visibility, _visibility_fits(mesh)
     )
-    model = TerrainModel(
-        mesh=mesh, features=features, fields=fields, sight=sight, visibility_index=visibility
+    return TerrainModel(
+        mesh=mesh,
+        features=features,
+        fields=fields,
+        sight=sight,
+        visibility_index=visibility,
+        # the solver and point location the fields were computed with, not built twice
+        prebuilt_solver=built.get("solver"),
+        prebuilt_locator=built.get("locator"),
     )
-    model.__dict__.update(built)  # the factorisation and point location, not built twice
-    return model
 
 
 def load_viewsheds(
@@ -371,8 +368,3 @@ def _visibility_fits(mesh: Mesh) -> Callable[[VisibilityField], None]:
             raise ValueError("visibility index outside 0-1")
 
     return check
-
-
-def elapsed_since(start: float) -> float:
-    """Seconds since `start` (``time.monotonic()``), rounded to milliseconds."""
-    return round(time.monotonic() - start, 3)
