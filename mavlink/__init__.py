@@ -32,6 +32,7 @@ from mavlink.mission import (
     build_missions,
     get_profile,
     mission_datum,
+    missions_summary,
 )
 
 __all__ = [
@@ -60,5 +61,6 @@ __all__ = [
     "from_message",
     "get_profile",
     "mission_datum",
+    "missions_summary",
     "to_messages",
 ]

@@ -32,7 +32,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
-from typing import Literal, TypeAlias
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -592,8 +592,10 @@ def quantise_deg(value_deg: float, *, limit_deg: float) -> float:
     return steps / 1e7
 
 
-def ardupilot_alt_m(alt_m: float) -> float:
+def ardupilot_alt_m(alt_m: float, *, at_least: bool = False) -> float:
     """Nearest altitude that survives ArduPilot's integer-centimetre store unchanged.
+
+    ``at_least``: the lowest such altitude not below `alt_m` instead of the nearest.
 
     AP_Mission keeps ``int(packet.z * 100.0f)`` (truncation, float32 maths) and reports
     ``alt_cm * 0.01f``. Some centimetre values do not come back as themselves (their float32
@@ -612,7 +614,17 @@ def ardupilot_alt_m(alt_m: float) -> float:
     centre = round(alt_m * 100.0)
     fixed = [reported(cm) for cm in range(centre - 8, centre + 9)]
     fixed = [z for z in fixed if stored(z) == z]
+    if at_least:
+        return float(min((z for z in fixed if float(z) >= alt_m), key=float))
     return float(min(fixed, key=lambda z: abs(float(z) - alt_m)))
+
+
+def float32_at_least(value: float) -> float:
+    """Return the smallest float32 value that is not below `value`."""
+    f = np.float32(value)
+    if float(f) < value:
+        f = np.nextafter(f, np.float32(np.inf))
+    return float(f)
 
 
 # --- the builder --------------------------------------------------------------------------
@@ -796,6 +808,43 @@ def build_missions(
             for k, m in enumerate(missions, start=1)
         )
     raise CapacityError(needed, capacity, "no split of the route fits the vehicle")
+
+
+def missions_summary(missions: Sequence[Mission]) -> dict[str, Any]:
+    """Return JSON-ready figures of a route's missions (one, or consecutive parts).
+
+    ``vehicle`` (profile name), ``parts``, ``items`` (all parts), ``items_per_part``,
+    ``vertical_datum``, ``notes`` and, for an aircraft, ``flight``: the lowest and
+    mean height above the terrain (m) and the steepest climb and descent (degrees)
+    over all parts; the mean weights each part by its waypoints.
+
+    Raises
+    ------
+    ValueError
+        If `missions` is empty.
+    """
+    if not missions:
+        raise ValueError("no missions to summarise")
+    first = missions[0]
+    summary: dict[str, Any] = {
+        "vehicle": first.profile.name,
+        "parts": len(missions),
+        "items": sum(len(m.items) for m in missions),
+        "items_per_part": [len(m.items) for m in missions],
+        "vertical_datum": first.vertical_datum,
+        "notes": [note for m in missions for note in m.notes],
+    }
+    agl = [m.min_agl_m for m in missions if m.min_agl_m is not None]
+    if agl:  # an aircraft: the flown profile
+        mean = [m.mean_agl_m or 0.0 for m in missions]
+        weights = [m.waypoint_count for m in missions]
+        summary["flight"] = {
+            "min_height_above_terrain_m": round(min(agl), 2),
+            "mean_height_above_terrain_m": round(float(np.average(mean, weights=weights)), 2),
+            "steepest_climb_deg": round(max(m.steepest_climb_deg or 0.0 for m in missions), 2),
+            "steepest_descent_deg": round(max(m.steepest_descent_deg or 0.0 for m in missions), 2),
+        }
+    return summary
 
 
 def _prepared(
@@ -1001,6 +1050,7 @@ def _build_one(
     for k, w in enumerate(waypoints):
         if w.on_path:
             wp_lon[k], wp_lat[k] = lon[int(w.path_index)], lat[int(w.path_index)]
+    first_wp = len(items)
     for k, w in enumerate(waypoints):
         items.append(
             MissionItem(
@@ -1024,12 +1074,25 @@ def _build_one(
                 else 0.0, param4=land_param4,
             )
         )  # fmt: skip
+    if flight is not None:
+        items, flight = _settle_written_climbs(
+            items, first_wp, len(waypoints), flight, climb, descent, lon0, lat0,
+            ardupilot=vehicle.ardupilot_storage,
+        )  # fmt: skip
     if len(items) > capacity:
         raise CapacityError(
             len(items), capacity, f"raise tolerance_m (now {options.tolerance_m:g} m)"
         )
     check_emittable(items)
     flown = np.array([w.xy_m for w in waypoints])
+    written_ends: tuple[float, float] | None = None
+    if vehicle.is_aircraft:  # the ends as written, in the input datum (junctions of parts)
+        base = home_ground_m if frame is Frame.GLOBAL_RELATIVE_ALT else offset_m
+        if frame is Frame.GLOBAL_TERRAIN_ALT or base is None:
+            written_ends = (waypoints[0].target_m, waypoints[-1].target_m)
+        else:
+            ends = items[first_wp].alt_m, items[first_wp + len(waypoints) - 1].alt_m
+            written_ends = (ends[0] + base, ends[1] + base)
     return Mission(
         items=tuple(items),
         profile=vehicle,
@@ -1047,8 +1110,7 @@ def _build_one(
         mean_agl_m=None if flight is None else flight.mean_agl_m,
         steepest_climb_deg=None if flight is None else flight.steepest_climb_deg,
         steepest_descent_deg=None if flight is None else flight.steepest_descent_deg,
-        end_altitudes_m=(waypoints[0].target_m, waypoints[-1].target_m)
-        if vehicle.is_aircraft else None,
+        end_altitudes_m=written_ends,
     )  # fmt: skip
 
 
@@ -1326,6 +1388,49 @@ def _limit_climb(
         steepest_climb_deg=float(max(0.0, angle.max())),
         steepest_descent_deg=float(max(0.0, -angle.min())),
     )
+
+
+def _settle_written_climbs(
+    items: list[MissionItem], first: int, count: int, flight: _FlightProfile,
+    climb_deg: float, descent_deg: float, lon0: float, lat0: float, *, ardupilot: bool,
+) -> tuple[list[MissionItem], _FlightProfile]:  # fmt: skip
+    """Keep the climb limits on the altitudes and positions as written, not as computed.
+
+    Written altitudes are float32 (ArduPilot: whole centimetres that survive its store,
+    up to ~5 cm from the value) and positions degE7, so a leg of a few metres flown at
+    the limit can come out a few tenths of a degree steeper in the file the vehicle
+    gets. A forward pass raises waypoints a descent reaches too steeply, a backward pass
+    raises those a climb leaves too steeply (each raise only eases its other leg), each
+    to the lowest writable altitude that keeps the limit; the flight's steepest figures
+    are then those of the written legs. Raising never costs clearance. A raised end of a
+    split route's part shows in ``Mission.end_altitudes_m``, so :func:`build_missions`
+    pins the junction there in both parts.
+    """
+    wp = items[first : first + count]
+    lat = np.array([it.lat_deg for it in wp])
+    lon = np.array([it.lon_deg for it in wp])
+    alt = [it.alt_m for it in wp]
+    xy = to_local_m(lon, lat, lon0, lat0)
+    run = np.hypot(*np.diff(xy, axis=0).T)
+    up = (lambda v: ardupilot_alt_m(v, at_least=True)) if ardupilot else float32_at_least
+    fall, rise = math.tan(math.radians(descent_deg)), math.tan(math.radians(climb_deg))
+    for k in range(count - 1):  # descents k -> k+1
+        need = alt[k] - fall * float(run[k])
+        if alt[k + 1] < need:
+            alt[k + 1] = up(need)
+    for k in range(count - 2, -1, -1):  # climbs k -> k+1
+        need = alt[k + 1] - rise * float(run[k])
+        if alt[k] < need:
+            alt[k] = up(need)
+    settled = [replace(it, alt_m=a) if a != it.alt_m else it for it, a in zip(wp, alt, strict=True)]
+    items = [*items[:first], *settled, *items[first + count :]]
+    angle = np.degrees(np.arctan2(np.diff(alt), np.maximum(run, 1e-9)))
+    flight = replace(
+        flight,
+        steepest_climb_deg=float(max(0.0, angle.max(initial=0.0))),
+        steepest_descent_deg=float(max(0.0, -angle.min(initial=0.0))),
+    )
+    return items, flight
 
 
 def check_emittable(items: Sequence[MissionItem]) -> None:

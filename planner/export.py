@@ -1,4 +1,9 @@
-"""Planned paths as RFC 7946 GeoJSON (plain dicts; the caller writes them)."""
+"""Planned paths as RFC 7946 GeoJSON and their report (plain dicts; the caller writes them).
+
+Both documents are strict JSON data: a figure that does not exist (the distance to
+lines a tile does not have) is None, never NaN or infinity, so the CLI's files and the
+API's answers are the same document.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,56 @@ import numpy as np
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath, PlanRequest
+from planner.types import FeatureLines
+
+
+def finite_json(value: Any) -> Any:
+    """Return `value` (nested dicts and lists) with non-finite floats replaced by None."""
+    if isinstance(value, dict):
+        return {key: finite_json(v) for key, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def feature_line_summary(features: FeatureLines) -> dict[str, dict[str, float]]:
+    """Return the count and total length (km) of the tile's ridge and valley lines."""
+    out = {}
+    for kind in ("ridge", "valley"):
+        keep = features.kind == kind
+        out[kind + "s"] = {
+            "lines": int(keep.sum()),
+            "length_km": round(float(features.length_m[keep].sum()) / 1000, 2),
+        }
+    return out
+
+
+def plan_report(path: PlannedPath, model: TerrainModel, request: PlanRequest) -> dict[str, Any]:
+    """Return the plan's report: what the tactic bought, and the terrain scale it used.
+
+    The document ``report.json`` holds (the CLI adds the mission it wrote) and the API
+    serves at ``/v1/plans/{id}/report``: the tactic and requested method,
+    :meth:`PlannedPath.summary` (method, fallback, the path's figures against the
+    baselines, exposure), the lengths (m) derived from the feature scale, the scale
+    and how it was chosen, the mesh's mean edge length (m) and the line counts.
+    """
+    report: dict[str, Any] = finite_json(
+        {
+            "tactic": request.tactic.value,
+            "requested_method": request.method.value,
+            **path.summary(),
+            "lengths_m": model.lengths(request.params).as_dict(),
+            "feature_scale": {
+                "scale_m": round(model.features.scale_m, 2),
+                "how": "chosen from the terrain" if model.features.scale_selected else "given",
+            },
+            "mean_edge_length_m": round(model.mesh.mean_edge_length_m, 3),
+            "feature_lines": feature_line_summary(model.features),
+        }
+    )
+    return report
 
 
 def plan_geojson(
@@ -55,7 +110,8 @@ def plan_geojson(
         _point("goal", coords[-1]),
         *lines["features"],
     ]
-    return {"type": "FeatureCollection", "features": features}
+    document: dict[str, Any] = finite_json({"type": "FeatureCollection", "features": features})
+    return document
 
 
 def _point(role: str, coordinate: list[float]) -> dict[str, Any]:

@@ -162,7 +162,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
         request,
         out,
         vehicle=args.vehicle,
-        clearance_m=None,
         progress=progress,
         title=f"{args.tactic} path on the Jacksboro fault DEM (USGS)",
     )

@@ -137,19 +137,7 @@ def cmd_mission(args: argparse.Namespace) -> int:
         raise CliError(f"{args.path} is not JSON: {exc.msg}") from None
     lon, lat, elevation, datum = path_from_geojson(document)
     # the same rule as `plan --vehicle`, so `mission` accepts what `plan` wrote
-    options = MissionOptions(
-        vertical_datum=mission_datum(datum, args.vertical_datum),
-        clearance_m=args.clearance_m,
-        frame=_FRAMES[args.frame] if args.frame else None,
-        tolerance_m=args.tolerance_m,
-        max_tolerance_m=args.max_tolerance_m,
-        max_climb_deg=args.max_climb_deg,
-        max_descent_deg=args.max_descent_deg,
-        speed_m_s=args.speed_m_s,
-        finish=args.finish,
-        geoid_offset_m=args.geoid_offset_m,
-        capacity_items=args.capacity,
-    )
+    options = mission_options(args, mission_datum(datum, args.vertical_datum))
     # --terrain-sampler none: legs are checked against the path's own elevations only.
     missions = build_missions(lon, lat, elevation, profile=args.vehicle, options=options)
     written: list[Path] = []
@@ -236,14 +224,61 @@ def _transfer_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heartbeat-timeout-s", type=float, help="wait for HEARTBEAT (5 s)")
 
 
-def add_climb_options(parser: argparse.ArgumentParser) -> None:
-    """``--max-climb-deg`` and ``--max-descent-deg`` (aircraft), for plan and mission."""
+def add_mission_options(parser: argparse.ArgumentParser) -> None:
+    """How a path becomes a mission (``mavlink.MissionOptions``), for ``plan`` and ``mission``.
+
+    The API's ``mission`` object has the same options with the same defaults.
+    """
+    defaults = MissionOptions(vertical_datum="unknown")
+    parser.add_argument("--clearance-m", type=float,
+                        help="aircraft height above terrain (default: the profile's)")  # fmt: skip
     for kind in ("climb", "descent"):
         parser.add_argument(
             f"--max-{kind}-deg", type=float, default=None,
             help=f"steepest {kind} an aircraft flies between waypoints, degrees (default: the "
             "profile's, from its autopilot's default rates at cruise speed)",
         )  # fmt: skip
+    parser.add_argument(
+        "--tolerance-m", type=float, default=defaults.tolerance_m,
+        help=f"max cross-track deviation from the path (default {defaults.tolerance_m:g} m)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--max-tolerance-m", type=float, default=defaults.max_tolerance_m,
+        help="how far the tolerance may be raised to fit the vehicle (default "
+        f"{defaults.max_tolerance_m:g} m); beyond it the route is split into consecutive "
+        "missions mission_01, mission_02, ...",
+    )  # fmt: skip
+    parser.add_argument("--frame", choices=list(_FRAMES),
+                        help="altitude frame (default: the profile's)")  # fmt: skip
+    parser.add_argument("--speed-m-s", type=float, help="mission speed (0: none)")
+    parser.add_argument(
+        "--finish", choices=["none", "rtl", "land"],
+        help="what the vehicle does at the goal (default: the profile's)",
+    )  # fmt: skip
+    parser.add_argument("--hold-s", type=float, default=defaults.hold_s,
+                        help="hold time at each waypoint, seconds")  # fmt: skip
+    parser.add_argument(
+        "--geoid-offset-m", type=float, help="geoid height above the ellipsoid (ellipsoidal input)"
+    )
+    parser.add_argument("--capacity", type=int, help="override the vehicle's item capacity")
+
+
+def mission_options(args: argparse.Namespace, vertical_datum: str) -> MissionOptions:
+    """Return the :class:`MissionOptions` of :func:`add_mission_options`' arguments."""
+    return MissionOptions(
+        vertical_datum=vertical_datum,
+        clearance_m=args.clearance_m,
+        frame=_FRAMES[args.frame] if args.frame else None,
+        tolerance_m=args.tolerance_m,
+        max_tolerance_m=args.max_tolerance_m,
+        max_climb_deg=args.max_climb_deg,
+        max_descent_deg=args.max_descent_deg,
+        speed_m_s=args.speed_m_s,
+        finish=args.finish,
+        hold_s=args.hold_s,
+        geoid_offset_m=args.geoid_offset_m,
+        capacity_items=args.capacity,
+    )
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -260,22 +295,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     mission.add_argument("--vehicle", required=True, choices=list(PROFILES), metavar="PROFILE",
                          help="vehicle profile: " + ", ".join(PROFILES))  # fmt: skip
     mission.add_argument("-o", "--output", required=True, metavar="OUT_DIR")
-    mission.add_argument("--clearance-m", type=float, help="aircraft height above terrain")
-    add_climb_options(mission)
-    mission.add_argument("--tolerance-m", type=float, default=5.0,
-                         help="max cross-track deviation from the path (default 5 m)")  # fmt: skip
-    mission.add_argument(
-        "--max-tolerance-m", type=float, default=25.0,
-        help="how far the tolerance may be raised to fit the vehicle (default 25 m); beyond "
-        "it the route is split into consecutive missions mission_01, mission_02, ...",
-    )  # fmt: skip
-    mission.add_argument("--frame", choices=list(_FRAMES), help="altitude frame")
-    mission.add_argument("--speed-m-s", type=float, help="mission speed (0: none)")
-    mission.add_argument("--finish", choices=["none", "rtl", "land"])
-    mission.add_argument(
-        "--geoid-offset-m", type=float, help="geoid height above the ellipsoid (ellipsoidal input)"
-    )
-    mission.add_argument("--capacity", type=int, help="override the vehicle's item capacity")
+    add_mission_options(mission)
     mission.add_argument(
         "--vertical-datum",
         help="what the path's heights are measured from, overriding the file (default: the "

@@ -4,25 +4,32 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-import mavlink
-from mavlink import PROFILES, MissionError, MissionOptions, get_profile, mission_datum
-from planner import FeatureLines, Mesh, Terrain
-from planner.export import plan_geojson
+from mavlink import (
+    PROFILES,
+    MissionError,
+    MissionOptions,
+    get_profile,
+    mission_datum,
+    missions_summary,
+)
+from planner import Mesh, Terrain
+from planner.export import plan_geojson, plan_report
 from planner.geo import parse_crs
 from planner.params import ExposureParams, FeatureParams, MeshParams, SearchParams
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
 from planner.visibility import Observer, RouteExposure
-from service.cli_mission import add_climb_options, write_mission_files
+from service.cli_mission import add_mission_options, mission_options, write_mission_files
 from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import flight_profile, write_preview
 from service.progress import TerminalProgress
+from service.route_missions import route_missions
 
 
 class PlanInputError(Exception):
@@ -175,31 +182,22 @@ def run_plan(
     out_dir: Path,
     *,
     vehicle: str | None,
-    clearance_m: float | None,
     progress: TerminalProgress,
+    mission: MissionOptions | None = None,
     preview: Path | None = None,
     title: str | None = None,
-    max_climb_deg: float | None = None,
-    max_descent_deg: float | None = None,
 ) -> tuple[PlannedPath, PlanOutputs]:
-    """Plan on a prepared tile; write path.geojson, report.json, preview.png, missions."""
+    """Plan on a prepared tile; write path.geojson, report.json, preview.png, missions.
+
+    `mission` holds the mission options (its ``vertical_datum`` is replaced by the
+    path's, as :func:`mavlink.mission_datum` reads it); None: the defaults.
+    """
     path = plan_path(model, request, progress=progress)
     document = plan_geojson(path, model, request)
     out_dir.mkdir(parents=True, exist_ok=True)
     path_file, report_file = out_dir / "path.geojson", out_dir / "report.json"
     atomic_write(path_file, json.dumps(document).encode())
-    report = {
-        "tactic": request.tactic.value,
-        "requested_method": request.method.value,
-        **path.summary(),
-        "lengths_m": model.lengths(request.params).as_dict(),
-        "feature_scale": {
-            "scale_m": round(model.features.scale_m, 2),
-            "how": "chosen from the terrain" if model.features.scale_selected else "given",
-        },
-        "mean_edge_length_m": round(model.mesh.mean_edge_length_m, 3),
-        "feature_lines": feature_line_summary(model.features),
-    }
+    report = plan_report(path, model, request)
 
     def save_report() -> None:
         atomic_write(report_file, (json.dumps(report, indent=2) + "\n").encode())
@@ -209,21 +207,22 @@ def run_plan(
     save_report()
     missions: tuple[Any, ...] = ()
     mission_error: MissionError | None = None
+    options = replace(
+        mission or MissionOptions(vertical_datum="unknown"),
+        vertical_datum=mission_datum(path.vertical_datum),
+    )
     if vehicle is not None:
         progress("mission", 0.0)
         for old in [*out_dir.glob("mission.*"), *out_dir.glob("mission_[0-9][0-9].*")]:
             old.unlink()  # an earlier run's missions must not sit beside this report
         try:
-            missions = build_vehicle_mission(
-                path, model, vehicle, clearance_m,
-                max_climb_deg=max_climb_deg, max_descent_deg=max_descent_deg,
-            )  # fmt: skip
+            missions = route_missions(path, model, vehicle, options)
         except MissionError as exc:
             mission_error = exc
             report["mission_error"] = {"code": exc.code, "detail": str(exc)}
             save_report()
     progress("picture", 0.0)
-    flight = flight_profile(path, model, missions, clearance_m) if missions else None
+    flight = flight_profile(path, model, missions, options.clearance_m) if missions else None
     picture = write_preview(
         preview or out_dir / "preview.png", model, path, request, title=title, flight=flight
     )
@@ -231,81 +230,18 @@ def run_plan(
         progress.close()
         raise mission_error
     mission_files: list[Path] = []
-    for k, mission in enumerate(missions, start=1):
+    for k, part in enumerate(missions, start=1):
         stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
-        mission_files += write_mission_files(out_dir, mission, stem=stem)
+        mission_files += write_mission_files(out_dir, part, stem=stem)
     if missions:
         assert vehicle is not None
-        report["mission"] = _mission_summary(vehicle, missions, mission_files)
+        report["mission"] = {
+            **missions_summary(missions),
+            "files": [p.name for p in mission_files],
+        }
         save_report()
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)
-
-
-def _mission_summary(vehicle: str, missions: tuple[Any, ...], files: list[Path]) -> dict[str, Any]:
-    """Return the report's ``mission`` entry: parts, items, files, notes, an aircraft's flight."""
-    summary: dict[str, Any] = {
-        "vehicle": vehicle,
-        "parts": len(missions),
-        "items": sum(len(m.items) for m in missions),
-        "items_per_part": [len(m.items) for m in missions],
-        "vertical_datum": missions[0].vertical_datum,
-        "files": [p.name for p in files],
-        "notes": [note for m in missions for note in m.notes],
-    }
-    if missions[0].min_agl_m is not None:  # aircraft: the flown profile
-        summary["flight"] = {
-            "min_height_above_terrain_m": round(min(m.min_agl_m for m in missions), 2),
-            # parts weighted by their waypoints (one part: its own mean)
-            "mean_height_above_terrain_m": round(
-                float(
-                    np.average(
-                        [m.mean_agl_m for m in missions],
-                        weights=[m.waypoint_count for m in missions],
-                    )
-                ),
-                2,
-            ),
-            "steepest_climb_deg": round(max(m.steepest_climb_deg for m in missions), 2),
-            "steepest_descent_deg": round(max(m.steepest_descent_deg for m in missions), 2),
-        }
-    return summary
-
-
-def build_vehicle_mission(
-    path: PlannedPath,
-    model: TerrainModel,
-    vehicle: str,
-    clearance_m: float | None,
-    *,
-    max_climb_deg: float | None = None,
-    max_descent_deg: float | None = None,
-) -> tuple[Any, ...]:
-    """Build the path's missions for `vehicle`, legs checked against the tile's terrain.
-
-    One mission, or consecutive parts when the route does not fit the vehicle
-    (:func:`mavlink.build_missions`).
-    """
-    georef = model.mesh.georef
-    assert georef is not None
-    off_tile_m = float(np.max(path.xyz_m[:, 2]))  # the API's rule: the path's highest ground
-
-    def terrain_height_m(lon_deg: np.ndarray, lat_deg: np.ndarray) -> np.ndarray:
-        x, y = georef.frame.from_lonlat(lon_deg, lat_deg)
-        return model.terrain_heights(np.column_stack([x, y]), off_tile_m=off_tile_m)
-
-    options = MissionOptions(
-        vertical_datum=mission_datum(path.vertical_datum), clearance_m=clearance_m,
-        max_climb_deg=max_climb_deg, max_descent_deg=max_descent_deg,
-    )  # fmt: skip
-    return mavlink.build_missions(
-        path.lon_deg,
-        path.lat_deg,
-        path.xyz_m[:, 2],
-        profile=get_profile(vehicle),
-        options=options,
-        terrain_height_m=terrain_height_m,
-    )
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -360,9 +296,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         request,
         out,
         vehicle=args.vehicle,
-        clearance_m=args.clearance_m,
-        max_climb_deg=args.max_climb_deg,
-        max_descent_deg=args.max_descent_deg,
+        mission=mission_options(args, "unknown"),
         progress=progress,
         preview=Path(args.preview) if args.preview else None,
         title=f"{request.tactic.value} path on {Path(args.terrain).name}",
@@ -380,18 +314,6 @@ def exposure_params(args: argparse.Namespace) -> ExposureParams:
         random_seed=args.exposure_seed,
         visibility_weight=args.visibility_weight,
     )
-
-
-def feature_line_summary(features: FeatureLines) -> dict[str, dict[str, float]]:
-    """Count and total length (km) of the tile's ridge and valley lines."""
-    out = {}
-    for kind in ("ridge", "valley"):
-        keep = features.kind == kind
-        out[kind + "s"] = {
-            "lines": int(keep.sum()),
-            "length_km": round(float(features.length_m[keep].sum()) / 1000, 2),
-        }
-    return out
 
 
 def _metres(value: float | None) -> str:
@@ -585,13 +507,7 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="also write mission files for this autopilot profile",
     )
-    parser.add_argument(
-        "--clearance-m",
-        type=float,
-        default=None,
-        help="aircraft height above terrain (default: the profile's)",
-    )
-    add_climb_options(parser)
+    add_mission_options(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
 
 

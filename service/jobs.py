@@ -47,11 +47,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-import numpy as np
-
-from mavlink import MissionError, build_mission
+from mavlink import Mission, MissionError, missions_summary
 from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout, Terrain, read_terrain
-from planner.export import plan_geojson
+from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
@@ -60,6 +58,7 @@ from service import schemas
 from service.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
 from service.codec import mission_to_dict
 from service.config import Settings
+from service.route_missions import route_missions
 from service.store import PlanRecord, PlanResult, Store, TileRecord
 
 log = logging.getLogger(__name__)
@@ -286,53 +285,15 @@ def _model(
     return model
 
 
-def _finite(values: dict[str, Any]) -> dict[str, Any]:
-    """Replace non-finite floats (e.g. distance to lines that do not exist) by None."""
-    return {key: _finite_value(value) for key, value in values.items()}
-
-
-def _finite_value(value: Any) -> Any:
-    if isinstance(value, dict):
-        return _finite(value)
-    if isinstance(value, list):
-        return [_finite_value(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
-def _terrain_sampler(model: TerrainModel, path: PlannedPath) -> Any:
-    """Return ``(lon, lat) -> height`` for the mission's leg checks.
-
-    :meth:`TerrainModel.terrain_heights`, with the same off-tile rule as the CLI's.
-    """
-    georef = model.mesh.georef
-    if georef is None:
-        return None
-    fill = float(np.max(path.xyz_m[:, 2]))  # off the mesh: assume the path's highest ground
-
-    def height(lon_deg: Any, lat_deg: Any) -> Any:
-        x, y = georef.frame.from_lonlat(lon_deg, lat_deg)
-        return model.terrain_heights(np.column_stack([x, y]), off_tile_m=fill)
-
-    return height
-
-
-def _build_mission(
+def _build_missions(
     create: schemas.PlanCreate, model: TerrainModel, path: PlannedPath
-) -> tuple[dict[str, Any] | None, dict[str, str] | None]:
+) -> tuple[tuple[Mission, ...], dict[str, str] | None]:
+    """Return the path's missions (the CLI's builder), or none and the mission error."""
+    options = schemas.mission_options(create, path.vertical_datum)
     try:
-        mission = build_mission(
-            path.lon_deg,
-            path.lat_deg,
-            path.xyz_m[:, 2],
-            profile=create.profile,
-            options=schemas.mission_options(create, path.vertical_datum),
-            terrain_height_m=_terrain_sampler(model, path),
-        )
+        return route_missions(path, model, create.profile, options), None
     except MissionError as exc:
-        return None, {"code": exc.code, "detail": str(exc)}
-    return mission_to_dict(mission), None
+        return (), {"code": exc.code, "detail": str(exc)}
 
 
 def run_plan(job: JobSpec) -> str:
@@ -425,17 +386,20 @@ def _plan(
     )
     tracker("path", "done")
     tracker("mission", "running")
-    mission, mission_error = _build_mission(create, model, path)
-    tracker("mission", "done" if mission is not None else "failed")
-    document = plan_geojson(path, model, request)
-    for feature in document["features"]:
-        feature["properties"] = _finite(feature.get("properties") or {})
-    geojson = json.dumps(document, allow_nan=False, separators=(",", ":"))
+    missions, mission_error = _build_missions(create, model, path)
+    tracker("mission", "done" if missions else "failed")
+    # The report the CLI writes as report.json (without its file names).
+    summary = plan_report(path, model, request)
+    if missions:
+        summary["mission"] = missions_summary(missions)
+    else:
+        summary["mission_error"] = mission_error
+    geojson = json.dumps(plan_geojson(path, model, request), allow_nan=False, separators=(",", ":"))
     result = PlanResult(
         plan_id=plan.id,
-        summary=_finite(path.summary()),
+        summary=summary,
         path_geojson=geojson,
-        mission=mission,
+        missions=tuple(mission_to_dict(m) for m in missions),
         mission_error=mission_error,
     )
     tracker.doc["stage"], tracker.doc["fraction"] = None, 1.0

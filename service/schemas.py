@@ -30,6 +30,7 @@ from service.store import PlanRecord, PlanResult, TileRecord
 _FEATURES = FeatureParams()  # defaults the wire models repeat by reference, not by hand
 _SEARCH = SearchParams()
 _EXPOSURE = ExposureParams()
+_MISSION = MissionOptions(vertical_datum="unknown")
 
 
 class _Wire(BaseModel):
@@ -225,10 +226,23 @@ class MissionOptionsIn(_Wire):
         default=None, gt=0, le=10_000, description="aircraft height above terrain"
     )
     frame: Literal["relative", "amsl", "terrain"] | None = None
-    tolerance_m: float = Field(default=5.0, gt=0, le=10_000)
+    tolerance_m: float = Field(default=_MISSION.tolerance_m, gt=0, le=10_000)
+    max_tolerance_m: float = Field(
+        default=_MISSION.max_tolerance_m,
+        gt=0,
+        le=10_000,
+        description="how far the tolerance may be raised to fit the vehicle; beyond it the "
+        "route is split into consecutive missions (`result.missions`)",
+    )
+    capacity_items: int | None = Field(
+        default=None,
+        ge=4,
+        le=100_000,
+        description="the vehicle's item capacity (default: the profile's)",
+    )
     speed_m_s: float | None = Field(default=None, ge=0, le=300)
     finish: Literal["none", "rtl", "land"] | None = None
-    hold_s: float = Field(default=0.0, ge=0, le=86_400)
+    hold_s: float = Field(default=_MISSION.hold_s, ge=0, le=86_400)
     geoid_offset_m: float | None = Field(default=None, ge=-200, le=200)
     max_climb_deg: float | None = Field(
         default=None, gt=0, le=90, description="aircraft: steepest climb (default: the profile's)"
@@ -309,6 +323,13 @@ class ExposureIn(_Wire):
         description="covert: extra cost per metre on ground everyone nearby overlooks "
         "(the tile's visibility index); 0: valleys and ridges only, as in the paper",
     )
+    margin_cells: int = Field(
+        default=_EXPOSURE.margin_cells,
+        ge=0,
+        le=50,
+        description="covert with observers: cells within this many cells of a seen cell "
+        "cost as seen, so the route keeps off the edge of a viewshed",
+    )
 
 
 class PlanCreate(_Wire):
@@ -388,6 +409,12 @@ class MissionPublic(BaseModel):
     )
     steepest_descent_deg: float | None = None
     notes: list[str] = Field(default_factory=list, description="e.g. a raised tolerance")
+    part: int = Field(default=1, description="which part of the route this mission flies")
+    parts: int = Field(
+        default=1,
+        description="missions the route was split into (it did not fit the vehicle in one); "
+        "each starts where the previous one ended",
+    )
     downloads: dict[str, str] = Field(description="format -> URL (waypoints, plan, geojson)")
 
 
@@ -465,7 +492,13 @@ class PlanResultPublic(BaseModel):
     path: dict[str, Any] = Field(
         description="GeoJSON Feature: LineString of [lon, lat, elevation_m], role 'path'"
     )
-    mission: MissionPublic | None
+    mission: MissionPublic | None = Field(
+        description="the route's (first) mission; see `missions` for a split route"
+    )
+    missions: list[MissionPublic] = Field(
+        default_factory=list,
+        description="every part of the route, in flying order (one when it fits the vehicle)",
+    )
     mission_error: ErrorPublic | None
 
 
@@ -514,6 +547,13 @@ class UploadCreate(_Wire):
     """Upload the mission of a finished plan to a configured vehicle."""
 
     plan_id: str = Field(min_length=1, max_length=128)
+    part: int = Field(
+        default=1,
+        ge=1,
+        le=1000,
+        description="which mission of a route split into parts (1-based; the plan's "
+        "`missions` lists them); upload the next part when the vehicle has flown one",
+    )
 
 
 class UploadPublic(BaseModel):
@@ -521,6 +561,7 @@ class UploadPublic(BaseModel):
 
     vehicle: str
     plan_id: str
+    part: int = 1
     profile: str
     items: int
     verified: bool
@@ -599,9 +640,12 @@ def progress_public(progress: dict[str, Any]) -> ProgressPublic:
     )
 
 
-def mission_public(plan_id: str, mission: dict[str, Any]) -> MissionPublic:
-    """Render the stored mission document (see ``codec.mission_to_dict``)."""
+def mission_public(
+    plan_id: str, mission: dict[str, Any], *, part: int = 1, parts: int = 1
+) -> MissionPublic:
+    """Render a stored mission document (see ``codec.mission_to_dict``), part of `parts`."""
     base = f"/v1/plans/{plan_id}/mission"
+    suffix = "" if parts == 1 else f"&part={part}"
     return MissionPublic(
         profile=mission["profile"],
         frame=Frame(mission["frame"]).name,
@@ -618,7 +662,9 @@ def mission_public(plan_id: str, mission: dict[str, Any]) -> MissionPublic:
         steepest_climb_deg=_rounded(mission.get("steepest_climb_deg")),
         steepest_descent_deg=_rounded(mission.get("steepest_descent_deg")),
         notes=list(mission.get("notes", [])),
-        downloads={fmt: f"{base}?format={fmt}" for fmt in ("waypoints", "plan", "geojson")},
+        part=part,
+        parts=parts,
+        downloads={fmt: f"{base}?format={fmt}{suffix}" for fmt in ("waypoints", "plan", "geojson")},
     )
 
 
@@ -640,6 +686,10 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
     result_public = None
     if result is not None:
         summary = result.summary
+        missions = [
+            mission_public(plan.id, m, part=k, parts=len(result.missions))
+            for k, m in enumerate(result.missions, start=1)
+        ]
         result_public = PlanResultPublic(
             method=summary["method"],
             fallback_reason=summary["fallback_reason"],
@@ -653,7 +703,8 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
                 else None
             ),
             path=path_feature(result.path_geojson),
-            mission=None if result.mission is None else mission_public(plan.id, result.mission),
+            mission=missions[0] if missions else None,
+            missions=missions,
             mission_error=None
             if result.mission_error is None
             else ErrorPublic(**result.mission_error),
@@ -663,7 +714,11 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
         error = ErrorPublic(code=plan.error_code or "internal", detail=plan.error_detail or "")
     links = {"self": f"/v1/plans/{plan.id}", "tile": f"/v1/tiles/{plan.tile_id}"}
     if plan.status == "done":
-        links |= {"path": f"/v1/plans/{plan.id}/path", "mission": f"/v1/plans/{plan.id}/mission"}
+        links |= {
+            "path": f"/v1/plans/{plan.id}/path",
+            "report": f"/v1/plans/{plan.id}/report",
+            "mission": f"/v1/plans/{plan.id}/mission",
+        }
     return PlanPublic(
         id=plan.id,
         status=plan.status,
@@ -749,23 +804,26 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
     start = to_local_xy([create.start], create.coordinates, tile, "start")[0]
     goal = to_local_xy([create.goal], create.coordinates, tile, "goal")[0]
     no_go = [
-        to_local_xy(list(p), create.coordinates, tile, f"no_go[{i}]").round(3).tolist()
+        to_local_xy(list(p), create.coordinates, tile, f"no_go[{i}]").tolist()
         for i, p in enumerate(create.no_go)
     ]
     observers = []
     for i, o in enumerate(create.observers):
         where = f"observers[{i}]"
         xy = to_local_xy([o.position(create.coordinates, where)], create.coordinates, tile, where)
-        observers.append([round(float(v), 3) for v in xy[0]])
+        observers.append([float(v) for v in xy[0]])
+    # Stored exactly as converted, so the worker plans the very request the CLI would
+    # (a millimetre of rounding moves the path's points and, through the mission's
+    # simplification, can change which waypoints survive); only the key is rounded.
     local = {
-        "start_xy_m": [round(float(v), 3) for v in start],
-        "goal_xy_m": [round(float(v), 3) for v in goal],
+        "start_xy_m": [float(v) for v in start],
+        "goal_xy_m": [float(v) for v in goal],
         "no_go_xy_m": no_go,
         "observers_xy_m": observers,
     }
     keyed = {
         "tile_id": tile.id,
-        **local,
+        **{name: _millimetres(value) for name, value in local.items()},
         "tactic": create.tactic,
         "method": create.method,
         "profile": create.profile,
@@ -781,6 +839,13 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
     text = json.dumps(keyed, sort_keys=True, separators=(",", ":"))
     key = hashlib.sha256(text.encode()).hexdigest()
     return key, {"create": create.model_dump(mode="json"), "local": local}
+
+
+def _millimetres(value: Any) -> Any:
+    """Round metres (nested lists of them) to the millimetre for the request key."""
+    if isinstance(value, list):
+        return [_millimetres(v) for v in value]
+    return round(float(value), 3)
 
 
 def search_params(create: PlanCreate) -> SearchParams:
@@ -830,6 +895,7 @@ def exposure_params(create: PlanCreate) -> ExposureParams:
         random_range_m=e.random_range_m,
         weight=e.weight,
         visibility_weight=e.visibility_weight,
+        margin_cells=e.margin_cells,
     )
 
 
@@ -852,6 +918,8 @@ def mission_options(create: PlanCreate, vertical_datum: str) -> MissionOptions:
         clearance_m=options.clearance_m,
         frame=None if options.frame is None else _FRAMES[options.frame],
         tolerance_m=options.tolerance_m,
+        max_tolerance_m=options.max_tolerance_m,
+        capacity_items=options.capacity_items,
         speed_m_s=options.speed_m_s,
         finish=options.finish,
         hold_s=options.hold_s,

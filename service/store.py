@@ -146,7 +146,9 @@ class PlanResult:
     plan_id: str
     summary: dict[str, Any]
     path_geojson: str
-    mission: dict[str, Any] | None
+    missions: tuple[dict[str, Any], ...]
+    """The route's missions (``codec.mission_to_dict``): one, or consecutive parts; none
+    when the path could not become a mission (then `mission_error` says why)."""
     mission_error: dict[str, str] | None
 
 
@@ -196,6 +198,14 @@ def _plan(row: sqlite3.Row) -> PlanRecord:
         updated_at=row["updated_at"],
         created_by=row["created_by"],
     )
+
+
+def _missions(text: str | None) -> tuple[dict[str, Any], ...]:
+    """Read the ``mission`` column: a list of parts, or (rows before parts) one mission."""
+    if text is None:
+        return ()
+    value = json.loads(text)
+    return tuple(value) if isinstance(value, list) else (value,)
 
 
 def _dumps(value: Any) -> str:
@@ -551,7 +561,7 @@ class Store:
                     plan_id,
                     _dumps(result.summary),
                     result.path_geojson,
-                    None if result.mission is None else _dumps(result.mission),
+                    _dumps(list(result.missions)) if result.missions else None,
                     None if result.mission_error is None else _dumps(result.mission_error),
                 ),
             )
@@ -640,7 +650,7 @@ class Store:
             plan_id=row["plan_id"],
             summary=json.loads(row["summary"]),
             path_geojson=row["path_geojson"],
-            mission=None if row["mission"] is None else json.loads(row["mission"]),
+            missions=_missions(row["mission"]),
             mission_error=None
             if row["mission_error"] is None
             else json.loads(row["mission_error"]),

@@ -153,7 +153,7 @@ def test_leases_fence_out_stale_workers(store: Store) -> None:
     assert plan.status == "queued" and plan.attempts == 0
     assert not store.update_progress("p1", "lease-a", {})
     result = PlanResult(
-        plan_id="p1", summary={}, path_geojson="{}", mission=None, mission_error=None
+        plan_id="p1", summary={}, path_geojson="{}", missions=(), mission_error=None
     )
     assert not store.finish_done("p1", "lease-a", result, {})
     store.claim_next("lease-b")

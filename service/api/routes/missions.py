@@ -28,13 +28,16 @@ _MEDIA = {
 }
 
 
-def stored_mission(store: Store, plan_id: str) -> Mission:
-    """Return the mission of a finished plan.
+def stored_mission(store: Store, plan_id: str, part: int = 1) -> Mission:
+    """Return part `part` (1-based) of a finished plan's missions.
+
+    A route too long for one mission is stored as consecutive parts (``parts`` in the
+    plan's mission); a route that fits has one part.
 
     Raises
     ------
     NotFoundError
-        No such plan.
+        No such plan, or no such part.
     ApiError
         409 ``plan_not_done`` while it is not done; 422 with the mission's own error code
         when the path could not become a mission for the plan's vehicle profile.
@@ -45,10 +48,16 @@ def stored_mission(store: Store, plan_id: str) -> Mission:
     result = store.get_result(plan_id)
     if plan.status != "done" or result is None:
         raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
-    if result.mission is None:
+    if not result.missions:
         error = result.mission_error or {"code": "mission_error", "detail": "no mission"}
         raise ApiError(422, error["code"], f"no mission for this plan: {error['detail']}")
-    return mission_from_dict(result.mission)
+    if not 1 <= part <= len(result.missions):
+        raise ApiError(
+            404,
+            "mission_part_not_found",
+            f"plan {plan_id}'s route has {len(result.missions)} mission part(s), not {part}",
+        )
+    return mission_from_dict(result.missions[part - 1])
 
 
 def render(mission: Mission, fmt: MissionFormat) -> str:
@@ -83,15 +92,20 @@ def download(
     plan_id: str,
     store: StoreDep,
     format: Annotated[MissionFormat, Query(description="file format")] = "waypoints",
+    part: Annotated[
+        int,
+        Query(ge=1, description="which part of a route split into several missions (1-based)"),
+    ] = 1,
 ) -> Response:
-    """Download the plan's mission for its vehicle profile."""
-    mission = stored_mission(store, plan_id)
+    """Download the plan's mission for its vehicle profile (one part of a split route)."""
+    mission = stored_mission(store, plan_id, part)
     text = render(mission, format)
     if format != "waypoints":
         json.loads(text)  # the writers emit strict JSON; fail here rather than at the client
     media_type, suffix = _MEDIA[format]
+    name = f"plan-{plan_id}" if part == 1 else f"plan-{plan_id}-part{part:02d}"
     return Response(
         content=text,
         media_type=media_type,
-        headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}.{suffix}"'},
+        headers={"Content-Disposition": f'attachment; filename="{name}.{suffix}"'},
     )

@@ -130,3 +130,29 @@ def path(plan_id: str, store: StoreDep) -> Response:
     if plan.status != "done" or result is None:
         raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
     return Response(content=result.path_geojson, media_type=GEOJSON)
+
+
+@router.get(
+    "/{plan_id}/report",
+    responses={
+        200: {
+            "description": "The plan's report, the document `ridgevalley plan` writes as "
+            "report.json (less the names of the files it wrote): tactic and method, the "
+            "path's figures against the straight line and the shortest path (which are "
+            "independent of the objective is listed in `figures`), exposure, the terrain "
+            "scale and lengths it used, and the mission (parts, items, flight) or the "
+            "mission error",
+            "content": {"application/json": {"schema": {"type": "object"}}},
+        },
+        **problem_responses(404, 409),
+    },
+)
+def report(plan_id: str, store: StoreDep) -> dict[str, Any]:
+    """Return the plan's report (the CLI's report.json)."""
+    plan = store.get_plan(plan_id)
+    if plan is None:
+        raise NotFoundError("plan", plan_id)
+    result = store.get_result(plan_id)
+    if plan.status != "done" or result is None:
+        raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
+    return result.summary

@@ -153,10 +153,10 @@ def _render_plan_preview(spec: PreviewSpec) -> bytes:
         frame = model.mesh.georef.frame if model.mesh.georef is not None else None
         path = _stored_path(replanned, result, frame)
         flight = None
-        if result.mission is not None:  # an aircraft's flown altitude, as the CLI draws it
-            mission = mission_from_dict(result.mission)
+        if result.missions:  # an aircraft's flown altitude, as the CLI draws it
+            missions = tuple(mission_from_dict(m) for m in result.missions)
             clearance = schemas.mission_options(create, path.vertical_datum).clearance_m
-            flight = flight_profile(path, model, (mission,), clearance)
+            flight = flight_profile(path, model, missions, clearance)
         return render_preview(
             model, path, request, title=f"{tile.name}  ·  plan {plan.id[:12]}", flight=flight
         )

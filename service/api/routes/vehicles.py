@@ -41,7 +41,7 @@ def list_vehicles(settings: SettingsDep) -> VehicleList:
 
 
 def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreDep) -> UploadPublic:
-    mission = stored_mission(store, body.plan_id)
+    mission = stored_mission(store, body.plan_id, body.part)
     if mission.profile.name != vehicle.profile:
         raise ApiError(
             409,
@@ -63,6 +63,7 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
     return UploadPublic(
         vehicle=name,
         plan_id=body.plan_id,
+        part=body.part,
         profile=mission.profile.name,
         items=len(report.received),
         verified=True,

@@ -116,8 +116,8 @@ def test_upload_to_the_simulated_autopilot(
     store = Store(client.app.state.settings.database_path)
     result = store.get_result(plan["id"])
     store.close()
-    assert result is not None and result.mission is not None
-    items = mission_from_dict(result.mission).items
+    assert result is not None and len(result.missions) == 1
+    items = mission_from_dict(result.missions[0]).items
     assert diff_items(items, sim.mission, skip_seq0_position=True) == []
 
     # Another profile than the vehicle's is refused, not flown.
