@@ -15,8 +15,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import Literal
 
 import numpy as np
+from matplotlib.path import Path as PolygonPath
 
 from planner.descent import descend
 from planner.errors import (
@@ -62,6 +64,7 @@ from planner.search import (
     face_slopes_deg,
     least_cost_path,
     relax_path,
+    segments_meet_polygon,
     surface_graph,
 )
 from planner.types import BoolArray, FeatureLines, FloatArray, IndexArray, Mesh, Terrain
@@ -369,10 +372,16 @@ def plan_path(
             )
     blocked = blocked_vertices(mesh, request.no_go_xy_m) if request.no_go_xy_m else None
     if blocked is not None:
-        if blocked[start.corners].any():
-            raise PointInNoGoError("start", *start.xy_m)
-        if blocked[goal.corners].any():
-            raise PointInNoGoError("goal", *goal.xy_m)
+        ends: tuple[tuple[Literal["start", "goal"], _Endpoint], ...] = (
+            ("start", start),
+            ("goal", goal),
+        )
+        for name, end in ends:
+            inside = any(
+                PolygonPath(p).contains_point(end.xy_m) for p in request.no_go_xy_m
+            )  # a strip narrower than a cell may hold the point but no corner
+            if inside or blocked[end.corners].any():
+                raise PointInNoGoError(name, *end.xy_m)
     obstacle = model.fields.obstacle_m(tactic)
     check_stop(should_stop, "goal distance field")
     progress("goal distance field", 0.0)
@@ -408,7 +417,7 @@ def plan_path(
     elif request.method in (Method.AUTO, Method.POTENTIAL):
         progress("potential descent", 0.0)
         result = _descend(model, rho_goal, obstacle, start, goal, params, lengths, should_stop)
-        problem = result[1] or _limit_violation(model, result[0], params, blocked)
+        problem = result[1] or _limit_violation(model, result[0], params, request.no_go_xy_m)
         if problem is None:
             xy = result[0]
         elif request.method is Method.POTENTIAL:
@@ -420,7 +429,7 @@ def plan_path(
         progress("global least-cost path", 0.0)
         check_stop(should_stop, "global least-cost path")
         cost = _tactical_cost(model, request, lengths)
-        xy = _global_path(model, cost, allowed(), start, goal, params, blocked)
+        xy = _global_path(model, cost, allowed(), start, goal, params, blocked, request.no_go_xy_m)
     progress("report", 0.0)
     check_stop(should_stop, "report")
     baselines = {
@@ -433,7 +442,9 @@ def plan_path(
         # the fair yardstick of a limited vehicle: the shortest path it could drive
         try:
             ones = np.ones(mesh.n_vertices)
-            fair = _global_path(model, ones, allowed(), start, goal, params, blocked)
+            fair = _global_path(
+                model, ones, allowed(), start, goal, params, blocked, request.no_go_xy_m
+            )
             baselines["shortest_within_limits"] = _drape(model, fair)
         except NoPathError:
             pass
@@ -568,9 +579,13 @@ def _limit_violation(
     model: TerrainModel,
     xy: FloatArray,
     params: SearchParams,
-    blocked: BoolArray | None,
+    no_go: tuple[FloatArray, ...],
 ) -> str | None:
-    """Return why a path breaks a vehicle limit, or None when it keeps them all."""
+    """Return why a path breaks a vehicle limit, or None when it keeps them all.
+
+    `xy` is the (N, 2) plan path; it enters a no-go polygon when a point lies in one or
+    a segment meets one (exact, so a strip narrower than a cell counts too).
+    """
     faces, _ = model.locator.locate(xy)
     faces = faces[faces >= 0]
     steepest = float(model.face_slope_deg[faces].max()) if faces.size else 0.0
@@ -579,8 +594,11 @@ def _limit_violation(
             f"the descent crosses {steepest:.1f} degree ground, steeper than the vehicle's "
             f"limit of {params.max_slope_deg:g}"
         )
-    if blocked is not None and blocked[model.mesh.faces[faces]].all(axis=1).any():
-        return "the descent enters a no-go area"
+    for polygon in no_go:
+        if segments_meet_polygon(xy[:-1], xy[1:], polygon).any() or (
+            PolygonPath(polygon).contains_points(xy).any()
+        ):
+            return "the descent enters a no-go area"
     return None
 
 
@@ -592,6 +610,7 @@ def _global_path(
     goal: _Endpoint,
     params: SearchParams,
     blocked: BoolArray | None,
+    no_go: tuple[FloatArray, ...],
 ) -> FloatArray:
     """Least-cost path for `cost` per metre (V,) on the `allowed` chords, straightened."""
     mesh = model.mesh
@@ -609,7 +628,7 @@ def _global_path(
     dense = densify(raw, 0.5 * rho_e)
     ok_at = None if blocked is None else ~blocked
     relaxed = relax_path(dense, model.locator, ok_at, max_shift_m=0.5 * rho_e)
-    if _limit_violation(model, relaxed, params, blocked) is not None:
+    if _limit_violation(model, relaxed, params, no_go) is not None:
         # Straightening would leave admissible ground: keep the graph's own chords, each
         # on admissible ground by construction, driven straight vertex to vertex.
         return raw

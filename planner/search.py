@@ -196,15 +196,54 @@ def blocked_vertices(mesh: Mesh, polygons: tuple[FloatArray, ...]) -> BoolArray:
 def arc_allowed(
     mesh: Mesh, graph: SurfaceGraph, *, max_slope_deg: float, polygons: tuple[FloatArray, ...]
 ) -> BoolArray:
-    """Return (A,) bool: chords on ground within the slope limit that touch no no-go polygon."""
+    """Return (A,) bool: chords on ground within the slope limit that touch no no-go polygon.
+
+    A chord touches a polygon when an end lies inside it or the chord meets one of its
+    edges (touching counts), so a strip narrower than a cell is not jumped.
+    """
     ok = (graph.ground_slope_deg <= max_slope_deg) & (graph.slope_deg <= max_slope_deg)
     if polygons:
         blocked = blocked_vertices(mesh, polygons)
         ok &= ~blocked[graph.tails] & ~blocked[graph.heads]
-        middle = 0.5 * (mesh.vertices[graph.tails, :2] + mesh.vertices[graph.heads, :2])
+        p, q = mesh.vertices[graph.tails, :2], mesh.vertices[graph.heads, :2]
         for polygon in polygons:
-            ok &= ~PolygonPath(polygon).contains_points(middle)
+            ok &= ~segments_meet_polygon(p, q, polygon)
     return ok
+
+
+def segments_meet_polygon(p: FloatArray, q: FloatArray, polygon: FloatArray) -> BoolArray:
+    """Return (N,) bool: which plan segments ``p[i] -> q[i]`` meet an edge of `polygon`.
+
+    `p` and `q` are (N, 2) metres, `polygon` an (M, 2) ring (closed or not); touching
+    counts as meeting. Only segments whose bounding box overlaps the polygon's are
+    tested, edge by edge (``O(M x candidates)``), so a small no-go area costs little on
+    a large graph.
+    """
+    ring = np.asarray(polygon, dtype=np.float64)[:, :2]
+    lo_p, hi_p = np.minimum(p, q), np.maximum(p, q)
+    near = np.all(hi_p >= ring.min(axis=0), axis=1) & np.all(lo_p <= ring.max(axis=0), axis=1)
+    hit = np.zeros(len(p), dtype=bool)
+    idx = np.flatnonzero(near)
+    if len(idx) == 0:
+        return hit
+    a_all, b_all = ring, np.roll(ring, -1, axis=0)
+    sp, sq = p[idx], q[idx]
+    slo, shi = lo_p[idx], hi_p[idx]
+    met = np.zeros(len(idx), dtype=bool)
+
+    def orient(o: FloatArray, u: FloatArray, v: FloatArray) -> FloatArray:
+        return np.sign((u[..., 0] - o[..., 0]) * (v[..., 1] - o[..., 1])
+                       - (u[..., 1] - o[..., 1]) * (v[..., 0] - o[..., 0]))  # fmt: skip
+
+    for a, b in zip(a_all, b_all, strict=True):
+        if np.array_equal(a, b):
+            continue  # the closing vertex of a closed ring
+        boxes = np.all(shi >= np.minimum(a, b), axis=1) & np.all(slo <= np.maximum(a, b), axis=1)
+        o1, o2 = orient(a, b, sp), orient(a, b, sq)
+        o3, o4 = orient(sp, sq, a), orient(sp, sq, b)
+        met |= boxes & (o1 * o2 <= 0) & (o3 * o4 <= 0)
+    hit[idx] = met
+    return hit
 
 
 @dataclass(frozen=True, eq=False)

@@ -162,6 +162,19 @@ def test_endpoints_off_the_terrain_or_in_no_go_areas(gap):
     assert in_no_go.value.code == "point_in_no_go" and in_no_go.value.which == "goal"
 
 
+def test_a_no_go_strip_narrower_than_a_cell_holds_its_ground(gap):
+    """A strip between the 20 m grid's vertices: a start inside it, and a wall of it."""
+    sliver = np.array([[105.0, 40.0], [115.0, 40.0], [115.0, 80.0], [105.0, 80.0]])
+    with pytest.raises(PointInNoGoError) as caught:
+        plan_path(gap, PlanRequest(start_xy_m=(110.0, 60.0), goal_xy_m=GAP_GOAL,
+                                   no_go_xy_m=(sliver,)))  # fmt: skip
+    assert caught.value.which == "start"
+    wall = np.array([[505.0, -100.0], [515.0, -100.0], [515.0, 1000.0], [505.0, 1000.0]])
+    with pytest.raises(NoPathError):  # no chord may jump it, so the tile is cut in two
+        plan_path(gap, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, no_go_xy_m=(wall,),
+                                   params=SearchParams(max_slope_deg=90)))  # fmt: skip
+
+
 def test_no_go_area_is_avoided(gap):
     # a wall across the gap: the path must go another way (here: over the ridge)
     wall = np.array([[780.0, 300.0], [980.0, 300.0], [980.0, 500.0], [780.0, 500.0]])

@@ -391,9 +391,13 @@ def test_paths_avoid_no_go_areas(hilly: Mesh) -> None:
     matrix = GraphMatrix.of(graph, mesh.n_vertices)
     allowed = arc_allowed(mesh, graph, max_slope_deg=90.0, polygons=(NO_GO,))
     a, b = mesh.vertices[graph.tails, :2], mesh.vertices[graph.heads, :2]
-    mid = 0.5 * (a + b)
-    touches = point_in_polygon(a, NO_GO) | point_in_polygon(b, NO_GO) | point_in_polygon(mid, NO_GO)
-    np.testing.assert_array_equal(allowed, ~touches)
+    # an independent oracle: 201 points along each chord, any inside the polygon
+    t = np.linspace(0.0, 1.0, 201)[:, None, None]
+    samples = (a + t * (b - a)).reshape(-1, 2)
+    touches = point_in_polygon(samples, NO_GO).reshape(len(t), -1).any(axis=0)
+    assert not (allowed & touches).any()  # no allowed chord enters the area
+    grazing = ~allowed & ~touches  # refused, yet no sample inside: clips a corner between samples
+    assert grazing.sum() <= 0.02 * (~allowed).sum()
     start, goal = endpoint(mesh, (13.0, 7.0)), endpoint(mesh, (124.0, 47.0))
     cost = np.ones(mesh.n_vertices)
     path = least_cost_path(mesh, graph, matrix, allowed, cost, start, goal)
@@ -419,12 +423,6 @@ def test_a_wall_across_the_tile_means_no_path(hilly: Mesh) -> None:
         )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known bug: arc_allowed tests only a chord's ends and midpoint against the "
-    "polygons, so a no-go strip that holds no grid point and misses the midpoints is "
-    "crossed (here 8 m wide on 10 m cells, by a knight chord from x = 30 to 50 m)",
-)
 def test_a_no_go_strip_between_grid_points_is_not_crossed() -> None:
     mesh = grid_mesh(np.zeros((5, 8)))  # x 0-70 m, y 0-40 m
     strip = np.array([[31.0, -5.0], [39.0, -5.0], [39.0, 45.0], [31.0, 45.0]])  # across the tile
