@@ -8,6 +8,9 @@ clocks; everything else is pure.
 from mavlink.errors import (
     CapacityError,
     DatumError,
+    FenceCapacityError,
+    FenceRouteConflictError,
+    InvalidFenceError,
     InvalidWaypointError,
     LinkError,
     MissionError,
@@ -17,6 +20,14 @@ from mavlink.errors import (
     UnknownProfileError,
     VehicleRejectedError,
     VerificationError,
+)
+from mavlink.fence import (
+    Fence,
+    FenceCircle,
+    FencePolygon,
+    build_fence,
+    corridor_fence,
+    route_conflicts,
 )
 from mavlink.messages import diff_items, from_message, to_messages
 from mavlink.mission import (
@@ -41,7 +52,13 @@ __all__ = [
     "CapacityError",
     "Command",
     "DatumError",
+    "Fence",
+    "FenceCapacityError",
+    "FenceCircle",
+    "FencePolygon",
+    "FenceRouteConflictError",
     "Frame",
+    "InvalidFenceError",
     "InvalidWaypointError",
     "LinkError",
     "Mission",
@@ -55,12 +72,15 @@ __all__ = [
     "VehicleProfile",
     "VehicleRejectedError",
     "VerificationError",
+    "build_fence",
     "build_mission",
     "build_missions",
+    "corridor_fence",
     "diff_items",
     "from_message",
     "get_profile",
     "mission_datum",
     "missions_summary",
+    "route_conflicts",
     "to_messages",
 ]

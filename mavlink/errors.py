@@ -127,3 +127,28 @@ class UnconfirmedUploadError(VerificationError):
             "mission differs",
         )
         self.transfers = transfers
+
+
+class InvalidFenceError(InvalidWaypointError):
+    """A fence shape that cannot be sent: fewer than 3 distinct vertices, a bad radius, ..."""
+
+    code = "invalid_fence"
+
+
+class FenceCapacityError(MissionError):
+    """The fence needs more than the vehicle's autopilot stores (items, bytes or vertices)."""
+
+    code = "fence_too_large"
+
+    def __init__(self, needed: int, limit: int, unit: str, hint: str = "") -> None:
+        detail = f"; {hint}" if hint else ""
+        super().__init__(f"the fence needs {needed} {unit} but the vehicle holds {limit}{detail}")
+        self.needed = needed
+        self.limit = limit
+        self.unit = unit
+
+
+class FenceRouteConflictError(MissionError):
+    """The mission's own legs would breach the fence: the vehicle would abort its route."""
+
+    code = "fence_blocks_route"

@@ -250,6 +250,20 @@ class VehicleProfile:
         FW_T_CLMB_MAX / FW_T_SINK_MAX 5 m/s); 90 for ground vehicles.
     description : str
         One line for ``--help``.
+    fence_max_items : int
+        Geofence items (polygon vertices + circles) the autopilot accepts in one upload.
+        ArduPilot: ``AC_PolyFence_loader::max_items()`` = min(255, fence storage bytes / 8)
+        with the 16 KB (Pixhawk-class) ``StorageManager`` layouts: 70 for Copter, 84 for
+        Plane and Rover. PX4: ``DM_KEY_FENCE_POINTS_MAX`` = 64 (``GEOFENCE_MAX_VERTICES``).
+    fence_storage_bytes : int or None
+        ArduPilot's fence storage area, bytes (560 Copter, 672 Plane/Rover); the upload is
+        refused when ``AC_PolyFence_loader::fence_storage_space_required`` exceeds it.
+        None where only the item count limits (PX4 dataman keeps one record per item).
+    fence_max_vertices : int
+        Vertices of one polygon: ArduPilot keeps the count (param1) in a uint8 (255).
+    fence_polygons, fence_circles : bool
+        Whether the autopilot takes polygon (``NAV_FENCE_POLYGON_VERTEX_*``) and circle
+        (``NAV_FENCE_CIRCLE_*``) fence items; both do (ArduPilot 4.0+, PX4 1.9+).
     """
 
     name: str
@@ -275,6 +289,11 @@ class VehicleProfile:
     description: str
     max_climb_deg: float = 90.0
     max_descent_deg: float = 90.0
+    fence_max_items: int = 64
+    fence_storage_bytes: int | None = None
+    fence_max_vertices: int = 255
+    fence_polygons: bool = True
+    fence_circles: bool = True
 
     @property
     def is_aircraft(self) -> bool:
@@ -306,6 +325,7 @@ PROFILES: dict[str, VehicleProfile] = {
             acceptance_radius_m=2.0, per_item_acceptance_radius=False, hold_supported=True,
             cruise_speed_m_s=2.0, hover_speed_m_s=2.0, speed_type=1, takeoff_pitch_deg=0.0,
             default_clearance_m=0.0, ardupilot_storage=True,
+            fence_max_items=84, fence_storage_bytes=672,
             description="ArduPilot Rover: ground vehicle, home at seq 0, AMSL terrain heights",
         ),
         VehicleProfile(
@@ -317,6 +337,7 @@ PROFILES: dict[str, VehicleProfile] = {
             cruise_speed_m_s=5.0, hover_speed_m_s=5.0, speed_type=1, takeoff_pitch_deg=0.0,
             default_clearance_m=40.0, ardupilot_storage=True,
             max_climb_deg=26.6, max_descent_deg=16.7,  # 2.5 / 1.5 m/s at 5 m/s
+            fence_max_items=70, fence_storage_bytes=560,
             description="ArduCopter: takeoff, clearance AGL (relative/AMSL/terrain frame), RTL",
         ),
         VehicleProfile(
@@ -329,6 +350,7 @@ PROFILES: dict[str, VehicleProfile] = {
             cruise_speed_m_s=15.0, hover_speed_m_s=15.0, speed_type=0, takeoff_pitch_deg=15.0,
             default_clearance_m=80.0, ardupilot_storage=True,
             max_climb_deg=18.4, max_descent_deg=18.4,  # 5 / 5 m/s at 15 m/s
+            fence_max_items=84, fence_storage_bytes=672,
             description="ArduPlane: takeoff (15 deg pitch), clearance AGL, RTL",
         ),
         VehicleProfile(

@@ -1,8 +1,8 @@
 """QGroundControl ``.plan`` JSON: write to / read from a caller-given text stream.
 
 Layout as QGroundControl writes it (dev guide "Plan File Format"): top level ``fileType``
-"Plan", ``version`` 1, ``groundStation``, ``geoFence`` and ``rallyPoints`` (empty, version
-2) and ``mission`` with ``version`` 2, ``firmwareType`` (MAV_AUTOPILOT), ``vehicleType``
+"Plan", ``version`` 1, ``groundStation``, ``geoFence`` and ``rallyPoints`` (version 2) and
+``mission`` with ``version`` 2, ``firmwareType`` (MAV_AUTOPILOT), ``vehicleType``
 (MAV_TYPE), ``cruiseSpeed``, ``hoverSpeed``, ``plannedHomePosition`` ``[lat, lon, alt AMSL]``
 and ``items``. Only ``SimpleItem`` entries are written and read (``autoContinue``,
 ``command``, ``doJumpId``, ``frame``, ``params`` = param1..7, ``type``); NaN params are
@@ -12,6 +12,13 @@ by 4 as QGC's JSON writer does.
 
 The home position lives in ``plannedHomePosition``, not in ``items``: for ArduPilot
 (firmwareType 3) the home item at seq 0 is taken out on writing and put back on reading.
+
+``geoFence`` holds ``polygons`` (``{"inclusion": bool, "polygon": [[lat, lon], ...],
+"version": 1}``, an open ring, clockwise) and ``circles`` (``{"circle": {"center": [lat,
+lon], "radius": m}, "inclusion": bool, "version": 1}``), as the dev guide documents them and
+QGC's ``QGCFencePolygon`` / ``QGCFenceCircle`` write them. ``rallyPoints.points`` are
+``[lat, lon, alt]`` with the altitude above home (QGC sends them as NAV_RALLY_POINT in frame
+GLOBAL_RELATIVE_ALT).
 """
 
 from __future__ import annotations
@@ -19,12 +26,15 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+import numpy as np
+
 from mavlink.errors import DatumError, InvalidWaypointError, MissionFileError
+from mavlink.fence import Fence, FenceCircle, FencePolygon
 from mavlink.messages import known_enum
-from mavlink.mission import Command, Frame, Mission, MissionItem
+from mavlink.mission import Command, Frame, Mission, MissionItem, base_frame
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
@@ -45,6 +55,10 @@ class PlanContents:
     home_lat_deg, home_lon_deg, home_alt_m : float
         ``plannedHomePosition``; altitude AMSL, metres.
     cruise_speed_m_s, hover_speed_m_s : float
+    fence : Fence
+        The ``geoFence`` section (empty when the file has none).
+    rally : tuple of MissionItem
+        The ``rallyPoints`` as NAV_RALLY_POINT items (frame GLOBAL_RELATIVE_ALT).
     """
 
     items: tuple[MissionItem, ...]
@@ -55,6 +69,8 @@ class PlanContents:
     home_alt_m: float
     cruise_speed_m_s: float
     hover_speed_m_s: float
+    fence: Fence = field(default_factory=Fence)
+    rally: tuple[MissionItem, ...] = ()
 
     @property
     def upload_items(self) -> tuple[MissionItem, ...]:
@@ -79,8 +95,70 @@ def _json_number(value: float) -> float | int | None:
     return value
 
 
-def write_plan(fp: TextIO, mission: Mission) -> None:
-    """Write `mission` as a QGroundControl .plan to `fp`.
+def rally_item(lat_deg: float, lon_deg: float, alt_m: float) -> MissionItem:
+    """Return a rally point as QGC sends it: NAV_RALLY_POINT, altitude above home (metres)."""
+    return MissionItem(
+        command=Command.NAV_RALLY_POINT, frame=Frame.GLOBAL_RELATIVE_ALT, lat_deg=lat_deg,
+        lon_deg=lon_deg, alt_m=alt_m, autocontinue=False,
+    )  # fmt: skip
+
+
+def geofence_json(fence: Fence | None) -> dict[str, Any]:
+    """Return the ``geoFence`` section of `fence` (empty lists for None)."""
+    fence = fence or Fence()
+    return {
+        "circles": [
+            {
+                "circle": {
+                    "center": [_json_number(c.lat_deg), _json_number(c.lon_deg)],
+                    "radius": _json_number(c.radius_m),
+                },
+                "inclusion": c.inclusion,
+                "version": 1,
+            }
+            for c in fence.circles
+        ],
+        "polygons": [
+            {
+                "inclusion": p.inclusion,
+                "polygon": [
+                    [_json_number(float(la)), _json_number(float(lo))]
+                    for la, lo in zip(p.lat_deg, p.lon_deg, strict=True)
+                ],
+                "version": 1,
+            }
+            for p in fence.polygons
+        ],
+        "version": 2,
+    }
+
+
+def rally_json(rally: Sequence[MissionItem]) -> dict[str, Any]:
+    """Return the ``rallyPoints`` section: ``[lat, lon, alt above home]`` per point."""
+    for seq, item in enumerate(rally):
+        if int(item.command) != Command.NAV_RALLY_POINT:
+            raise InvalidWaypointError(f"rally item {seq}: command {item.command} is not 5100")
+        if base_frame(item.frame) != Frame.GLOBAL_RELATIVE_ALT:
+            raise InvalidWaypointError(
+                f"rally item {seq}: a .plan keeps rally altitudes above home (frame 3)"
+            )
+    return {
+        "points": [
+            [_json_number(it.lat_deg), _json_number(it.lon_deg), _json_number(it.alt_m)]
+            for it in rally
+        ],
+        "version": 2,
+    }
+
+
+def write_plan(
+    fp: TextIO,
+    mission: Mission,
+    *,
+    fence: Fence | None = None,
+    rally: Sequence[MissionItem] = (),
+) -> None:
+    """Write `mission` (and its `fence` and `rally` points) as a QGroundControl .plan to `fp`.
 
     Raises
     ------
@@ -109,6 +187,8 @@ def write_plan(fp: TextIO, mission: Mission) -> None:
         home_alt_m=home_alt_m,
         cruise_speed_m_s=profile.cruise_speed_m_s,
         hover_speed_m_s=profile.hover_speed_m_s,
+        fence=fence,
+        rally=rally,
     )
 
 
@@ -123,8 +203,10 @@ def write_plan_items(
     home_alt_m: float,
     cruise_speed_m_s: float,
     hover_speed_m_s: float,
+    fence: Fence | None = None,
+    rally: Sequence[MissionItem] = (),
 ) -> None:
-    """Write SimpleItems and the planned home position as a .plan document.
+    """Write SimpleItems, the planned home position, geofence and rally points as a .plan.
 
     Parameters
     ----------
@@ -138,10 +220,14 @@ def write_plan_items(
         Planned home; altitude AMSL, metres.
     cruise_speed_m_s, hover_speed_m_s : float
         QGC's default speeds for the plan, m/s.
+    fence : Fence, optional
+        Written into ``geoFence``; None: an empty section.
+    rally : sequence of MissionItem
+        NAV_RALLY_POINT items in frame GLOBAL_RELATIVE_ALT, written into ``rallyPoints``.
     """
     document: dict[str, Any] = {
         "fileType": "Plan",
-        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "geoFence": geofence_json(fence),
         "groundStation": "QGroundControl",
         "mission": {
             "cruiseSpeed": _json_number(cruise_speed_m_s),
@@ -166,7 +252,7 @@ def write_plan_items(
             "vehicleType": vehicle_type,
             "version": 2,
         },
-        "rallyPoints": {"points": [], "version": 2},
+        "rallyPoints": rally_json(rally),
         "version": 1,
     }
     fp.write(json.dumps(document, indent=4, sort_keys=True, allow_nan=False) + "\n")
@@ -180,8 +266,80 @@ def _number(value: Any, where: str) -> float:
     return float(value)
 
 
+def _latlon(value: Any, where: str) -> tuple[float, float]:
+    if not isinstance(value, list) or len(value) < 2:
+        raise MissionFileError(f"{where}: expected [lat, lon]")
+    lat, lon = _number(value[0], where), _number(value[1], where)
+    if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
+        raise MissionFileError(f"{where}: [{lat}, {lon}] is not a latitude, longitude")
+    return lat, lon
+
+
+def read_geofence(section: Any) -> Fence:
+    """Parse a ``geoFence`` section (version 2) into a :class:`Fence`.
+
+    Raises
+    ------
+    MissionFileError
+        Another version, or polygons/circles that are not as documented.
+    """
+    if section is None:
+        return Fence()
+    if not isinstance(section, dict) or section.get("version") != 2:
+        raise MissionFileError("unsupported plan: geoFence version must be 2")
+    polygons: list[FencePolygon] = []
+    for k, raw in enumerate(section.get("polygons") or []):
+        where = f"geoFence polygon {k}"
+        if not isinstance(raw, dict) or not isinstance(raw.get("polygon"), list):
+            raise MissionFileError(f"{where}: expected an object with a polygon list")
+        points = [_latlon(v, where) for v in raw["polygon"]]
+        try:
+            polygons.append(
+                FencePolygon(
+                    lat_deg=np.array([p[0] for p in points]),
+                    lon_deg=np.array([p[1] for p in points]),
+                    inclusion=bool(raw.get("inclusion", True)),
+                )
+            )
+        except InvalidWaypointError as exc:
+            raise MissionFileError(f"{where}: {exc}") from None
+    circles: list[FenceCircle] = []
+    for k, raw in enumerate(section.get("circles") or []):
+        where = f"geoFence circle {k}"
+        circle = raw.get("circle") if isinstance(raw, dict) else None
+        if not isinstance(circle, dict):
+            raise MissionFileError(f"{where}: expected an object with a circle")
+        lat, lon = _latlon(circle.get("center"), where)
+        try:
+            circles.append(
+                FenceCircle(
+                    lat_deg=lat, lon_deg=lon, radius_m=_number(circle.get("radius"), where),
+                    inclusion=bool(raw.get("inclusion", True)),
+                )
+            )  # fmt: skip
+        except InvalidWaypointError as exc:
+            raise MissionFileError(f"{where}: {exc}") from None
+    return Fence(polygons=tuple(polygons), circles=tuple(circles))
+
+
+def read_rally(section: Any) -> tuple[MissionItem, ...]:
+    """Parse a ``rallyPoints`` section (version 2) into NAV_RALLY_POINT items."""
+    if section is None:
+        return ()
+    if not isinstance(section, dict) or section.get("version") != 2:
+        raise MissionFileError("unsupported plan: rallyPoints version must be 2")
+    out = []
+    for k, raw in enumerate(section.get("points") or []):
+        where = f"rally point {k}"
+        if not isinstance(raw, list) or len(raw) != 3:
+            raise MissionFileError(f"{where}: expected [lat, lon, alt]")
+        lat, lon = _latlon(raw, where)
+        out.append(rally_item(lat, lon, _number(raw[2], where)))
+    return tuple(out)
+
+
 def read_plan(fp: TextIO) -> PlanContents:
-    """Read the mission part of a QGroundControl .plan from `fp`.
+    """Read a QGroundControl .plan from `fp`: the mission, its geofence and rally points.
 
     Raises
     ------
@@ -238,6 +396,8 @@ def read_plan(fp: TextIO) -> PlanContents:
             home_alt_m=_number(home[2], "plannedHomePosition"),
             cruise_speed_m_s=_number(mission.get("cruiseSpeed"), "cruiseSpeed"),
             hover_speed_m_s=_number(mission.get("hoverSpeed"), "hoverSpeed"),
+            fence=read_geofence(document.get("geoFence")),
+            rally=read_rally(document.get("rallyPoints")),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise MissionFileError(f"mission: {exc}") from None

@@ -17,17 +17,34 @@ import argparse
 import io
 import json
 import sys
+from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from mavlink import Frame, Mission, MissionItem, MissionOptions, build_missions, mission_datum
+from mavlink import (
+    Fence,
+    Frame,
+    Mission,
+    MissionItem,
+    MissionOptions,
+    build_missions,
+    mission_datum,
+)
+from mavlink.fence import read_fence_wpl, write_fence_wpl
 from mavlink.geojson import write_geojson
 from mavlink.mission import PROFILES
 from mavlink.plan_file import read_plan, write_plan
 from mavlink.qgc_wpl import read_qgc_wpl, write_qgc_wpl
-from mavlink.transfer import MissionClient, TransferProgress, TransferSettings, open_link
+from mavlink.transfer import (
+    MissionClient,
+    MissionType,
+    TransferProgress,
+    TransferSettings,
+    open_link,
+)
+from service.route_missions import FenceOptions
 
 
 class CliError(Exception):
@@ -75,16 +92,19 @@ def path_from_geojson(document: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return xyz[:, 0], xyz[:, 1], xyz[:, 2], datum
 
 
-def write_mission_files(out_dir: Path, mission: Mission, *, stem: str = "mission") -> list[Path]:
+def write_mission_files(
+    out_dir: Path, mission: Mission, *, stem: str = "mission", fence: Fence | None = None
+) -> list[Path]:
     """Write ``<stem>.waypoints``, ``<stem>.plan`` and ``<stem>.geojson`` into `out_dir`.
 
-    Each file is rendered in memory first, so a failure (e.g. a .plan that needs an AMSL
-    home altitude) leaves no partial set behind. Returns the paths written.
+    `fence` goes into the .plan's ``geoFence`` section (:func:`write_fence_files` writes
+    its own file). Each file is rendered in memory first, so a failure (e.g. a .plan that
+    needs an AMSL home altitude) leaves no partial set behind. Returns the paths written.
     """
     rendered: dict[str, str] = {}
     for suffix, writer in (
         (".waypoints", None),
-        (".plan", write_plan),
+        (".plan", partial(write_plan, fence=fence)),
         (".geojson", write_geojson),
     ):
         buffer = io.StringIO()
@@ -100,6 +120,85 @@ def write_mission_files(out_dir: Path, mission: Mission, *, stem: str = "mission
         target.write_text(text, encoding="utf-8")
         written.append(target)
     return written
+
+
+# --- geofence ----------------------------------------------------------------------
+
+
+FENCE_FILE = "fence.waypoints"
+RALLY_FILE = "rally.waypoints"
+
+
+def add_fence_options(parser: argparse.ArgumentParser) -> None:
+    """``--fence-corridor-m`` and ``--no-fence``: the geofence written with the mission."""
+    parser.add_argument(
+        "--fence-corridor-m", type=float, metavar="M",
+        help="also fence the vehicle into the route's corridor: an inclusion polygon (the "
+        "convex hull of the route grown by M metres) added to the no-go exclusions",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-fence", action="store_true",
+        help=f"write no geofence (by default every --no-go polygon becomes an exclusion "
+        f"fence in mission.plan's geoFence and {FENCE_FILE})",
+    )  # fmt: skip
+
+
+def fence_options(args: argparse.Namespace, no_go_path: Path | None) -> FenceOptions | None:
+    """Return the fence that :func:`add_fence_options`' arguments ask for, None for none."""
+    if getattr(args, "no_fence", False):
+        return None
+    rings = read_no_go_rings(no_go_path) if no_go_path is not None else ()
+    corridor = getattr(args, "fence_corridor_m", None)
+    if not rings and corridor is None:
+        return None
+    return FenceOptions(no_go_lonlat=rings, corridor_m=corridor)
+
+
+def read_no_go_rings(path: Path) -> tuple[np.ndarray, ...]:
+    """Outer rings of the (Multi)Polygons of a GeoJSON file, ``(V, 2)`` lon/lat degrees.
+
+    The same rings the planner avoids (``plan --no-go``), kept in degrees so the fence
+    vertices are the file's own on the degE7 grid.
+    """
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CliError(f"cannot read {path}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{path} is not JSON: {exc.msg}") from None
+    features = document.get("features", [document]) if isinstance(document, dict) else []
+    rings: list[np.ndarray] = []
+    for feature in features:
+        geometry = feature.get("geometry", feature) if isinstance(feature, dict) else {}
+        kind = geometry.get("type") if isinstance(geometry, dict) else None
+        coordinates: Any = geometry.get("coordinates") if isinstance(geometry, dict) else None
+        try:
+            if kind == "Polygon":
+                outer = [coordinates[0]]
+            elif kind == "MultiPolygon":
+                outer = [polygon[0] for polygon in coordinates]
+            else:
+                continue
+            rings += [np.asarray(ring, dtype=np.float64)[:, :2] for ring in outer]
+        except (TypeError, IndexError, ValueError):
+            raise CliError(f"{path}: a {kind} without [lon, lat] rings") from None
+    if not rings:
+        raise CliError(f"{path} holds no Polygon or MultiPolygon")
+    return tuple(rings)
+
+
+def write_fence_files(out_dir: Path, fence: Fence) -> list[Path]:
+    """Write ``fence.waypoints`` (QGC WPL 110 fence items, for MAVProxy's ``fence load``).
+
+    The .plan carries the same fence in ``geoFence`` (:func:`write_mission_files`).
+    Returns the paths written.
+    """
+    buffer = io.StringIO()
+    write_fence_wpl(buffer, fence)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / FENCE_FILE
+    target.write_text(buffer.getvalue(), encoding="utf-8")
+    return [target]
 
 
 def read_mission_file(path: Path) -> list[MissionItem]:
@@ -171,28 +270,89 @@ def _settings(args: argparse.Namespace) -> TransferSettings:
     )
 
 
+_KINDS = {"mission": MissionType.MISSION, "fence": MissionType.FENCE, "rally": MissionType.RALLY}
+
+
+def parse_what(text: str) -> list[str]:
+    """Parse ``--what mission,fence,rally`` into the lists to transfer, in the given order."""
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    unknown = [k for k in kinds if k not in _KINDS]
+    if unknown or not kinds:
+        raise CliError(f"--what takes a comma-separated subset of {', '.join(_KINDS)}: {text!r}")
+    return list(dict.fromkeys(kinds))
+
+
+def read_transfer_items(path: Path, kind: str) -> list[MissionItem]:
+    """Items of one list for ``upload``: the mission, the fence or the rally points.
+
+    A .plan holds all three (``mission``, ``geoFence``, ``rallyPoints``). Beside a
+    .waypoints mission the fence is ``fence.waypoints`` and the rally points are
+    ``rally.waypoints`` (a path naming one of those files directly is read as it is).
+
+    Raises
+    ------
+    CliError
+        The file is missing or holds no items of that kind.
+    """
+    if kind == "mission":
+        items = read_mission_file(path)
+    elif path.suffix == ".plan":
+        try:
+            with path.open(encoding="utf-8") as fp:
+                plan = read_plan(fp)
+        except OSError as exc:
+            raise CliError(f"cannot read {path}: {exc.strerror}") from None
+        items = list(plan.fence.items if kind == "fence" else plan.rally)
+    else:
+        name = FENCE_FILE if kind == "fence" else RALLY_FILE
+        source = path if path.name == name else path.with_name(name)
+        try:
+            with source.open(encoding="utf-8") as fp:
+                items = read_fence_wpl(fp) if kind == "fence" else read_qgc_wpl(fp)
+        except OSError as exc:
+            raise CliError(f"cannot read the {kind} file {source}: {exc.strerror}") from None
+        path = source
+    if not items:
+        raise CliError(f"{path} holds no {kind} items")
+    return items
+
+
 def cmd_upload(args: argparse.Namespace) -> int:
-    """Upload a mission file, read it back and print the verification."""
-    items = read_mission_file(Path(args.mission_file))
+    """Upload the mission, fence and/or rally points, read each back and print the check."""
+    kinds = parse_what(args.what)
+    path = Path(args.mission_file)
+    lists = {kind: read_transfer_items(path, kind) for kind in kinds}  # all read before we connect
     with MissionClient(open_link(args.connect), settings=_settings(args), progress=_progress) as c:
         vehicle = c.connect()
-        report = c.upload_verified(items)
-    home = " (seq 0 position: the vehicle's own home)" if report.skipped_home_position else ""
-    _say(
-        f"verified: {len(report.received)} items on system {vehicle.system_id}"
-        f" component {vehicle.component_id} match the upload{home} ({report.summary()})\n"
-    )
+        for kind, items in lists.items():
+            report = c.upload_verified(items, mission_type=_KINDS[kind])
+            home = (
+                " (seq 0 position: the vehicle's own home)" if report.skipped_home_position else ""
+            )
+            _say(
+                f"verified: {len(report.received)} {kind} items on system {vehicle.system_id}"
+                f" component {vehicle.component_id} match the upload{home}"
+                f" ({report.summary()})\n"
+            )
     return 0
 
 
 def cmd_download(args: argparse.Namespace) -> int:
-    """Download the vehicle's mission to a .waypoints file."""
+    """Download the vehicle's mission (and/or fence, rally points) to .waypoints files."""
+    kinds = parse_what(args.what)
+    output = Path(args.output)
+    targets = {
+        "mission": output,
+        "fence": output.with_name(FENCE_FILE),
+        "rally": output.with_name(RALLY_FILE),
+    }
     with MissionClient(open_link(args.connect), settings=_settings(args), progress=_progress) as c:
-        items = c.download()
-    buffer = io.StringIO()
-    write_qgc_wpl(buffer, items)
-    Path(args.output).write_text(buffer.getvalue(), encoding="utf-8")
-    _say(f"downloaded {len(items)} items to {args.output}\n")
+        downloaded = {kind: c.download(mission_type=_KINDS[kind]) for kind in kinds}
+    for kind, items in downloaded.items():
+        buffer = io.StringIO()
+        write_qgc_wpl(buffer, items)
+        targets[kind].write_text(buffer.getvalue(), encoding="utf-8")
+        _say(f"downloaded {len(items)} {kind} items to {targets[kind]}\n")
     return 0
 
 
@@ -307,12 +467,30 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )  # fmt: skip
     mission.set_defaults(handler=cmd_mission)
 
-    upload = subparsers.add_parser("upload", help="upload a mission file and verify it")
+    upload = subparsers.add_parser(
+        "upload", help="upload a mission (and its fence, rally points) and verify each"
+    )
     upload.add_argument("mission_file", help=".waypoints or .plan")
+    upload.add_argument(
+        "--what", default="mission", metavar="LISTS",
+        help="comma-separated lists to upload, each read back and compared: mission, fence, "
+        f"rally (default mission). A .plan holds all three; beside a .waypoints file they are "
+        f"{FENCE_FILE} and {RALLY_FILE}",
+    )  # fmt: skip
     _transfer_options(upload)
     upload.set_defaults(handler=cmd_upload)
 
-    download = subparsers.add_parser("download", help="download the vehicle's mission")
-    download.add_argument("-o", "--output", required=True, help=".waypoints file to write")
+    download = subparsers.add_parser(
+        "download", help="download the vehicle's mission (and its fence, rally points)"
+    )
+    download.add_argument(
+        "-o", "--output", required=True,
+        help=f".waypoints file for the mission; the fence and rally points go beside it as "
+        f"{FENCE_FILE} and {RALLY_FILE}",
+    )  # fmt: skip
+    download.add_argument(
+        "--what", default="mission", metavar="LISTS",
+        help="comma-separated lists to download: mission, fence, rally (default mission)",
+    )  # fmt: skip
     _transfer_options(download)
     download.set_defaults(handler=cmd_download)

@@ -12,6 +12,7 @@ import numpy as np
 
 from mavlink import (
     PROFILES,
+    Fence,
     MissionError,
     MissionOptions,
     get_profile,
@@ -25,11 +26,18 @@ from planner.params import ExposureParams, FeatureParams, MeshParams, SearchPara
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
 from planner.visibility import Observer, RouteExposure
-from service.cli_mission import add_mission_options, mission_options, write_mission_files
+from service.cli_mission import (
+    add_fence_options,
+    add_mission_options,
+    fence_options,
+    mission_options,
+    write_fence_files,
+    write_mission_files,
+)
 from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import flight_profile, write_preview
 from service.progress import TerminalProgress
-from service.route_missions import route_missions
+from service.route_missions import FenceOptions, fence_report, route_fence, route_missions
 
 
 class PlanInputError(Exception):
@@ -184,13 +192,15 @@ def run_plan(
     vehicle: str | None,
     progress: TerminalProgress,
     mission: MissionOptions | None = None,
+    fence: FenceOptions | None = None,
     preview: Path | None = None,
     title: str | None = None,
 ) -> tuple[PlannedPath, PlanOutputs]:
     """Plan on a prepared tile; write path.geojson, report.json, preview.png, missions.
 
     `mission` holds the mission options (its ``vertical_datum`` is replaced by the
-    path's, as :func:`mavlink.mission_datum` reads it); None: the defaults.
+    path's, as :func:`mavlink.mission_datum` reads it); None: the defaults. `fence`
+    (with a vehicle) adds the geofence to each .plan and writes fence.waypoints.
     """
     path = plan_path(model, request, progress=progress)
     document = plan_geojson(path, model, request)
@@ -213,7 +223,10 @@ def run_plan(
     )
     if vehicle is not None:
         progress("mission", 0.0)
-        for old in [*out_dir.glob("mission.*"), *out_dir.glob("mission_[0-9][0-9].*")]:
+        for old in [
+            *out_dir.glob("mission.*"), *out_dir.glob("mission_[0-9][0-9].*"),
+            *out_dir.glob("fence.waypoints"),
+        ]:  # fmt: skip
             old.unlink()  # an earlier run's missions must not sit beside this report
         try:
             missions = route_missions(path, model, vehicle, options)
@@ -226,19 +239,36 @@ def run_plan(
     picture = write_preview(
         preview or out_dir / "preview.png", model, path, request, title=title, flight=flight
     )
+    built_fence: Fence | None = None
+    fence_warnings: list[str] = []
+    if mission_error is None and missions and fence is not None:
+        try:
+            built_fence, fence_warnings = route_fence(fence, missions, path.lon_deg, path.lat_deg)
+        except MissionError as exc:  # no mission without its fence: the report says why
+            mission_error = exc
+            report["fence_error"] = {"code": exc.code, "detail": str(exc)}
+            save_report()
     if mission_error is not None:
         progress.close()
         raise mission_error
     mission_files: list[Path] = []
     for k, part in enumerate(missions, start=1):
         stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
-        mission_files += write_mission_files(out_dir, part, stem=stem)
+        mission_files += write_mission_files(out_dir, part, stem=stem, fence=built_fence)
     if missions:
         assert vehicle is not None
         report["mission"] = {
             **missions_summary(missions),
             "files": [p.name for p in mission_files],
         }
+        if fence is not None and built_fence is not None:
+            fence_files = write_fence_files(out_dir, built_fence)
+            mission_files += fence_files
+            report["fence"] = {
+                **fence_report(built_fence, fence),
+                "files": [p.name for p in fence_files],
+                "warnings": fence_warnings,
+            }
         save_report()
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)
@@ -297,6 +327,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         out,
         vehicle=args.vehicle,
         mission=mission_options(args, "unknown"),
+        fence=fence_options(args, Path(args.no_go) if args.no_go else None),
         progress=progress,
         preview=Path(args.preview) if args.preview else None,
         title=f"{request.tactic.value} path on {Path(args.terrain).name}",
@@ -476,7 +507,11 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         help="steepest terrain the vehicle may drive on, degrees "
         "(default 25 for ground vehicles, 90 (none) for aircraft profiles)",
     )
-    parser.add_argument("--no-go", metavar="FILE", help="GeoJSON polygons (lon/lat) to avoid")
+    parser.add_argument(
+        "--no-go", metavar="FILE",
+        help="GeoJSON polygons (lon/lat) to avoid; with --vehicle they also become the "
+        "mission's geofence (exclusions)",
+    )  # fmt: skip
     add_exposure_options(parser)
     parser.add_argument(
         "--smooth-m",
@@ -508,6 +543,7 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         help="also write mission files for this autopilot profile",
     )
     add_mission_options(parser)
+    add_fence_options(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
 
 

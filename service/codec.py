@@ -177,6 +177,16 @@ _MISSION_SCALARS = (
 _MISSION_FLIGHT = ("min_agl_m", "mean_agl_m", "steepest_climb_deg", "steepest_descent_deg")
 
 
+def item_to_dict(item: MissionItem) -> dict[str, Any]:
+    """Return one mission item as JSON-ready data (its dataclass fields)."""
+    return {f.name: getattr(item, f.name) for f in dataclasses.fields(item)}
+
+
+def item_from_dict(data: dict[str, Any]) -> MissionItem:
+    """Rebuild a :class:`mavlink.MissionItem` from :func:`item_to_dict` output."""
+    return MissionItem(**data)
+
+
 def mission_to_dict(mission: Mission) -> dict[str, Any]:
     """Return `mission` as JSON-ready data (NaN params stay NaN: dump with allow_nan)."""
     out: dict[str, Any] = {
@@ -185,9 +195,7 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
     out["profile"] = mission.profile.name
     out["frame"] = int(mission.frame)
     out["notes"] = list(mission.notes)
-    out["items"] = [
-        {f.name: getattr(item, f.name) for f in dataclasses.fields(item)} for item in mission.items
-    ]
+    out["items"] = [item_to_dict(item) for item in mission.items]
     return out
 
 

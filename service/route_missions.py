@@ -6,12 +6,16 @@ the same missions (item for item) wherever the request came in.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 import mavlink
-from mavlink import Mission, MissionOptions, VehicleProfile
+from mavlink import Command, Mission, MissionOptions, VehicleProfile
+from mavlink.errors import FenceRouteConflictError
+from mavlink.fence import Fence, build_fence, corridor_fence, route_conflicts
 from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath
 
@@ -62,3 +66,106 @@ def route_missions(
         options=options,
         terrain_height_m=terrain_sampler(model, path),
     )
+
+
+@dataclass(frozen=True)
+class FenceOptions:
+    """What the fence of a planned route holds.
+
+    From the CLI's ``--no-go`` and ``--fence-corridor-m``, or the API's ``no_go`` and
+    ``fence``.
+
+    Attributes
+    ----------
+    no_go_lonlat : tuple of ndarray of shape (V, 2), float64
+        The no-go rings as ``[lon_deg, lat_deg]`` rows.
+    corridor_m : float or None
+        Half-width of the inclusion around the route, metres; None: no inclusion.
+    """
+
+    no_go_lonlat: tuple[np.ndarray, ...] = ()
+    corridor_m: float | None = None
+
+
+def flown_tracks(missions: Sequence[Mission]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Return each part's flown positions ``(lon_deg, lat_deg)``, (N,) each, in order.
+
+    An ArduPilot home item (seq 0) is where the vehicle starts, not a leg of the part:
+    a part after the first starts where the last one ended, so joining the parts
+    through their home items would invent legs no vehicle flies.
+    """
+    tracks = []
+    for mission in missions:
+        items = mission.items[1:] if mission.profile.home_item else mission.items
+        points = [(it.lon_deg, it.lat_deg) for it in items if it.is_positional]
+        if not mission.profile.home_item and mission is missions[0]:
+            points.insert(0, (mission.home_lon_deg, mission.home_lat_deg))
+        track = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        tracks.append((track[:, 0], track[:, 1]))
+    return tracks
+
+
+def route_fence(
+    options: FenceOptions,
+    missions: Sequence[Mission],
+    path_lon_deg: np.ndarray,
+    path_lat_deg: np.ndarray,
+) -> tuple[Fence, list[str]]:
+    """Build the fence of a planned route for the missions' vehicle, and warnings.
+
+    The inclusion corridor is grown around the dense path (``path_*_deg``, (P,) degrees);
+    each part's flown legs must then stay clear of every exclusion and inside the
+    corridor, or the autopilot would abort the route it was given. The return to home
+    after the last waypoint (RTL flies straight) is only checked for a warning: it is
+    not part of the planned route.
+
+    Raises
+    ------
+    mavlink.InvalidFenceError, mavlink.FenceCapacityError
+        A degenerate no-go ring; a fence the vehicle cannot store.
+    mavlink.FenceRouteConflictError
+        A mission leg would breach the fence.
+    """
+    profile = missions[0].profile
+    inclusion = None
+    if options.corridor_m is not None:
+        inclusion = corridor_fence(path_lon_deg, path_lat_deg, options.corridor_m, profile=profile)
+    tracks = flown_tracks(missions)
+    lon = np.concatenate([t[0] for t in tracks])
+    lat = np.concatenate([t[1] for t in tracks])
+    fence = build_fence(
+        options.no_go_lonlat, profile=profile, inclusion=inclusion,
+        route_lon_deg=lon, route_lat_deg=lat,
+    )  # fmt: skip
+    conflicts = []
+    for k, (part_lon, part_lat) in enumerate(tracks, start=1):
+        where = f"part {k}: " if len(tracks) > 1 else ""
+        conflicts += [where + line for line in route_conflicts(fence, part_lon, part_lat)]
+    if conflicts:
+        raise FenceRouteConflictError(
+            "the mission's legs would breach its own fence, so the vehicle would abort the "
+            f"route: {'; '.join(conflicts)} (lower the tolerance so the legs follow the path "
+            "more closely, or plan without the fence)"
+        )
+    warnings: list[str] = []
+    finishes_rtl = any(it.command == Command.NAV_RETURN_TO_LAUNCH for it in missions[-1].items)
+    if finishes_rtl:
+        home = (missions[0].home_lon_deg, missions[0].home_lat_deg)
+        back = route_conflicts(
+            fence, np.array([tracks[-1][0][-1], home[0]]), np.array([tracks[-1][1][-1], home[1]])
+        )
+        warnings += [
+            f"the straight return to home (RTL) {line.split(' ', 2)[2]}; ArduPilot routes "
+            "around fences only with object avoidance (OA_TYPE 2)"
+            for line in back
+        ]
+    return fence, warnings
+
+
+def fence_report(fence: Fence, options: FenceOptions) -> dict[str, Any]:
+    """Return the ``fence`` entry of the report (the CLI adds the files it wrote)."""
+    return {
+        **fence.summary(),
+        "corridor_m": options.corridor_m,
+        "storage_bytes": fence.storage_bytes,
+    }

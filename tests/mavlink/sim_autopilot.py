@@ -56,6 +56,8 @@ class SimConfig:
     # MAV_MISSION_INVALID_SEQUENCE mid-upload, MAV_MISSION_ERROR when not receiving at all
     ardupilot_acks: bool = False
     initial_mission: list[MissionItem] = field(default_factory=list)
+    fence_capacity: int = 64  # items of the fence list (mission_type FENCE); PX4's default
+    rally_capacity: int = 8  # items of the rally list (PX4's DM_KEY_SAFE_POINTS_MAX)
 
 
 def _ardupilot_store(seq: int, item: MissionItem, home: tuple[float, float, float]) -> MissionItem:
@@ -89,6 +91,18 @@ def _ardupilot_store(seq: int, item: MissionItem, home: tuple[float, float, floa
     )  # fmt: skip
 
 
+def _ardupilot_fence_store(item: MissionItem) -> MissionItem:
+    """What ArduPilot reports back for a fence item (``get_item_as_mission_item``).
+
+    Only the command, param1 (vertex count or radius, float) and x/y survive; frame, z and
+    autocontinue come back as 0.
+    """
+    return MissionItem(
+        command=item.command, frame=Frame.GLOBAL, lat_deg=item.lat_deg, lon_deg=item.lon_deg,
+        param1=float(np.float32(item.param1)), autocontinue=False,
+    )  # fmt: skip
+
+
 class SimAutopilot:
     """Run with ``with SimAutopilot.udp_server(config) as sim:`` and connect to ``sim.address``.
 
@@ -107,7 +121,13 @@ class SimAutopilot:
         self._rng = random.Random(config.seed)
         self._mav = mav.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self._mav.robust_parsing = True
-        self.mission: list[MissionItem] = list(config.initial_mission)
+        # one list per MAV_MISSION_TYPE (mission, fence, rally), kept apart as autopilots do
+        self.lists: dict[int, list[MissionItem]] = {
+            mav.MAV_MISSION_TYPE_MISSION: list(config.initial_mission),
+            mav.MAV_MISSION_TYPE_FENCE: [],
+            mav.MAV_MISSION_TYPE_RALLY: [],
+        }
+        self._type = mav.MAV_MISSION_TYPE_MISSION  # the list the operation under way is on
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._held_out: bytes | None = None
@@ -122,6 +142,14 @@ class SimAutopilot:
         self._last_upload_count = -1
         self.requests_sent = 0  # for tests
         self.ignored_foreign = 0
+
+    @property
+    def mission(self) -> list[MissionItem]:
+        return self.lists[mav.MAV_MISSION_TYPE_MISSION]
+
+    @mission.setter
+    def mission(self, items: list[MissionItem]) -> None:
+        self.lists[mav.MAV_MISSION_TYPE_MISSION] = items
 
     # --- constructors -------------------------------------------------------------------
 
@@ -266,7 +294,7 @@ class SimAutopilot:
         if target != (self.config.system_id, self.config.component_id):
             self.ignored_foreign += 1
             return False
-        return getattr(msg, "mission_type", 0) == mav.MAV_MISSION_TYPE_MISSION
+        return getattr(msg, "mission_type", 0) in self.lists
 
     def _to_gcs(self, msg: Any) -> dict[str, int]:
         return {"target_system": msg.get_srcSystem(), "target_component": msg.get_srcComponent()}
@@ -274,7 +302,7 @@ class SimAutopilot:
     def _ack(self, msg: Any, result: int) -> None:
         self._send(
             mav.MAVLink_mission_ack_message(
-                type=result, mission_type=mav.MAV_MISSION_TYPE_MISSION, **self._to_gcs(msg)
+                type=result, mission_type=getattr(msg, "mission_type", 0), **self._to_gcs(msg)
             )
         )
 
@@ -288,7 +316,7 @@ class SimAutopilot:
         self._send(
             cls(
                 target_system=self._gcs[0], target_component=self._gcs[1], seq=seq,
-                mission_type=mav.MAV_MISSION_TYPE_MISSION,
+                mission_type=self._type,
             )
         )  # fmt: skip
         self._deadline = time.monotonic() + self.config.timeout_s
@@ -301,7 +329,7 @@ class SimAutopilot:
                     mav.MAVLink_mission_ack_message(
                         target_system=self._gcs[0], target_component=self._gcs[1],
                         type=mav.MAV_MISSION_OPERATION_CANCELLED,
-                        mission_type=mav.MAV_MISSION_TYPE_MISSION,
+                        mission_type=self._type,
                     )
                 )  # fmt: skip
             return
@@ -314,21 +342,29 @@ class SimAutopilot:
             return
         if not self._ours(msg):
             return
+        kind_type = int(getattr(msg, "mission_type", 0))
+        if self._receiving and kind_type != self._type and kind != "MISSION_COUNT":
+            return  # about another list while one is being received: not this upload's
         if kind == "MISSION_COUNT":
             count = int(msg.count)
             if self._receiving and count == self._count and self._next > 0:
                 return  # a late duplicate of the COUNT that started this upload
-            if count > self.config.capacity:
+            capacity = {
+                mav.MAV_MISSION_TYPE_FENCE: self.config.fence_capacity,
+                mav.MAV_MISSION_TYPE_RALLY: self.config.rally_capacity,
+            }.get(kind_type, self.config.capacity)
+            if count > capacity:
                 self._ack(msg, mav.MAV_MISSION_NO_SPACE)
                 return
             if self.config.reject_count_with is not None:
                 self._ack(msg, self.config.reject_count_with)
                 return
             if count == 0:
-                self.mission = []
+                self.lists[kind_type] = []
                 self._ack(msg, mav.MAV_MISSION_ACCEPTED)
                 return
             self._gcs = (msg.get_srcSystem(), msg.get_srcComponent())
+            self._type = kind_type
             self._receiving, self._count, self._next, self._items = True, count, 0, []
             self._attempts = 0
             self._request(0)
@@ -356,23 +392,26 @@ class SimAutopilot:
             self._receiving = False
             self._last_upload_count = self._count
             items = self._items
-            if self.config.ardupilot_storage:
+            if self.config.ardupilot_storage and self._type == mav.MAV_MISSION_TYPE_MISSION:
                 items = [_ardupilot_store(s, it, self.config.home) for s, it in enumerate(items)]
-            self.mission = items
+            elif self.config.ardupilot_storage and self._type == mav.MAV_MISSION_TYPE_FENCE:
+                items = [_ardupilot_fence_store(it) for it in items]
+            self.lists[self._type] = items
             self._ack(msg, mav.MAV_MISSION_ACCEPTED)
         elif kind == "MISSION_REQUEST_LIST":
             self._send(
                 mav.MAVLink_mission_count_message(
-                    count=len(self.mission), mission_type=mav.MAV_MISSION_TYPE_MISSION,
+                    count=len(self.lists[kind_type]), mission_type=kind_type,
                     **self._to_gcs(msg),
                 )
             )  # fmt: skip
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             seq = int(msg.seq)
-            if not 0 <= seq < len(self.mission):
+            stored = self.lists[kind_type]
+            if not 0 <= seq < len(stored):
                 self._ack(msg, mav.MAV_MISSION_INVALID_SEQUENCE)
                 return
-            self._send(to_message(self.mission[seq], seq, **self._to_gcs(msg)))
+            self._send(to_message(stored[seq], seq, mission_type=kind_type, **self._to_gcs(msg)))
         elif kind == "MISSION_CLEAR_ALL":
-            self.mission = []
+            self.lists[kind_type] = []
             self._ack(msg, mav.MAV_MISSION_ACCEPTED)

@@ -241,3 +241,22 @@ def test_fence_and_rally_lists_travel_beside_the_mission() -> None:
         assert client.download(mission_type=MissionType.FENCE) == []
         assert wire_equal(items, client.download())
     assert {"upload fence", "download rally", "clear fence"} <= set(seen)
+
+
+def test_a_planned_fence_reaches_mavsdk_item_for_item() -> None:
+    # The items `plan --no-go ... --fence-corridor-m` writes: an exclusion polygon (the
+    # no-go area) and the route's inclusion corridor, as QGC sends them (frame 0, no
+    # autocontinue); MAVSDK's server stores and serves them unchanged.
+    from mavlink.fence import build_fence, corridor_fence
+
+    no_go = [[-84.105, 36.502], [-84.100, 36.508], [-84.094, 36.503], [-84.099, 36.4995]]
+    route_lon = [-84.12, -84.10, -84.08]
+    route_lat = [36.495, 36.512, 36.495]
+    corridor = corridor_fence(route_lon, route_lat, 120.0, profile="px4-multicopter")
+    fence = build_fence([no_go], profile="px4-multicopter", inclusion=corridor)
+    items = list(fence.items)
+    with through_relay(loss=0.1, seed=9) as (client, _vehicle):
+        report = client.upload_verified(items, mission_type=MissionType.FENCE)
+        again = client.download(mission_type=MissionType.FENCE)
+    assert wire_equal(items, list(report.received)) and wire_equal(items, again)
+    assert [it.command for it in again] == [it.command for it in items]

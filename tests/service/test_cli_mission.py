@@ -155,3 +155,138 @@ def test_a_route_too_long_for_the_vehicle_becomes_consecutive_missions(
         # QGC's .plan beside every .waypoints; pymavlink's own loader reads each part
         assert read_plan(io.StringIO(part.with_suffix(".plan").read_text())).upload_items
         assert mavwp.MAVWPLoader().load(str(part)) == len(items)
+
+
+# --- geofence: plan --no-go -> mission.plan geoFence + fence.waypoints -> upload --what ---
+
+
+@pytest.fixture(scope="module")
+def fenced_plan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray]:
+    """`ridgevalley plan` on the crest-and-valley GeoTIFF around a no-go square, with fence.
+
+    Returns the output folder and the no-go ring as written to the GeoJSON ([lon, lat]).
+    """
+    from pyproj import Transformer
+
+    from service.cli import main
+    from tests.service.conftest import crest_and_valley_tif
+
+    root = tmp_path_factory.mktemp("fence")
+    (root / "dem.tif").write_bytes(crest_and_valley_tif())
+    to_lonlat = Transformer.from_crs("EPSG:32611", "EPSG:4326", always_xy=True)
+    square_m = [(260, 150), (340, 150), (340, 250), (260, 250), (260, 150)]  # tile metres
+    ring = np.array([to_lonlat.transform(380_000 + x, 3_799_600 + y) for x, y in square_m])
+    (root / "no_go.geojson").write_text(json.dumps({
+        "type": "FeatureCollection",
+        "features": [{"type": "Feature", "properties": {},
+                      "geometry": {"type": "Polygon", "coordinates": [ring.tolist()]}}],
+    }))  # fmt: skip
+    out = root / "out"
+    code = main([
+        "plan", str(root / "dem.tif"), "--points-crs", "terrain", "--start", "380300,3799620",
+        "--goal", "380300,3799980", "--no-go", str(root / "no_go.geojson"),
+        "--vehicle", "ardupilot-copter", "--fence-corridor-m", "60", "-o", str(out), "-q",
+    ])  # fmt: skip
+    assert code == 0
+    return out, ring
+
+
+def test_plan_writes_the_no_go_area_as_the_missions_geofence(
+    fenced_plan: tuple[Path, np.ndarray],
+) -> None:
+    from mavlink.fence import fence_from_items, read_fence_wpl
+    from mavlink.messages import diff_items, encode_xy
+
+    out, ring = fenced_plan
+    with (out / "mission.plan").open() as fp:
+        plan = read_plan(fp)
+    exclusion, corridor = plan.fence.polygons
+    assert not exclusion.inclusion and corridor.inclusion
+    # the fence polygon is the no-go polygon on the degE7 grid (closing vertex dropped)
+    sent = [
+        (round(a * 1e7), round(b * 1e7))
+        for a, b in zip(exclusion.lat_deg, exclusion.lon_deg, strict=True)
+    ]
+    drawn = [(round(lat * 1e7), round(lon * 1e7)) for lon, lat in ring[:-1]]
+    assert sent in (drawn, [drawn[0], *drawn[:0:-1]])  # as drawn, or re-wound clockwise
+    with (out / "fence.waypoints").open() as fp:
+        items = read_fence_wpl(fp)
+    assert diff_items(items, list(plan.fence.items), skip_seq0_position=False) == []
+    assert [encode_xy(it) for it in items[:4]] == sent
+    assert len(fence_from_items(items).polygons) == 2
+    report = json.loads((out / "report.json").read_text())
+    fence = report["fence"]
+    assert (fence["exclusion_polygons"], fence["inclusion_polygons"]) == (1, 1)
+    assert fence["corridor_m"] == 60 and fence["items"] == len(items) <= 70
+    assert fence["files"] == ["fence.waypoints"]
+    # the return to home crosses the no-go square: said, not hidden
+    assert any("return to home" in w for w in fence["warnings"])
+
+
+def test_upload_and_download_the_mission_and_its_fence(
+    fenced_plan: tuple[Path, np.ndarray], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mavlink.fence import read_fence_wpl
+    from mavlink.messages import diff_items
+
+    out, _ = fenced_plan
+    with (out / "fence.waypoints").open() as fp:
+        fence_items = read_fence_wpl(fp)
+    sim = SimAutopilot.udp_server(SimConfig(heartbeat_interval_s=0.05, autopilot=3,
+                                            ardupilot_storage=True))  # fmt: skip
+    with sim:
+        connect = f"udpout:127.0.0.1:{sim.port}"
+        assert run("upload", str(out / "mission.waypoints"), "--what", "mission,fence",
+                   "--connect", connect) == 0  # fmt: skip
+        lines = capsys.readouterr().out.splitlines()
+        assert lines[0].startswith("verified: ") and " mission items " in lines[0]
+        assert lines[1].startswith(f"verified: {len(fence_items)} fence items ")
+        assert diff_items(fence_items, sim.lists[1], skip_seq0_position=False) == []
+        # the .plan carries the same fence: uploading it again changes nothing
+        assert run("upload", str(out / "mission.plan"), "--what", "fence", "--connect",
+                   connect) == 0  # fmt: skip
+        target = tmp_path / "down" / "mission.waypoints"
+        target.parent.mkdir()
+        assert run("download", "--what", "fence,mission", "--connect", connect,
+                   "-o", str(target)) == 0  # fmt: skip
+    with (target.parent / "fence.waypoints").open() as fp:
+        assert diff_items(read_fence_wpl(fp), fence_items, skip_seq0_position=False) == []
+    assert target.is_file()
+
+
+def test_upload_what_refuses_lists_the_file_does_not_hold(path_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    run("mission", str(path_file), "--vehicle", "px4-multicopter", "-o", str(out))
+    with pytest.raises(CliError, match="no fence items"):
+        run("upload", str(out / "mission.plan"), "--what", "fence", "--connect", "udp:x")
+    with pytest.raises(CliError, match=r"fence\.waypoints"):
+        run("upload", str(out / "mission.waypoints"), "--what", "fence",
+            "--connect", "udpout:1.2.3.4:5")  # fmt: skip
+    with pytest.raises(CliError, match="subset of mission, fence, rally"):
+        run("upload", str(out / "mission.plan"), "--what", "geofence", "--connect", "x")
+
+
+def test_a_fence_the_missions_own_legs_would_breach_is_refused() -> None:
+    # A route along an arc of 200 m radius; a thin no-go band 1 to 4 m inside the arc.
+    # The dense path clears it, but the straight legs (5 m tolerance) cut the corner.
+    from mavlink import MissionOptions, build_missions
+    from mavlink.errors import FenceRouteConflictError
+    from mavlink.geometry import from_local_m
+    from service.route_missions import FenceOptions, route_fence
+
+    t = np.linspace(0.0, np.pi / 2, 300)
+    arc = 200.0 * np.column_stack([np.cos(t), np.sin(t)])
+    lon, lat = from_local_m(arc, 8.5, 47.39)
+    s = np.linspace(0.05, np.pi / 2 - 0.05, 20)
+    band_m = np.vstack([199.0 * np.column_stack([np.cos(s), np.sin(s)]),
+                        196.0 * np.column_stack([np.cos(s[::-1]), np.sin(s[::-1])])])  # fmt: skip
+    band = np.column_stack(from_local_m(band_m, 8.5, 47.39))
+    missions = build_missions(lon, lat, np.full(len(lon), 480.0), profile="px4-rover",
+                              options=MissionOptions(vertical_datum="EGM96 geoid"))  # fmt: skip
+    with pytest.raises(FenceRouteConflictError, match="enters the exclusion polygon 1") as info:
+        route_fence(FenceOptions(no_go_lonlat=(band,)), missions, lon, lat)
+    assert info.value.code == "fence_blocks_route"
+    # the same band pushed 10 m further in: clear of every leg, so the fence is written
+    inner = np.column_stack(from_local_m(band_m * 0.95, 8.5, 47.39))
+    fence, _ = route_fence(FenceOptions(no_go_lonlat=(inner,)), missions, lon, lat)
+    assert len(fence.polygons) == 1

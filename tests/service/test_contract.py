@@ -115,6 +115,8 @@ def test_cli_and_api_plan_the_same_request_identically(
     stems = ["mission"] if parts == 1 else [f"mission_{k:02d}" for k in range(1, parts + 1)]
     files = cli_report["mission"].pop("files")
     assert files == [f"{stem}.{ext}" for stem in stems for ext in ("waypoints", "plan", "geojson")]
+    assert cli_report["fence"].pop("files") == ["fence.waypoints"]
+    assert api_report["fence"]["exclusion_polygons"] == 1  # the no-go area fences the vehicle
     assert api_report == cli_report
     assert api_report["exposure"]["given_observers"][0]["eye_m"] == 3.0  # the observer was used
     assert api_report["exposure"]["random_observers"]["count"] == 8
@@ -130,6 +132,10 @@ def test_cli_and_api_plan_the_same_request_identically(
             assert download.content == (out / f"{stem}.{fmt}").read_bytes(), (stem, fmt)
             if parts > 1:
                 assert plan["result"]["missions"][k - 1]["downloads"][fmt].endswith(f"&part={k}")
+    fence = client.get(f"/v1/plans/{plan_id}/fence")
+    assert fence.status_code == 200, fence.text
+    assert fence.content == (out / "fence.waypoints").read_bytes()
+    assert json.loads((out / f"{stems[0]}.plan").read_text())["geoFence"]["polygons"]
     beyond = client.get(f"/v1/plans/{plan_id}/mission", params={"part": parts + 1})
     assert beyond.status_code == 404
     assert beyond.json()["code"] == "mission_part_not_found"

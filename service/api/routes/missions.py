@@ -9,12 +9,13 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Response
 
 from mavlink import Mission
+from mavlink.fence import Fence, fence_from_items, write_fence_wpl
 from mavlink.geojson import write_geojson
 from mavlink.plan_file import write_plan
 from mavlink.qgc_wpl import write_qgc_wpl
 from service.api.deps import StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.codec import mission_from_dict
+from service.codec import item_from_dict, mission_from_dict
 from service.store import Store
 
 router = APIRouter(prefix="/plans", tags=["missions"])
@@ -60,13 +61,21 @@ def stored_mission(store: Store, plan_id: str, part: int = 1) -> Mission:
     return mission_from_dict(result.missions[part - 1])
 
 
-def render(mission: Mission, fmt: MissionFormat) -> str:
-    """Render the mission file in `fmt` as text."""
+def stored_fence(store: Store, plan_id: str) -> Fence | None:
+    """Return the geofence sent with a finished plan's missions, None when it has none."""
+    result = store.get_result(plan_id)
+    if result is None or not result.fence:
+        return None
+    return fence_from_items([item_from_dict(item) for item in result.fence])
+
+
+def render(mission: Mission, fmt: MissionFormat, fence: Fence | None = None) -> str:
+    """Render the mission file in `fmt` as text (a .plan carries `fence` in its geoFence)."""
     buffer = io.StringIO()
     if fmt == "waypoints":
         write_qgc_wpl(buffer, mission.items)
     elif fmt == "plan":
-        write_plan(buffer, mission)
+        write_plan(buffer, mission, fence=fence)
     else:
         write_geojson(buffer, mission)
     return buffer.getvalue()
@@ -99,7 +108,7 @@ def download(
 ) -> Response:
     """Download the plan's mission for its vehicle profile (one part of a split route)."""
     mission = stored_mission(store, plan_id, part)
-    text = render(mission, format)
+    text = render(mission, format, stored_fence(store, plan_id))
     if format != "waypoints":
         json.loads(text)  # the writers emit strict JSON; fail here rather than at the client
     media_type, suffix = _MEDIA[format]
@@ -108,4 +117,32 @@ def download(
         content=text,
         media_type=media_type,
         headers={"Content-Disposition": f'attachment; filename="{name}.{suffix}"'},
+    )
+
+
+@router.get(
+    "/{plan_id}/fence",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "The geofence sent with the mission (every no_go polygon as an "
+            "exclusion, the corridor as an inclusion): QGC WPL 110 fence items, what "
+            "MAVProxy's `fence load` reads; the .plan download carries it as geoFence",
+            "content": {"text/plain": {"schema": {"type": "string"}}},
+        },
+        **problem_responses(404, 409),
+    },
+)
+def download_fence(plan_id: str, store: StoreDep) -> Response:
+    """Download the plan's geofence (fence.waypoints)."""
+    stored_mission(store, plan_id)  # the plan exists, is done and has a mission
+    fence = stored_fence(store, plan_id)
+    if fence is None:
+        raise ApiError(404, "no_fence", f"plan {plan_id} has no geofence (no no_go areas)")
+    buffer = io.StringIO()
+    write_fence_wpl(buffer, fence)
+    return Response(
+        content=buffer.getvalue(),
+        media_type="text/plain; charset=utf-8",
+        headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}-fence.waypoints"'},
     )

@@ -11,10 +11,10 @@ import threading
 import anyio.to_thread
 from fastapi import APIRouter
 
-from mavlink.transfer import MissionClient, open_link
+from mavlink.transfer import MissionClient, MissionType, open_link
 from service.api.deps import SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.api.routes.missions import stored_mission
+from service.api.routes.missions import stored_fence, stored_mission
 from service.config import VehicleConfig
 from service.schemas import UploadCreate, UploadPublic, VehicleList, VehiclePublic
 
@@ -49,6 +49,9 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
             f"plan {body.plan_id} was built for {mission.profile.name}, but vehicle {name!r} "
             f"is {vehicle.profile}; plan again with profile={vehicle.profile!r}",
         )
+    fence = stored_fence(store, body.plan_id) if body.fence else None
+    if body.fence and fence is None:
+        raise ApiError(409, "no_fence", f"plan {body.plan_id} has no geofence to upload")
     lock = _vehicle_lock(name)
     if not lock.acquire(blocking=False):
         raise ApiError(409, "vehicle_busy", f"an upload to {name!r} is in progress")
@@ -58,6 +61,11 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
         ) as client:
             info = client.connect()
             report = client.upload_verified(mission.items)
+            fenced = None
+            if fence is not None:
+                fenced = client.upload_verified(
+                    fence.items, skip_seq0_position=False, mission_type=MissionType.FENCE
+                )
     finally:
         lock.release()
     return UploadPublic(
@@ -66,6 +74,7 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
         part=body.part,
         profile=mission.profile.name,
         items=len(report.received),
+        fence_items=None if fenced is None else len(fenced.received),
         verified=True,
         system_id=info.system_id,
         component_id=info.component_id,

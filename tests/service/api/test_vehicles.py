@@ -13,7 +13,7 @@ from mavlink.messages import diff_items
 from service.main import create_app
 from tests.mavlink.relay import LinkFaults, LossyRelay, mavlink_frame
 from tests.mavlink.sim_autopilot import SimAutopilot, SimConfig
-from tests.service.conftest import local_lonlat, make_settings, upload, wait_for
+from tests.service.conftest import LOCAL, local_lonlat, make_settings, upload, wait_for
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -64,7 +64,7 @@ def vehicle_client(
                       "profile": "px4-multicopter", "restarts": 3},
         },
     )  # fmt: skip
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         yield client
 
 
@@ -149,3 +149,46 @@ def test_upload_to_mavsdk_over_a_bad_link_reports_the_lost_ack(
     assert report["read_back_transfers"] == 0  # the read-back that settled it served
     assert "final MISSION_ACK was lost" in report["summary"]
     assert report["items"] == plan["result"]["mission"]["items"]
+
+
+def test_the_geofence_goes_up_with_the_mission(
+    vehicle_client: TestClient, sim: SimAutopilot, demo_bytes: bytes
+) -> None:
+    client = vehicle_client
+    tile = upload(client, demo_bytes, name="jacksboro.npz", vertical_datum="NAVD88")
+    square = [local_lonlat(tile, fx, fy) for fx, fy in [(0.45, 0.3), (0.55, 0.3), (0.55, 0.38),
+                                                         (0.45, 0.38)]]  # fmt: skip
+    body = {
+        "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.4),
+        "goal": local_lonlat(tile, 0.7, 0.6), "profile": "ardupilot-copter",
+        "no_go": [square],
+    }  # fmt: skip
+    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "done", plan["error"]
+    assert plan["result"]["fence"]["exclusion_polygons"] == 1
+    assert plan["links"]["fence"] == f"/v1/plans/{plan['id']}/fence"
+    fence_file = client.get(plan["links"]["fence"])
+    assert fence_file.status_code == 200 and fence_file.text.startswith("QGC WPL 110")
+    geofence = client.get(plan["links"]["mission"], params={"format": "plan"}).json()["geoFence"]
+    (polygon,) = geofence["polygons"]
+    assert polygon["inclusion"] is False and len(polygon["polygon"]) == 4
+    got = sorted((round(lon, 7), round(lat, 7)) for lat, lon in polygon["polygon"])
+    assert got == sorted((round(lon, 7), round(lat, 7)) for lon, lat in square)  # degE7
+
+    response = client.post(
+        "/v1/vehicles/alpha/mission", json={"plan_id": plan["id"], "fence": True}
+    )
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["fence_items"] == 4 == len(sim.lists[mav.MAV_MISSION_TYPE_FENCE])
+    assert [it.command for it in sim.lists[mav.MAV_MISSION_TYPE_FENCE]] == [5002] * 4
+    assert report["items"] == len(sim.mission)
+
+    # a plan without no-go areas has no fence: the download and the upload say so
+    bare = wait_for(
+        client, client.post("/v1/plans", json={**body, "no_go": []}).headers["location"]
+    )
+    assert "fence" not in bare["links"] and bare["result"]["fence"] is None
+    assert client.get(f"/v1/plans/{bare['id']}/fence").json()["code"] == "no_fence"
+    refused = client.post("/v1/vehicles/alpha/mission", json={"plan_id": bare["id"], "fence": True})
+    assert refused.status_code == 409 and refused.json()["code"] == "no_fence"
