@@ -344,9 +344,9 @@ class ExposureParams:
     random_eye_m: float = 2.0
     random_range_m: float = 5_000.0
     random_spread: float = 0.5
-    weight: float = 100.0
+    weight: float = 200.0
     margin_cells: int = 1
-    visibility_weight: float = 60.0
+    visibility_weight: float = 120.0
 
     def __post_init__(self) -> None:
         for name in ("target_m", "random_eye_m"):

@@ -251,7 +251,7 @@ def test_demo_reports_exposure_to_seeded_observers_and_avoids_given_ones(tmp_pat
     assert {"lon", "lat", "eye_m", "range_m"} <= set(exposure["random_observers"]["observers"][0])
     seen = first["report"]["exposure_seen_share"]
     straight = first["baselines"]["straight"]["exposure_seen_share"]
-    assert 0 <= seen < straight  # the demo's covert route hides (measured 2.8 % vs 6.9 %)
+    assert 0 <= seen < straight  # the demo's covert route hides (measured 4.5 % vs 6.9 %)
     # reproducible: the same request meets the same observers and gets the same figures
     again = run("demo", "-o", str(tmp_path / "again"), "-q")
     assert again.returncode == 0, again.stderr
