@@ -33,14 +33,33 @@ from planner.types import FloatArray
 WGS84 = CRS.from_epsg(4326)
 
 
+_UNSAFE_CRS_WORDS = (
+    "+nadgrids", "+geoidgrids", "+init", "+hgridshift", "+vgridshift", "+xy_grids",
+    "+z_grids", "parameterfile", "http://", "https://", "ftp://", "file:",
+)  # fmt: skip
+
+
 def parse_crs(value: Any) -> CRS:
     """Return a pyproj CRS from an authority code, WKT, PROJ string or EPSG integer.
+
+    Definitions that make PROJ open files or the network (grid shift files, ``+init``
+    files, URLs) are refused: a CRS string from a client must not read the server's
+    disk or fetch from an address it names.
 
     Raises
     ------
     InvalidInputError
-        If PROJ does not understand `value`.
+        If PROJ does not understand `value`, or it names files or URLs.
     """
+    if isinstance(value, str):
+        lowered = value.lower()
+        named = [word for word in _UNSAFE_CRS_WORDS if word in lowered]
+        if named or len(value) > 20_000:
+            what = f"names {', '.join(named)}" if named else "is over 20,000 characters"
+            raise InvalidInputError(
+                f"coordinate reference system refused: it {what} (grid files, init files "
+                "and URLs are not read)"
+            )
     try:
         return CRS.from_user_input(value)
     except CRSError as exc:

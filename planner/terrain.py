@@ -174,6 +174,10 @@ def _read_raster(
                     raise TerrainTooLargeError(cells, max_cells)
                 if ds.count < 1:
                     raise CorruptFileError(f"{label} has no raster band")
+                if ds.count > 1:  # a DEM has one band; many bands are imagery (or a ruse)
+                    raise UnknownFormatError(
+                        f"{label} has {ds.count} bands; a DEM has one (heights)"
+                    )
                 source_crs = _raster_crs(ds.crs, crs=crs, prj=prj, label=label)
                 band = ds.read(1, masked=True)
                 transform = ds.transform
@@ -309,6 +313,73 @@ def _first_line(exc: BaseException) -> str:
 # -- the matplotlib-style npz DEM ------------------------------------------------------
 
 
+_NPZ_SCALARS = ("xmin", "xmax", "ymin", "ymax", "dx", "dy")
+
+
+def _npz_fields(data: bytes, max_cells: int) -> dict[str, np.ndarray]:
+    """Read the DEM members of an ``.npz`` archive, checking each before inflating it.
+
+    An archive is a zip: a few hundred bytes can inflate to gigabytes. Only the expected
+    members are accepted; each member's ``.npy`` header (shape and dtype) is read first,
+    its declared inflated size must match it, the elevation must be a 2-D numeric array
+    within `max_cells` and the bounds numeric scalars, and only then is it inflated.
+    """
+    import zipfile
+
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise CorruptFileError(f"the .npz archive is corrupt ({_first_line(exc)})") from exc
+    fields: dict[str, np.ndarray] = {}
+    with archive:
+        for info in archive.infolist():
+            key = info.filename.removesuffix(".npy")
+            if key != "elevation" and key not in _NPZ_SCALARS:
+                raise UnknownFormatError(
+                    f"the .npz archive holds {info.filename!r}; a DEM holds only elevation "
+                    f"and {', '.join(_NPZ_SCALARS)}"
+                )
+            try:
+                with archive.open(info) as member:
+                    version = np.lib.format.read_magic(member)
+                    if version not in ((1, 0), (2, 0)):
+                        raise CorruptFileError(f"the .npz {key} has .npy version {version}")
+                    read_header = (
+                        np.lib.format.read_array_header_1_0
+                        if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0
+                    )
+                    shape, fortran, dtype = read_header(member)
+                    cells = int(np.prod(shape, dtype=np.int64)) if shape else 1
+                    if dtype.hasobject or dtype.kind not in "iuf":
+                        raise CorruptFileError(f"the .npz {key} is not numeric ({dtype})")
+                    if key == "elevation":
+                        if len(shape) != 2:
+                            raise CorruptFileError(
+                                f"the .npz elevation must be 2-D, got shape {shape}"
+                            )
+                        if cells > max_cells:
+                            raise TerrainTooLargeError(cells, max_cells)
+                    elif shape != ():
+                        raise CorruptFileError(f"the .npz {key} must be a scalar, got {shape}")
+                    if info.file_size > cells * dtype.itemsize + 65_536:
+                        raise CorruptFileError(
+                            f"the .npz {key} inflates to {info.file_size:,} bytes, more than its "
+                            f"header's {shape} {dtype} needs"
+                        )
+                    values = np.frombuffer(member.read(cells * dtype.itemsize), dtype=dtype)
+            except InvalidTerrainError:
+                raise
+            except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+                raise CorruptFileError(
+                    f"the .npz member {info.filename!r} is corrupt ({_first_line(exc)})"
+                ) from exc
+            if values.size != cells:
+                raise CorruptFileError(f"the .npz {key} is truncated")
+            fields[key] = values.reshape(shape, order="F" if fortran else "C")
+    return fields
+
+
 def _read_npz(
     data: bytes, *, crs: str | None, vertical_datum: str | None, max_cells: int
 ) -> Terrain:
@@ -320,11 +391,7 @@ def _read_npz(
     come out in their mapped NW-SE and NE-SW directions only that way). So the bounds
     are read as an unordered pair, never trusted by name.
     """
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
-            fields = {key: archive[key] for key in archive.files}
-    except (ValueError, OSError, EOFError) as exc:
-        raise CorruptFileError(f"the .npz archive is corrupt ({_first_line(exc)})") from exc
+    fields = _npz_fields(data, max_cells)
     missing = {"elevation", "xmin", "xmax", "ymin", "ymax"} - fields.keys()
     if missing:
         raise UnknownFormatError(f"the .npz archive lacks DEM fields {sorted(missing)}")

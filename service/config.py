@@ -140,6 +140,17 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         default=64 * 1024 * 1024, gt=0, description="largest request body (a DEM upload)"
     )
+    max_queued_plans: int = Field(
+        default=200, ge=1, description="plans queued or running at once; more get 429"
+    )
+    max_queued_per_operator: int = Field(
+        default=50, ge=1, description="plans one token may have queued or running at once"
+    )
+    max_json_bytes: int = Field(
+        default=1024 * 1024,
+        gt=0,
+        description="largest JSON request body (a plan is a few KB; uploads: max_body_bytes)",
+    )
     max_dem_cells: int = Field(
         default=4_000_000, gt=0, description="largest raster (cells) or mesh (vertices) accepted"
     )

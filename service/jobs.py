@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from mavlink import Mission, MissionError, missions_summary
+from mavlink.fence import Fence
 from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout, Terrain, read_terrain
 from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
@@ -56,16 +57,16 @@ from planner.pipeline import TerrainModel, plan_path
 from planner.pipeline_types import PlannedPath, Tactic
 from service import schemas
 from service.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
-from service.codec import mission_to_dict
+from service.codec import item_to_dict, mission_to_dict
 from service.config import Settings
-from service.route_missions import route_missions
+from service.route_missions import fence_report, route_fence, route_missions
 from service.store import PlanRecord, PlanResult, Store, TileRecord
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
-RETRYABLE_CODES = ("worker_lost", "internal")
+RETRYABLE_CODES = ("worker_lost", "internal", "cancelled")
 """Failure codes that say nothing about the request: posting it again plans again."""
 
 
@@ -336,9 +337,10 @@ def run_plan(job: JobSpec) -> str:
         return "lost"
     except (PlannerError, MissionError) as exc:
         return fail(exc.code, str(exc))
-    except Exception as exc:  # a bug: keep the worker alive and say what happened
+    except Exception:  # a bug: keep the worker alive and say what happened
         log.exception("plan %s failed", job.plan_id)
-        return fail("internal", f"{type(exc).__name__}: {exc}")
+        # the log has the traceback; the client gets no internals (types, paths, values)
+        return fail("internal", f"an internal error stopped plan {job.plan_id}; it is logged")
 
 
 def _plan(
@@ -387,9 +389,22 @@ def _plan(
     tracker("path", "done")
     tracker("mission", "running")
     missions, mission_error = _build_missions(create, model, path)
-    tracker("mission", "done" if missions else "failed")
     # The report the CLI writes as report.json (without its file names).
     summary = plan_report(path, model, request)
+    fence: Fence | None = None
+    options = (
+        None
+        if model.mesh.georef is None
+        else schemas.fence_options(plan.request, model.mesh.georef.frame)
+    )
+    if missions and options is not None:
+        try:
+            fence, warnings = route_fence(options, missions, path.lon_deg, path.lat_deg)
+            summary["fence"] = {**fence_report(fence, options), "warnings": warnings}
+        except MissionError as exc:  # no mission without its fence, as in the CLI
+            missions, mission_error = (), {"code": exc.code, "detail": str(exc)}
+            summary["fence_error"] = mission_error
+    tracker("mission", "done" if missions else "failed")
     if missions:
         summary["mission"] = missions_summary(missions)
     else:
@@ -401,6 +416,7 @@ def _plan(
         path_geojson=geojson,
         missions=tuple(mission_to_dict(m) for m in missions),
         mission_error=mission_error,
+        fence=None if fence is None else [item_to_dict(it) for it in fence.items],
     )
     tracker.doc["stage"], tracker.doc["fraction"] = None, 1.0
     if not store.finish_done(plan.id, job.lease, result, tracker.doc):

@@ -21,6 +21,7 @@ from fastapi import FastAPI
 
 from planner import ALGORITHM_VERSION
 from service.api.errors import install_error_handlers
+from service.api.gate import GateMiddleware
 from service.api.limits import BodyLimitMiddleware
 from service.api.router import api_router, operation_id
 from service.api.routes import ui
@@ -81,6 +82,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(ui.router)  # the operator page: /, /static/..., /ui/config.json
     install_error_handlers(app)
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
+    # added last, so it runs first: refusals cost nothing, not even reading the body
+    app.add_middleware(GateMiddleware, settings=settings)
     _add_problem_schema(app)
     return app
 

@@ -465,16 +465,18 @@ async def run_once(
         raise
     except LockLost as exc:
         report["error"] = {"code": exc.code, "detail": str(exc)}
-    except Exception as exc:
+    except Exception:
         log.exception("re-plan run %s failed", run.id)
-        report["error"] = {"code": "internal", "detail": f"{type(exc).__name__}: {exc}"}
+        report["error"] = {"code": "internal", "detail": "the re-plan run failed; it is logged"}
     finally:
         heartbeat.cancel()
         report["status"] = status
         # Synchronous on purpose: these two writes must happen even while cancelled.
-        standing.finish_run(run.id, status, report)
-        if not lost.is_set():
-            standing.release_lock(REPLAN_LOCK, holder)
+        try:
+            standing.finish_run(run.id, status, report)
+        finally:  # whatever happened to the record, the next run must not wait for a lease
+            if not lost.is_set():
+                standing.release_lock(REPLAN_LOCK, holder)
     return report
 
 

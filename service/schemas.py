@@ -16,7 +16,7 @@ from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, WithJsonSchema
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, WithJsonSchema, field_validator
 
 from mavlink import PROFILES, Frame, MissionOptions, mission_datum
 from planner import LocalFrame
@@ -25,6 +25,7 @@ from planner.geo import parse_crs
 from planner.params import ExposureParams, FeatureParams, MeshParams, SearchParams
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest, Tactic
 from planner.visibility import Observer
+from service.route_missions import FenceOptions
 from service.store import PlanRecord, PlanResult, TileRecord
 
 _FEATURES = FeatureParams()  # defaults the wire models repeat by reference, not by hand
@@ -146,9 +147,17 @@ class MeshParamsIn(_Wire):
         default=None,
         ge=0,
         le=1_000,
-        description="TIN vertical error bound, metres; null: 5 for rasters over a million "
-        "cells (as the CLI), else the full grid; 0: the full grid",
+        description="TIN vertical error bound, metres (0.1 or more); null: 5 for rasters "
+        "over a million cells (as the CLI), else the full grid; 0: the full grid",
     )
+
+    @field_validator("simplify_m")
+    @classmethod
+    def _sensible_simplify(cls, value: float | None) -> float | None:
+        # a TIN finer than a decimetre is the full grid at many times its memory
+        if value is not None and 0 < value < 0.1:
+            raise ValueError("simplify_m must be 0 (the full grid) or at least 0.1 m")
+        return value
 
 
 class FeatureParamsIn(_Wire):
@@ -156,7 +165,7 @@ class FeatureParamsIn(_Wire):
 
     feature_scale_m: float | None = Field(
         default=None,
-        gt=0,
+        ge=1,
         le=100_000,
         description="Gaussian smoothing in metres at which the lines are found; null: "
         "chosen from the terrain (automatic scale selection: the width of its main ridges)",
@@ -181,25 +190,28 @@ class SearchParamsIn(_Wire):
     eta: float | None = Field(default=None, ge=0, le=1)
     keep_off_m: float | None = Field(
         default=None,
-        gt=0,
+        ge=1,
         le=1_000_000,
         description="reach of the repulsion from the avoided lines, metres; null: "
         "keep_off_scales x the tile's feature scale",
     )
-    keep_off_scales: float = Field(default=_SEARCH.keep_off_scales, gt=0, le=100)
+    keep_off_scales: float = Field(default=_SEARCH.keep_off_scales, ge=0.05, le=100)
     transition_m: float | None = Field(
-        default=None, gt=0, le=1_000_000, description="d, metres; null: 2.5 keep-off"
+        default=None, ge=1, le=1_000_000, description="d, metres; null: 2.5 keep-off"
     )
     step_m: float | None = Field(
-        default=None, gt=0, le=100_000, description="descent step, metres; null: keep-off / 40"
+        default=None,
+        ge=0.5,
+        le=100_000,
+        description="descent step, metres (0.5 or more); null: keep-off / 40",
     )
     relief_radius_m: float | None = Field(
         default=None,
-        gt=0,
+        ge=10,
         le=1_000_000,
         description="radius of the report's relative height (TPI), metres; null: 3 feature scales",
     )
-    clamp: float = Field(default=_SEARCH.clamp, gt=0, lt=1)
+    clamp: float = Field(default=_SEARCH.clamp, ge=1e-6, lt=1)
     max_slope_deg: float | None = Field(
         default=None,
         gt=0,
@@ -216,7 +228,7 @@ class SearchParamsIn(_Wire):
         "(routes cross ridges at saddles); 0: the same everywhere",
     )
     preference: float = Field(default=_SEARCH.preference, ge=0, le=1_000)
-    max_steps_factor: float = Field(default=_SEARCH.max_steps_factor, gt=0, le=1_000)
+    max_steps_factor: float = Field(default=_SEARCH.max_steps_factor, ge=1, le=100)
 
 
 class MissionOptionsIn(_Wire):
@@ -249,6 +261,23 @@ class MissionOptionsIn(_Wire):
     )
     max_descent_deg: float | None = Field(
         default=None, gt=0, le=90, description="aircraft: steepest descent (default: the profile's)"
+    )
+
+
+class FenceIn(_Wire):
+    """The geofence sent with the mission (see ``service.route_missions.FenceOptions``)."""
+
+    enabled: bool = Field(
+        default=True,
+        description="every no_go polygon becomes an exclusion fence of the mission (in its "
+        ".plan's geoFence and the fence download); false: no fence",
+    )
+    corridor_m: float | None = Field(
+        default=None,
+        gt=0,
+        le=100_000,
+        description="also fence the vehicle into its route: an inclusion polygon, the "
+        "route's convex hull grown by this many metres",
     )
 
 
@@ -353,6 +382,7 @@ class PlanCreate(_Wire):
     no_go: list[Polygon] = Field(
         default_factory=list, max_length=100, description="polygons the path must not enter"
     )
+    fence: FenceIn = Field(default_factory=FenceIn)
     observers: list[ObserverIn] = Field(
         default_factory=list,
         max_length=MAX_OBSERVERS,
@@ -500,6 +530,11 @@ class PlanResultPublic(BaseModel):
         description="every part of the route, in flying order (one when it fits the vehicle)",
     )
     mission_error: ErrorPublic | None
+    fence: dict[str, Any] | None = Field(
+        default=None,
+        description="the geofence sent with the mission (counts, storage, warnings such as "
+        "an RTL leg crossing an exclusion); download it at links.fence or in the .plan",
+    )
 
 
 class PlanPublic(BaseModel):
@@ -554,6 +589,11 @@ class UploadCreate(_Wire):
         description="which mission of a route split into parts (1-based; the plan's "
         "`missions` lists them); upload the next part when the vehicle has flown one",
     )
+    fence: bool = Field(
+        default=False,
+        description="also upload the plan's geofence (mission_type FENCE) after the mission, "
+        "read back and compared like it; 409 no_fence when the plan has none",
+    )
 
 
 class UploadPublic(BaseModel):
@@ -564,6 +604,9 @@ class UploadPublic(BaseModel):
     part: int = 1
     profile: str
     items: int
+    fence_items: int | None = Field(
+        default=None, description="geofence items uploaded and read back identical"
+    )
     verified: bool
     system_id: int
     component_id: int
@@ -708,6 +751,7 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
             mission_error=None
             if result.mission_error is None
             else ErrorPublic(**result.mission_error),
+            fence=summary.get("fence"),
         )
     error = None
     if plan.status == "failed":
@@ -719,6 +763,8 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
             "report": f"/v1/plans/{plan.id}/report",
             "mission": f"/v1/plans/{plan.id}/mission",
         }
+        if result is not None and result.fence:
+            links["fence"] = f"/v1/plans/{plan.id}/fence"
     return PlanPublic(
         id=plan.id,
         status=plan.status,
@@ -831,6 +877,7 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
         "features": create.features.model_dump(),
         "search": dataclasses.asdict(search_params(create)),
         "mission": create.mission.model_dump(),
+        "fence": create.fence.model_dump(),
         "observers": [
             {"eye_m": o.eye_m, "range_m": o.range_m, "label": o.label} for o in create.observers
         ],
@@ -881,6 +928,25 @@ def plan_request(stored: dict[str, Any]) -> PlanRequest:
         ),
         exposure=exposure_params(create),
     )
+
+
+def fence_options(stored: dict[str, Any], frame: LocalFrame) -> FenceOptions | None:
+    """Return the fence a stored request asks for (None: no fence), rings in lon/lat.
+
+    Rings given in lon/lat are used as given (so the CLI and the API fence the same
+    polygon to the last digit); others come back from the tile's local frame.
+    """
+    create = PlanCreate.model_validate(stored["create"])
+    if not create.fence.enabled or (not create.no_go and create.fence.corridor_m is None):
+        return None
+    if create.coordinates == "lonlat":
+        rings = tuple(np.asarray(ring, dtype=np.float64) for ring in create.no_go)
+    else:
+        rings = tuple(
+            np.column_stack(frame.to_lonlat(*np.asarray(ring, dtype=np.float64).T))
+            for ring in stored["local"]["no_go_xy_m"]
+        )
+    return FenceOptions(no_go_lonlat=rings, corridor_m=create.fence.corridor_m)
 
 
 def exposure_params(create: PlanCreate) -> ExposureParams:

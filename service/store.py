@@ -150,6 +150,8 @@ class PlanResult:
     """The route's missions (``codec.mission_to_dict``): one, or consecutive parts; none
     when the path could not become a mission (then `mission_error` says why)."""
     mission_error: dict[str, str] | None
+    fence: list[dict[str, Any]] | None = None
+    """The geofence items sent with the missions (``codec.item_to_dict``), if any."""
 
 
 @dataclass(frozen=True)
@@ -201,11 +203,24 @@ def _plan(row: sqlite3.Row) -> PlanRecord:
 
 
 def _missions(text: str | None) -> tuple[dict[str, Any], ...]:
-    """Read the ``mission`` column: a list of parts, or (rows before parts) one mission."""
+    """Read the ``mission`` column's parts.
+
+    The column holds ``{"parts", "fence"}``; older rows a list of parts, or one mission.
+    """
     if text is None:
         return ()
     value = json.loads(text)
+    if isinstance(value, dict) and "parts" in value:
+        return tuple(value["parts"])
     return tuple(value) if isinstance(value, list) else (value,)
+
+
+def _fence(text: str | None) -> list[dict[str, Any]] | None:
+    """Read the ``mission`` column's fence items (None: no fence, or an older row)."""
+    if text is None:
+        return None
+    value = json.loads(text)
+    return value.get("fence") if isinstance(value, dict) and "parts" in value else None
 
 
 def _dumps(value: Any) -> str:
@@ -561,7 +576,9 @@ class Store:
                     plan_id,
                     _dumps(result.summary),
                     result.path_geojson,
-                    _dumps(list(result.missions)) if result.missions else None,
+                    _dumps({"parts": list(result.missions), "fence": result.fence})
+                    if result.missions
+                    else None,
                     None if result.mission_error is None else _dumps(result.mission_error),
                 ),
             )
@@ -590,6 +607,31 @@ class Store:
                 (code, detail, now, now, plan_id, lease),
             )
             return cur.rowcount == 1
+
+    def cancel_plan(self, plan_id: str, detail: str) -> bool:
+        """Fail a queued or running plan with code ``cancelled``; False if it had finished.
+
+        Its lease is dropped, so a worker still computing it stops at its next progress
+        check (it finds the lease gone) and its result is never stored.
+        """
+        now = time.time()
+        with self.write() as conn:
+            cur = conn.execute(
+                "UPDATE plans SET status = 'failed', error_code = 'cancelled', error_detail = ?,"
+                " finished_at = ?, updated_at = ?, lease = NULL, worker_pid = NULL"
+                " WHERE id = ? AND status IN ('queued', 'running')",
+                (detail, now, now, plan_id),
+            )
+            return cur.rowcount == 1
+
+    def count_unfinished(self, created_by: str | None = None) -> int:
+        """Return how many plans are queued or running (of one operator when given)."""
+        sql = "SELECT COUNT(*) FROM plans WHERE status IN ('queued', 'running')"
+        args: tuple[Any, ...] = ()
+        if created_by is not None:
+            sql += " AND created_by = ?"
+            args = (created_by,)
+        return int(self.read().execute(sql, args).fetchone()[0])
 
     def worker_lost(
         self, plan_id: str, lease: str, *, max_attempts: int, code: str, detail: str
@@ -651,6 +693,7 @@ class Store:
             summary=json.loads(row["summary"]),
             path_geojson=row["path_geojson"],
             missions=_missions(row["mission"]),
+            fence=_fence(row["mission"]),
             mission_error=None
             if row["mission_error"] is None
             else json.loads(row["mission_error"]),

@@ -90,3 +90,21 @@ def test_projected_coordinates_far_from_their_zone_are_refused():
 def test_unknown_crs_is_a_clear_error():
     with pytest.raises(InvalidInputError, match="unknown coordinate reference system"):
         parse_crs("EPSG:99999999")
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "+proj=longlat +datum=WGS84 +nadgrids=/etc/passwd",
+        "+proj=longlat +geoidgrids=egm96_15.gtx",
+        "+init=epsg:4326",
+        "https://example.com/crs.wkt",
+        'BOUNDCRS[SOURCECRS[GEOGCRS["x",DATUM["d",ELLIPSOID["e",6378137,298.25]]]],'
+        'ABRIDGEDTRANSFORMATION["t",PARAMETERFILE["Latitude and longitude difference file",'
+        '"conus"]]]',
+    ],
+)
+def test_crs_strings_that_read_files_or_urls_are_refused(text: str) -> None:
+    with pytest.raises(InvalidInputError, match="refused"):
+        parse_crs(text)
+    assert parse_crs("EPSG:32611").to_epsg() == 32611  # ordinary ones still work

@@ -388,3 +388,66 @@ def test_every_mesh_format_reads_the_same_surface(file_type):
     order = np.lexsort((got[:, 1], got[:, 0]))
     want = xy[np.lexsort((xy[:, 1], xy[:, 0]))]
     np.testing.assert_allclose(got[order], want, atol=tolerance)
+
+
+def _npz(**arrays: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def _bounds() -> dict[str, np.ndarray]:
+    return {k: np.array(v) for k, v in
+            {"xmin": -84.4, "xmax": -84.0, "ymin": 36.7, "ymax": 36.4}.items()}  # fmt: skip
+
+
+def test_npz_bombs_are_refused_before_they_inflate() -> None:
+    import resource
+
+    bomb = _npz(elevation=np.zeros((10_000, 10_000), np.uint8), **_bounds())
+    assert len(bomb) < 1_000_000  # 100 MB of zeros (800 MB as heights) in under a megabyte
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(TerrainTooLargeError):
+        read_terrain(bomb, name="bomb.npz", max_cells=4_000_000)
+    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
+    assert grown_mb < 50  # the header said 100 M cells; nothing was inflated
+
+    # a header that declares 80 GB over no data at all: a typed error, not a crash
+    import zipfile
+
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (100_000, 100_000)}
+    )
+    archive = io.BytesIO()
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.writestr("elevation.npy", header.getvalue())
+    with pytest.raises(TerrainTooLargeError):
+        read_terrain(archive.getvalue(), name="huge.npz", max_cells=4_000_000)
+    with pytest.raises(CorruptFileError, match="truncated"):
+        read_terrain(archive.getvalue(), name="huge.npz", max_cells=10**11)
+
+    # only a DEM's members; no pickles, no strings
+    with pytest.raises(UnknownFormatError, match="payload"):
+        read_terrain(_npz(elevation=np.zeros((3, 3)), payload=np.zeros(3), **_bounds()),
+                     name="extra.npz")  # fmt: skip
+    with pytest.raises(CorruptFileError, match="not numeric"):
+        read_terrain(_npz(elevation=np.array([["a", "b"], ["c", "d"]]), **_bounds()),
+                     name="text.npz")  # fmt: skip
+    with pytest.raises(CorruptFileError, match="scalar"):
+        read_terrain(_npz(elevation=np.zeros((3, 3)), **{**_bounds(), "xmin": np.zeros(3)}),
+                     name="vector.npz")  # fmt: skip
+    with pytest.raises(CorruptFileError):
+        read_terrain(b"PK\x03\x04" + b"\x00" * 100, name="broken.npz")
+
+
+def test_a_raster_with_many_bands_is_not_a_dem() -> None:
+    with MemoryFile() as memfile:
+        with memfile.open(
+            driver="GTiff", width=8, height=8, count=200, dtype="uint8", crs="EPSG:32611",
+            transform=Affine(10.0, 0.0, 380_000.0, 0.0, -10.0, 3_800_000.0),
+        ) as ds:  # fmt: skip
+            ds.write(np.ones((200, 8, 8), np.uint8))
+        data = bytes(memfile.read())
+    with pytest.raises(UnknownFormatError, match="200 bands"):
+        read_terrain(data, name="imagery.tif")

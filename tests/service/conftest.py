@@ -16,6 +16,8 @@ from service.config import Settings
 from service.main import create_app
 
 TOKEN = "test-operator-token-0123456789"
+# Open development mode answers loopback Host names only (TestClient sends "testserver").
+LOCAL = "http://127.0.0.1"
 
 
 def crest_and_valley_tif(*, rows: int = 40, cols: int = 60, cell_m: float = 10.0) -> bytes:
@@ -89,7 +91,7 @@ def client_for() -> Iterator[Callable[[Settings], TestClient]]:
     clients: list[TestClient] = []
 
     def make(settings: Settings) -> TestClient:
-        client = TestClient(create_app(settings))
+        client = TestClient(create_app(settings), base_url=LOCAL)
         client.__enter__()
         clients.append(client)
         return client
@@ -108,7 +110,7 @@ def client(settings: Settings, client_for: Callable[[Settings], TestClient]) -> 
 def shared_client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     """One app per test module (2 workers), so plans on one tile share its cache."""
     settings = make_settings(tmp_path_factory.mktemp("api"), workers=2)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         yield client
 
 

@@ -38,7 +38,7 @@ from service.preview import (
     terrain_image,
     write_preview,
 )
-from tests.service.conftest import crest_and_valley_tif, make_settings, upload, wait_for
+from tests.service.conftest import LOCAL, crest_and_valley_tif, make_settings, upload, wait_for
 
 
 def crest_terrain() -> Terrain:
@@ -213,7 +213,7 @@ def app_with_pictures(settings: Settings) -> FastAPI:
 @pytest.fixture(scope="module")
 def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     settings = make_settings(tmp_path_factory.mktemp("pictures"), workers=1)
-    with TestClient(app_with_pictures(settings)) as client:
+    with TestClient(app_with_pictures(settings), base_url=LOCAL) as client:
         yield client
 
 

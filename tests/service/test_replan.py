@@ -29,7 +29,7 @@ from service.config import Settings
 from service.main import create_app
 from service.standing import REPLAN_LOCK, StandingStore
 from service.store import Store
-from tests.service.conftest import make_settings, upload
+from tests.service.conftest import LOCAL, make_settings, upload
 
 REPO = Path(__file__).resolve().parents[2]
 _M_PER_DEG = 111_320.0
@@ -221,7 +221,7 @@ def test_new_ridge_moves_the_mission_and_a_second_run_changes_nothing(
     inbox = tmp_path / "inbox"
     inbox.mkdir()
     settings = make_settings(tmp_path, terrain_inbox=inbox, replan_webhook_url=webhook.url)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         tile = upload(client, CROP.npz(), name="crop.npz", vertical_datum=DATUM)
         mission_id = create_standing(client, None, CROP.at(0.1, 0.5), CROP.at(0.9, 0.5))
         wait_done(client, mission_id, 1)
@@ -311,7 +311,7 @@ def test_tile_elsewhere_triggers_nothing_and_a_corrupt_file_is_quarantined(
     inbox = tmp_path / "inbox"
     inbox.mkdir()
     settings = make_settings(tmp_path, terrain_inbox=inbox)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         tile = upload(client, CROP.npz(), name="crop.npz")
         mission_id = create_standing(client, tile["id"], CROP.at(0.1, 0.5), CROP.at(0.9, 0.5))
         wait_done(client, mission_id, 1)
@@ -352,7 +352,7 @@ def test_killed_mid_run_the_next_run_finishes_without_repeating(tmp_path: Path) 
     demo = Grid.demo()
     from service.files import DemoDEM
 
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         upload(client, demo.npz(), name="jacksboro.npz")
         mission_id = create_standing(
             client, None, list(DemoDEM.start_lonlat), list(DemoDEM.goal_lonlat)
@@ -430,7 +430,7 @@ def test_one_runner_at_a_time_through_the_lock(tmp_path: Path) -> None:
 
 def test_standing_mission_needs_terrain_under_both_endpoints(tmp_path: Path) -> None:
     settings = make_settings(tmp_path)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         upload(client, CROP.npz(), name="crop.npz")
         far = client.post(
             "/v1/standing-missions",
@@ -455,7 +455,7 @@ def test_serve_runs_the_job_on_its_interval_through_its_own_pool(tmp_path: Path)
     inbox = tmp_path / "inbox"
     inbox.mkdir()
     settings = make_settings(tmp_path, terrain_inbox=inbox, replan_interval_s=0.2)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         upload(client, CROP.npz(), name="crop.npz", vertical_datum=DATUM)
         mission_id = create_standing(client, None, CROP.at(0.1, 0.5), CROP.at(0.9, 0.5))
         wait_done(client, mission_id, 1)
@@ -475,7 +475,7 @@ def test_serve_runs_the_job_on_its_interval_through_its_own_pool(tmp_path: Path)
 
 def test_a_standing_mission_keeps_its_observers(tmp_path: Path) -> None:
     settings = make_settings(tmp_path)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
         upload(client, CROP.npz(), name="crop.npz", vertical_datum=DATUM)
         watcher = CROP.at(0.5, 0.8)
         body = {
@@ -494,3 +494,34 @@ def test_a_standing_mission_keeps_its_observers(tmp_path: Path) -> None:
         exposure = plan["result"]["exposure"]
         assert exposure["given_observers"][0]["lon"] == pytest.approx(watcher[0], abs=1e-6)
         assert plan["result"]["report"]["observers_seen_share"] is not None
+
+
+def test_a_run_that_times_out_is_incomplete_and_frees_the_lock(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    settings = make_settings(tmp_path, terrain_inbox=inbox)
+    demo = Grid.demo()
+    from service.files import DemoDEM
+
+    with TestClient(create_app(settings), base_url=LOCAL) as client:
+        upload(client, demo.npz(), name="jacksboro.npz")
+        mission_id = create_standing(
+            client, None, list(DemoDEM.start_lonlat), list(DemoDEM.goal_lonlat)
+        )
+        wait_done(client, mission_id, 1, timeout_s=120)
+        old_path = path_of(client, mission_id)
+    new_grid, _ = demo.ridge_across(old_path, half_length_m=3000.0, height_m=400.0)
+    (inbox / "jacksboro-v2.npz").write_bytes(new_grid.npz())
+    monkeypatch.setenv("RIDGEVALLEY_REPLAN_TIMEOUT_S", "0.2")  # far less than one plan
+    code, report = replan(settings)
+    assert code == 4 and report["status"] == "incomplete", report
+    with Store.open(settings.database_path) as store:
+        standing = StandingStore(store)
+        assert standing.lock_holder(REPLAN_LOCK) is None  # released, not left to its lease
+        runs = [tuple(r) for r in store.read().execute("SELECT status FROM replan_runs")]
+    assert runs == [("incomplete",)]
+    monkeypatch.delenv("RIDGEVALLEY_REPLAN_TIMEOUT_S")
+    code, report = replan(settings)  # the next run picks up the pending revision
+    assert code == 0 and report["status"] == "done", report

@@ -9,11 +9,12 @@ from fastapi import APIRouter, Query, Response
 
 from planner import LocalFrame
 from planner.errors import InvalidInputError
-from service.api.deps import JobsDep, OperatorDep, StoreDep
+from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
+from service.config import Settings
 from service.jobs import RETRYABLE_CODES
 from service.schemas import PlanCreate, PlanList, PlanPublic, normalise_plan, plan_public
-from service.store import TileRecord
+from service.store import Store, TileRecord
 
 router = APIRouter(prefix="/plans", tags=["plans"])
 
@@ -48,6 +49,39 @@ def _check_inside(tile: TileRecord, local: dict[str, Any]) -> None:
             )
 
 
+def _check_apart(tile: TileRecord, local: dict[str, Any]) -> None:
+    """Refuse a start and goal closer than one cell (422 ``endpoints_too_close``)."""
+    resolution = tile.metadata.get("resolution_m") or {}
+    cell = max((float(v) for v in resolution.values() if v), default=0.0)
+    gap = float(np.hypot(*np.subtract(local["goal_xy_m"], local["start_xy_m"])))
+    if gap <= cell or gap == 0.0:
+        raise ApiError(
+            422,
+            "endpoints_too_close",
+            f"start and goal are {gap:.2f} m apart, not more than one cell ({cell:g} m): "
+            "there is no route to plan",
+        )
+
+
+def _check_queue(store: Store, settings: Settings, operator: str | None) -> None:
+    """Refuse a plan past the queue's bounds: 429 with Retry-After."""
+    total = store.count_unfinished()
+    mine = store.count_unfinished(operator) if operator is not None else total
+    if total >= settings.max_queued_plans or mine >= settings.max_queued_per_operator:
+        limit = (
+            f"{settings.max_queued_plans} in all"
+            if total >= settings.max_queued_plans
+            else f"{settings.max_queued_per_operator} per operator"
+        )
+        raise ApiError(
+            429,
+            "queue_full",
+            f"too many plans queued or running ({limit}); try again later or cancel some "
+            "(DELETE /v1/plans/{id})",
+            headers={"Retry-After": "30"},
+        )
+
+
 @router.post(
     "",
     status_code=202,
@@ -61,6 +95,7 @@ def create(
     response: Response,
     store: StoreDep,
     jobs: JobsDep,
+    settings: SettingsDep,
     operator: OperatorDep,
 ) -> PlanPublic:
     """Queue a plan; 202 with its URL in ``Location`` (200 if this request exists already)."""
@@ -72,6 +107,8 @@ def create(
     except InvalidInputError as exc:
         raise ApiError(422, "invalid_input", str(exc)) from None
     _check_inside(tile, stored["local"])
+    _check_apart(tile, stored["local"])
+    _check_queue(store, settings, operator)
     plan, created = store.create_plan(
         plan_id=key[:24],
         request_key=key,
@@ -156,3 +193,21 @@ def report(plan_id: str, store: StoreDep) -> dict[str, Any]:
     if plan.status != "done" or result is None:
         raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
     return result.summary
+
+
+@router.delete("/{plan_id}", responses=problem_responses(404, 409))
+def cancel(plan_id: str, store: StoreDep, jobs: JobsDep) -> PlanPublic:
+    """Cancel a queued or running plan; its worker stops and is free for the next one.
+
+    The plan ends ``failed`` with code ``cancelled``; posting the same request again plans
+    it again.
+    """
+    plan = store.get_plan(plan_id)
+    if plan is None:
+        raise NotFoundError("plan", plan_id)
+    if not store.cancel_plan(plan_id, "cancelled by its client"):
+        raise ApiError(409, "plan_finished", f"plan {plan_id} is {plan.status}: nothing to cancel")
+    jobs.notify()
+    cancelled = store.get_plan(plan_id)
+    assert cancelled is not None
+    return plan_public(cancelled, None)

@@ -7,7 +7,7 @@ from pydantic import ValidationError
 from starlette.testclient import TestClient
 
 from service.config import Settings
-from tests.service.conftest import TOKEN, make_settings
+from tests.service.conftest import LOCAL, TOKEN, make_settings
 
 
 def test_tokens_guard_everything_but_health(tmp_path, client_for) -> None:
@@ -55,11 +55,11 @@ def test_open_mode_is_loopback_only() -> None:
 def test_open_mode_refuses_remote_clients(client: TestClient) -> None:
     assert client.get("/v1/health").json()["auth"] == "open"
     assert client.get("/v1/tiles").status_code == 200  # TestClient's "testclient" peer
-    remote = TestClient(client.app, client=("192.0.2.7", 5000))
+    remote = TestClient(client.app, client=("192.0.2.7", 5000), base_url=LOCAL)
     refused = remote.get("/v1/tiles")
     assert refused.status_code == 401
     assert "this machine only" in refused.json()["detail"]
-    local = TestClient(client.app, client=("127.0.0.1", 5000))
+    local = TestClient(client.app, client=("127.0.0.1", 5000), base_url=LOCAL)
     assert local.get("/v1/tiles").status_code == 200
 
 

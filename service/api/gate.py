@@ -1,0 +1,160 @@
+"""The door of the API: who may knock, from where, and how much they may carry in.
+
+A pure ASGI middleware in front of everything else, so nothing is read, parsed or
+stored for a request that will be refused:
+
+- **token mode**: ``/v1`` requests other than ``/v1/health`` without a known bearer
+  token get 401 before a byte of their body is read (FastAPI resolves the body before
+  the dependencies, so the route-level check alone would parse 60 MB of JSON first);
+- **open development mode** (no tokens): only clients on this machine, only loopback
+  ``Host`` values (a DNS-rebinding page cannot drive the API) and no cross-site browser
+  writes (``Sec-Fetch-Site: cross-site`` or an ``Origin`` off this machine);
+- **JSON bodies** are capped at ``max_json_bytes`` (1 MiB): a plan request is a few KB,
+  and only tile uploads (raw or multipart bodies) may use the larger ``max_body_bytes``,
+  which :class:`~service.api.limits.BodyLimitMiddleware` enforces.
+"""
+
+from __future__ import annotations
+
+import hmac
+import ipaddress
+from urllib.parse import urlsplit
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.api.errors import BodyTooLargeError, problem
+from service.config import Settings, is_loopback
+
+_UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
+_PUBLIC = ("/v1/health",)
+
+
+def host_of(value: str) -> str:
+    """Return the host of a ``Host`` header value (``[::1]:8000`` -> ``::1``)."""
+    value = value.strip()
+    if value.startswith("["):
+        return value[1 : value.find("]")] if "]" in value else value
+    if value.count(":") == 1:
+        return value.split(":", 1)[0]
+    return value
+
+
+def _loopback_name(host: str) -> bool:
+    if is_loopback(host):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class GateMiddleware:
+    """Refuse unauthenticated, off-machine (open mode) and oversized-JSON requests early."""
+
+    def __init__(self, app: ASGIApp, *, settings: Settings) -> None:
+        self.app = app
+        self.settings = settings
+        self.tokens = [t.get_secret_value().encode() for t in settings.tokens.values()]
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Handle one ASGI call."""
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path: str = scope.get("path", "")
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
+        refusal = self._refusal(scope, path, headers)
+        if refusal is not None:
+            status, code, detail = refusal
+            extra = {"WWW-Authenticate": "Bearer"} if status == 401 else {}
+            response = problem(status, code, detail, instance=path, headers=extra)
+            await response(scope, receive, send)
+            return
+        content_type = headers.get("content-type", "").split(";")[0].strip().lower()
+        if content_type.endswith("json") or content_type.startswith("application/x-www-form"):
+            await self._capped(scope, receive, send, self.settings.max_json_bytes, headers)
+            return
+        await self.app(scope, receive, send)
+
+    def _refusal(
+        self, scope: Scope, path: str, headers: dict[str, str]
+    ) -> tuple[int, str, str] | None:
+        protected = path.startswith("/v1/") and not path.startswith(_PUBLIC)
+        if self.settings.auth_mode == "token":
+            if not protected:
+                return None
+            scheme, _, presented = headers.get("authorization", "").partition(" ")
+            if scheme.lower() != "bearer" or not presented:
+                return 401, "unauthorized", "missing bearer token (Authorization: Bearer <token>)"
+            # compare_digest on every token: the time taken says nothing about which matched
+            matched = False
+            for token in self.tokens:
+                matched |= hmac.compare_digest(presented.strip().encode(), token)
+            if not matched:
+                return 401, "unauthorized", "unknown bearer token"
+            return None
+        # open development mode: this machine only, by address, by name and by origin
+        host = host_of(headers.get("host", "localhost"))
+        if not _loopback_name(host):
+            return (
+                421,
+                "host_not_allowed",
+                f"open development mode answers only loopback Host names, not {host!r} "
+                "(configure tokens to serve other names)",
+            )
+        if scope.get("method", "GET") in _UNSAFE:
+            site = headers.get("sec-fetch-site", "").lower()
+            origin = headers.get("origin")
+            origin_host = urlsplit(origin).hostname if origin and origin != "null" else None
+            if (
+                site == "cross-site"
+                or origin == "null"
+                or (origin_host is not None and not _loopback_name(origin_host))
+            ):
+                return (
+                    403,
+                    "cross_origin",
+                    "open development mode refuses writes from pages of other sites",
+                )
+        return None
+
+    async def _capped(
+        self, scope: Scope, receive: Receive, send: Send, limit: int, headers: dict[str, str]
+    ) -> None:
+        declared = headers.get("content-length")
+        if declared is not None and declared.isdigit() and int(declared) > limit:
+            response = problem(
+                413,
+                "body_too_large",
+                f"JSON body of {int(declared):,} bytes is larger than the limit of "
+                f"{limit:,} bytes (max_json_bytes)",
+                instance=scope.get("path"),
+                headers={"Connection": "close"},
+            )
+            await response(scope, receive, send)
+            return
+        received = 0
+        started = False
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > limit:
+                    raise BodyTooLargeError(limit)
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except BodyTooLargeError as exc:
+            if started:
+                raise
+            response = problem(413, exc.code, str(exc.detail), instance=scope.get("path"))
+            await response(scope, receive, send)

@@ -1,0 +1,193 @@
+"""Hostile and careless clients against the real server (uvicorn on loopback, SQLite file).
+
+Each test does what an attacker or a careless client would, over real HTTP, and checks
+that the server refuses it early, clearly (problem+json with a stable code) and without
+spending memory on it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.service.conftest import TOKEN, local_lonlat, make_settings, upload, wait_for
+from tests.service.test_cli_serve import AUTH, Server
+
+pytestmark = pytest.mark.timeout(180)
+
+
+@pytest.fixture
+def servers() -> Iterator[list[Server]]:
+    """Servers a test starts; each is killed with its session at the end."""
+    started: list[Server] = []
+    yield started
+    for server in started:
+        server.stop()
+
+
+def rss_mib(pid: int, field: str = "VmRSS") -> float:
+    """Resident memory of process `pid` (VmHWM: its peak so far), MiB (Linux /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(f"{field}:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError(f"no {field}")
+
+
+def _junk(megabytes: int) -> Iterator[bytes]:
+    """A JSON array of empty objects, streamed in 1 MiB chunks (no Content-Length)."""
+    chunk = b"{}," * (2**20 // 3)
+    yield b"["
+    for _ in range(megabytes):
+        yield chunk
+    yield b"{}]"
+
+
+def test_unauthenticated_bodies_are_refused_before_they_are_read(
+    tmp_path: Path, servers: list[Server]
+) -> None:
+    env = {"RIDGEVALLEY_TOKENS": json.dumps({"ops": TOKEN})}
+    server = Server(tmp_path / "db.sqlite3", env=env, workers=1).start()
+    servers.append(server)
+    assert server.process is not None
+    before = rss_mib(server.process.pid)
+    with httpx.Client(base_url=server.url, timeout=30) as anonymous:
+        # 60 MB of JSON, declared: refused on its headers
+        body = b"[" + b"{}," * (20 * 2**20) + b"{}]"
+        started = time.monotonic()
+        declared = anonymous.post(
+            "/v1/plans", content=body, headers={"content-type": "application/json"}
+        )
+        assert declared.status_code == 401, declared.text
+        assert declared.json()["code"] == "unauthorized"
+        assert declared.headers["content-type"].startswith("application/problem+json")
+        # the same streamed without a length: refused before the first chunk is parsed
+        try:
+            streamed = anonymous.post(
+                "/v1/plans", content=_junk(60), headers={"content-type": "application/json"}
+            )
+            assert streamed.status_code == 401
+        except httpx.WriteError:
+            pass  # the server answered and closed while the client was still sending
+        wrong = anonymous.post(
+            "/v1/tiles", content=b"x" * 2**20, headers={"Authorization": "Bearer nope"}
+        )
+        assert wrong.status_code == 401 and wrong.json()["detail"] == "unknown bearer token"
+        assert time.monotonic() - started < 20
+    grown = rss_mib(server.process.pid, "VmHWM") - before
+    assert grown < 40, f"the API process peaked {grown:.0f} MiB higher on refused requests"
+
+    with httpx.Client(base_url=server.url, headers=AUTH, timeout=30) as operator:
+        # an operator's JSON is capped at max_json_bytes (1 MiB); uploads keep their limit
+        big = operator.post(
+            "/v1/plans", content=b"[" + b"{}," * 2**20 + b"{}]",
+            headers={"content-type": "application/json"},
+        )  # fmt: skip
+        assert big.status_code == 413 and big.json()["code"] == "body_too_large"
+        assert "max_json_bytes" in big.json()["detail"]
+        health = operator.get("/v1/health")
+        assert health.status_code == 200  # public, and still answering
+
+
+def test_open_mode_serves_this_machine_only(tmp_path: Path, servers: list[Server]) -> None:
+    server = Server(tmp_path / "db.sqlite3", workers=1).start()
+    servers.append(server)
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        assert client.get("/v1/tiles").status_code == 200
+        assert client.get("/v1/tiles", headers={"Host": f"localhost:{server.port}"}).is_success
+        assert client.get("/v1/tiles", headers={"Host": f"[::1]:{server.port}"}).is_success
+        # DNS rebinding: a page on evil.example resolving to 127.0.0.1
+        rebound = client.get("/v1/tiles", headers={"Host": f"evil.example:{server.port}"})
+        assert rebound.status_code == 421 and rebound.json()["code"] == "host_not_allowed"
+        # cross-site browser writes: a form or fetch from another origin
+        for headers in (
+            {"Origin": "https://evil.example"},
+            {"Sec-Fetch-Site": "cross-site"},
+            {"Origin": "null"},
+        ):
+            refused = client.post(
+                "/v1/tiles", content=b"not a dem",
+                headers={**headers, "content-type": "application/octet-stream"},
+            )  # fmt: skip
+            assert refused.status_code == 403, (headers, refused.text)
+            assert refused.json()["code"] == "cross_origin"
+        # the operator page on this machine may write
+        same = client.post(
+            "/v1/tiles", content=b"not a dem",
+            headers={"Origin": server.url, "Sec-Fetch-Site": "same-origin",
+                     "content-type": "application/octet-stream"},
+        )  # fmt: skip
+        assert same.status_code == 422  # past the gate: the tile itself is refused
+    assert client.is_closed
+
+
+def test_the_queue_is_bounded_and_plans_can_be_cancelled(
+    tmp_path: Path, client_for: Any, demo_bytes: bytes, crest_tif: bytes
+) -> None:
+    settings = make_settings(tmp_path, workers=1, max_queued_plans=3)
+    client = client_for(settings)
+    demo = upload(client, demo_bytes, name="jacksboro.npz")
+    crest = upload(client, crest_tif)
+
+    def post(tile: dict[str, Any], fx: float) -> Any:
+        return client.post("/v1/plans", json={
+            "tile_id": tile["id"], "start": local_lonlat(tile, 0.1, 0.5),
+            "goal": local_lonlat(tile, fx, 0.5),
+        })  # fmt: skip
+
+    accepted = [post(demo, fx) for fx in (0.9, 0.8, 0.7)]
+    assert [r.status_code for r in accepted] == [202, 202, 202]
+    refused = post(demo, 0.6)
+    assert refused.status_code == 429 and refused.json()["code"] == "queue_full"
+    assert refused.headers["Retry-After"] == "30"
+    # cancel them all: the running one and the queued ones
+    for response in accepted:
+        cancelled = client.delete(response.headers["location"])
+        assert cancelled.status_code == 200, cancelled.text
+        body = cancelled.json()
+        assert body["status"] == "failed" and body["error"]["code"] == "cancelled"
+    again = client.delete(accepted[0].headers["location"])
+    assert again.status_code == 409 and again.json()["code"] == "plan_finished"
+    assert client.delete("/v1/plans/nope").status_code == 404
+    # the worker is free again at once: a small plan finishes long before the demo would
+    started = time.monotonic()
+    small = post(crest, 0.9)
+    assert small.status_code == 202
+    assert wait_for(client, small.headers["location"], timeout_s=60)["status"] == "done"
+    assert time.monotonic() - started < 30
+    # a cancelled request posted again plans again
+    assert post(demo, 0.9).status_code == 202
+
+
+@pytest.mark.parametrize(
+    ("change", "code"),
+    [
+        ({"goal": "start"}, "endpoints_too_close"),
+        ({"search": {"step_m": 1e-300}}, "invalid_request"),
+        ({"search": {"transition_m": 1e-300}}, "invalid_request"),
+        ({"search": {"clamp": 1e-300}}, "invalid_request"),
+        ({"mesh": {"simplify_m": 1e-300}}, "invalid_request"),
+        ({"features": {"feature_scale_m": 1e-300}}, "invalid_request"),
+    ],
+)
+def test_requests_that_cannot_plan_are_refused_before_queueing(
+    client: Any, crest_tif: bytes, change: dict[str, Any], code: str
+) -> None:
+    tile = upload(client, crest_tif)
+    body: dict[str, Any] = {
+        "tile_id": tile["id"], "start": local_lonlat(tile, 0.1, 0.5),
+        "goal": local_lonlat(tile, 0.9, 0.5),
+    }  # fmt: skip
+    if change.get("goal") == "start":
+        body["goal"] = body["start"]
+    else:
+        body.update(change)
+    response = client.post("/v1/plans", json=body)
+    assert response.status_code == 422, response.text
+    assert response.json()["code"] == code
+    assert client.get("/v1/plans").json()["total"] == 0  # nothing was queued
