@@ -370,3 +370,19 @@ class ExposureParams:
     def fingerprint(self) -> str:
         """Return a short stable hash of the values (part of cache keys)."""
         return _fingerprint(self)
+
+
+AIRCRAFT_MAX_SLOPE_DEG = 90.0
+"""An aircraft's slope limit: none (it flies over the ground, whatever its slope)."""
+
+
+def vehicle_max_slope_deg(given: float | None, *, aircraft: bool) -> float:
+    """Return a plan's ground slope limit, degrees: `given`, else the vehicle class's.
+
+    Aircraft fly over any slope (:data:`AIRCRAFT_MAX_SLOPE_DEG`); ground vehicles get
+    :class:`SearchParams`' default. The CLI, the API, standing missions and re-planning
+    all decide it here.
+    """
+    if given is not None:
+        return float(given)
+    return AIRCRAFT_MAX_SLOPE_DEG if aircraft else SearchParams().max_slope_deg

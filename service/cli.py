@@ -16,7 +16,7 @@ from typing import Any
 
 from mavlink import get_profile
 from planner import MeshParams, build_mesh, describe
-from planner.params import SearchParams
+from planner.params import SearchParams, vehicle_max_slope_deg
 from planner.pipeline import prepare_terrain
 from planner.pipeline_types import Method, PlanRequest, Tactic
 from planner.terrain import DEFAULT_MAX_CELLS
@@ -136,7 +136,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     (sx,), (sy,) = frame.from_lonlat([DemoDEM.start_lonlat[0]], [DemoDEM.start_lonlat[1]])
     (gx,), (gy,) = frame.from_lonlat([DemoDEM.goal_lonlat[0]], [DemoDEM.goal_lonlat[1]])
     aircraft = get_profile(args.vehicle).is_aircraft
-    demo_slope = args.max_slope_deg or (90.0 if aircraft else SearchParams().max_slope_deg)
+    demo_slope = vehicle_max_slope_deg(args.max_slope_deg, aircraft=aircraft)
     observers = [
         parse_observer(text, terrain, "lonlat", i + 1) for i, text in enumerate(args.observer or [])
     ]

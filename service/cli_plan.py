@@ -22,7 +22,13 @@ from mavlink import (
 from planner import Mesh, Terrain
 from planner.export import plan_geojson, plan_report
 from planner.geo import parse_crs
-from planner.params import ExposureParams, FeatureParams, MeshParams, SearchParams
+from planner.params import (
+    ExposureParams,
+    FeatureParams,
+    MeshParams,
+    SearchParams,
+    vehicle_max_slope_deg,
+)
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
 from planner.visibility import Observer, RouteExposure
@@ -293,7 +299,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if len(observers) > MAX_OBSERVERS:
         raise PlanInputError(f"at most {MAX_OBSERVERS} observers, got {len(observers)}")
     aircraft = args.vehicle is not None and get_profile(args.vehicle).is_aircraft
-    max_slope_deg = args.max_slope_deg or (90.0 if aircraft else SearchParams().max_slope_deg)
+    max_slope_deg = vehicle_max_slope_deg(args.max_slope_deg, aircraft=aircraft)
     params = SearchParams(
         zeta=args.zeta,
         eta=args.eta,

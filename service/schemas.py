@@ -22,7 +22,13 @@ from mavlink import PROFILES, Frame, MissionOptions, mission_datum
 from planner import LocalFrame
 from planner.errors import InvalidInputError
 from planner.geo import parse_crs
-from planner.params import ExposureParams, FeatureParams, MeshParams, SearchParams
+from planner.params import (
+    ExposureParams,
+    FeatureParams,
+    MeshParams,
+    SearchParams,
+    vehicle_max_slope_deg,
+)
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest, Tactic
 from planner.visibility import Observer
 from service.route_missions import FenceOptions
@@ -898,9 +904,9 @@ def _millimetres(value: Any) -> Any:
 def search_params(create: PlanCreate) -> SearchParams:
     """Return the request's :class:`SearchParams`; the slope limit defaults by vehicle class."""
     values = create.search.model_dump()
-    if values["max_slope_deg"] is None:
-        aircraft = PROFILES[create.profile].is_aircraft
-        values["max_slope_deg"] = 90.0 if aircraft else SearchParams().max_slope_deg
+    values["max_slope_deg"] = vehicle_max_slope_deg(
+        values["max_slope_deg"], aircraft=PROFILES[create.profile].is_aircraft
+    )
     return SearchParams(**values)
 
 

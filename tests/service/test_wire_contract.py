@@ -131,3 +131,18 @@ def test_every_value_the_api_accepts_the_planner_accepts(
             domain(**required, **{names.get(wire_name, wire_name): getattr(parsed, wire_name)})
             checked += 1
     assert checked > 0
+
+
+def test_the_slope_limit_defaults_by_vehicle_class_in_one_place() -> None:
+    from planner.params import AIRCRAFT_MAX_SLOPE_DEG, vehicle_max_slope_deg
+
+    base = {"tile_id": "t", "start": [0, 0], "goal": [1, 1]}
+    copter = schemas.PlanCreate.model_validate({**base, "profile": "ardupilot-copter"})
+    rover = schemas.PlanCreate.model_validate({**base, "profile": "px4-rover"})
+    assert schemas.search_params(copter).max_slope_deg == AIRCRAFT_MAX_SLOPE_DEG == 90.0
+    assert schemas.search_params(rover).max_slope_deg == SearchParams().max_slope_deg
+    given = schemas.PlanCreate.model_validate(
+        {**base, "profile": "ardupilot-copter", "search": {"max_slope_deg": 30}}
+    )
+    assert schemas.search_params(given).max_slope_deg == 30.0
+    assert vehicle_max_slope_deg(None, aircraft=False) == SearchParams().max_slope_deg
