@@ -17,6 +17,7 @@ import argparse
 import io
 import json
 import sys
+from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
@@ -44,6 +45,7 @@ from mavlink.transfer import (
     TransferSettings,
     open_link,
 )
+from planner.rally import MAX_RALLY_POINTS
 from service.route_missions import FenceOptions
 
 
@@ -93,7 +95,12 @@ def path_from_geojson(document: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def write_mission_files(
-    out_dir: Path, mission: Mission, *, stem: str = "mission", fence: Fence | None = None
+    out_dir: Path,
+    mission: Mission,
+    *,
+    stem: str = "mission",
+    fence: Fence | None = None,
+    rally: Sequence[MissionItem] = (),
 ) -> list[Path]:
     """Write ``<stem>.waypoints``, ``<stem>.plan`` and ``<stem>.geojson`` into `out_dir`.
 
@@ -104,7 +111,7 @@ def write_mission_files(
     rendered: dict[str, str] = {}
     for suffix, writer in (
         (".waypoints", None),
-        (".plan", partial(write_plan, fence=fence)),
+        (".plan", partial(write_plan, fence=fence, rally=rally)),
         (".geojson", write_geojson),
     ):
         buffer = io.StringIO()
@@ -135,6 +142,11 @@ def add_fence_options(parser: argparse.ArgumentParser) -> None:
         "--fence-corridor-m", type=float, metavar="M",
         help="also fence the vehicle into the route's corridor: an inclusion polygon (the "
         "convex hull of the route grown by M metres) added to the no-go exclusions",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rally", type=int, default=0, metavar="N",
+        help=f"also write N rally points (up to {MAX_RALLY_POINTS}): the least-seen places "
+        "along the route, one per equal stretch (ArduPilot's RTL flies to the nearest)",
     )  # fmt: skip
     parser.add_argument(
         "--no-fence", action="store_true",
@@ -185,6 +197,16 @@ def read_no_go_rings(path: Path) -> tuple[np.ndarray, ...]:
     if not rings:
         raise CliError(f"{path} holds no Polygon or MultiPolygon")
     return tuple(rings)
+
+
+def write_rally_file(out_dir: Path, rally: Sequence[MissionItem]) -> list[Path]:
+    """Write ``rally.waypoints`` (QGC WPL 110 NAV_RALLY_POINT items); return its path."""
+    buffer = io.StringIO()
+    write_qgc_wpl(buffer, list(rally))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / RALLY_FILE
+    target.write_text(buffer.getvalue(), encoding="utf-8")
+    return [target]
 
 
 def write_fence_files(out_dir: Path, fence: Fence) -> list[Path]:

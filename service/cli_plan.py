@@ -31,6 +31,7 @@ from planner.params import (
 )
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
+from planner.rally import rally_points
 from planner.visibility import Observer, RouteExposure
 from service.cli_mission import (
     add_fence_options,
@@ -39,11 +40,19 @@ from service.cli_mission import (
     mission_options,
     write_fence_files,
     write_mission_files,
+    write_rally_file,
 )
 from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import flight_profile, write_preview
 from service.progress import TerminalProgress
-from service.route_missions import FenceOptions, fence_report, route_fence, route_missions
+from service.route_missions import (
+    FenceOptions,
+    fence_report,
+    rally_items,
+    rally_report,
+    route_fence,
+    route_missions,
+)
 
 
 class PlanInputError(Exception):
@@ -199,6 +208,7 @@ def run_plan(
     progress: TerminalProgress,
     mission: MissionOptions | None = None,
     fence: FenceOptions | None = None,
+    rally: int = 0,
     preview: Path | None = None,
     title: str | None = None,
 ) -> tuple[PlannedPath, PlanOutputs]:
@@ -206,7 +216,9 @@ def run_plan(
 
     `mission` holds the mission options (its ``vertical_datum`` is replaced by the
     path's, as :func:`mavlink.mission_datum` reads it); None: the defaults. `fence`
-    (with a vehicle) adds the geofence to each .plan and writes fence.waypoints.
+    (with a vehicle) adds the geofence to each .plan and writes fence.waypoints; `rally`
+    rally points (the least-seen places along the route) go into each .plan's
+    rallyPoints and rally.waypoints.
     """
     path = plan_path(model, request, progress=progress)
     document = plan_geojson(path, model, request)
@@ -231,7 +243,7 @@ def run_plan(
         progress("mission", 0.0)
         for old in [
             *out_dir.glob("mission.*"), *out_dir.glob("mission_[0-9][0-9].*"),
-            *out_dir.glob("fence.waypoints"),
+            *out_dir.glob("fence.waypoints"), *out_dir.glob("rally.waypoints"),
         ]:  # fmt: skip
             old.unlink()  # an earlier run's missions must not sit beside this report
         try:
@@ -257,10 +269,14 @@ def run_plan(
     if mission_error is not None:
         progress.close()
         raise mission_error
+    rally_at = rally_points(path, model, rally) if rally and missions else []
+    rally_list = rally_items(rally_at, missions, options.clearance_m) if rally_at else []
     mission_files: list[Path] = []
     for k, part in enumerate(missions, start=1):
         stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
-        mission_files += write_mission_files(out_dir, part, stem=stem, fence=built_fence)
+        mission_files += write_mission_files(
+            out_dir, part, stem=stem, fence=built_fence, rally=rally_list
+        )
     if missions:
         assert vehicle is not None
         report["mission"] = {
@@ -275,6 +291,9 @@ def run_plan(
                 "files": [p.name for p in fence_files],
                 "warnings": fence_warnings,
             }
+        if rally_list:
+            mission_files += write_rally_file(out_dir, rally_list)
+            report["rally"] = rally_report(rally_at, rally_list)
         save_report()
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)
@@ -334,6 +353,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         vehicle=args.vehicle,
         mission=mission_options(args, "unknown"),
         fence=fence_options(args, Path(args.no_go) if args.no_go else None),
+        rally=args.rally,
         progress=progress,
         preview=Path(args.preview) if args.preview else None,
         title=f"{request.tactic.value} path on {Path(args.terrain).name}",

@@ -13,11 +13,14 @@ from typing import Any
 import numpy as np
 
 import mavlink
-from mavlink import Command, Mission, MissionOptions, VehicleProfile
+from mavlink import Command, Mission, MissionItem, MissionOptions, VehicleProfile
 from mavlink.errors import FenceRouteConflictError
 from mavlink.fence import Fence, build_fence, corridor_fence, route_conflicts
+from mavlink.mission import quantise_deg
+from mavlink.plan_file import rally_item
 from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath
+from planner.rally import RallyPoint
 
 HeightSampler = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -169,3 +172,44 @@ def fence_report(fence: Fence, options: FenceOptions) -> dict[str, Any]:
         "corridor_m": options.corridor_m,
         "storage_bytes": fence.storage_bytes,
     }
+
+
+def rally_items(
+    points: Sequence[RallyPoint], missions: Sequence[Mission], clearance_m: float | None
+) -> list[MissionItem]:
+    """Return the rally points as NAV_RALLY_POINT items for the missions' vehicle.
+
+    Altitudes are above home (what ArduPilot and QGC keep): an aircraft's is the ground
+    there plus its clearance (the profile's when None), a ground vehicle's the ground.
+    """
+    first = missions[0]
+    profile = first.profile
+    above = (
+        (profile.default_clearance_m if clearance_m is None else clearance_m)
+        if (profile.is_aircraft)
+        else 0.0
+    )
+    return [
+        rally_item(
+            quantise_deg(p.lat_deg, limit_deg=90.0),
+            quantise_deg(p.lon_deg, limit_deg=180.0),
+            float(np.float32(round(p.ground_m + above - first.home_ground_m, 2))),
+        )
+        for p in points
+    ]
+
+
+def rally_report(
+    points: Sequence[RallyPoint], items: Sequence[MissionItem]
+) -> list[dict[str, Any]]:
+    """Return the report's ``rally`` entry: each point with its exposure and place."""
+    return [
+        {
+            "lon": round(it.lon_deg, 7),
+            "lat": round(it.lat_deg, 7),
+            "alt_above_home_m": round(it.alt_m, 2),
+            "along_m": p.along_m,
+            "visibility_index": p.visibility,
+        }
+        for p, it in zip(points, items, strict=True)
+    ]

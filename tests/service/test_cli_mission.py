@@ -185,7 +185,8 @@ def fenced_plan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndar
     code = main([
         "plan", str(root / "dem.tif"), "--points-crs", "terrain", "--start", "380300,3799620",
         "--goal", "380300,3799980", "--no-go", str(root / "no_go.geojson"),
-        "--vehicle", "ardupilot-copter", "--fence-corridor-m", "60", "-o", str(out), "-q",
+        "--vehicle", "ardupilot-copter", "--fence-corridor-m", "60", "--rally", "3",
+        "-o", str(out), "-q",
     ])  # fmt: skip
     assert code == 0
     return out, ring
@@ -221,6 +222,57 @@ def test_plan_writes_the_no_go_area_as_the_missions_geofence(
     assert fence["files"] == ["fence.waypoints"]
     # the return to home crosses the no-go square: said, not hidden
     assert any("return to home" in w for w in fence["warnings"])
+
+
+def test_rally_points_are_the_least_seen_places_of_their_stretches(
+    fenced_plan: tuple[Path, np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pymavlink import mavutil, mavwp
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    from planner import read_terrain
+    from planner.pipeline import prepare_terrain
+    from tests.service.conftest import crest_and_valley_tif
+
+    out, _ = fenced_plan
+    report = json.loads((out / "report.json").read_text())
+    rally = report["rally"]
+    assert len(rally) == 3
+    # an independent look: the tile's visibility index along the written path
+    model = prepare_terrain(read_terrain(crest_and_valley_tif(), name="dem.tif"))
+    document = json.loads((out / "path.geojson").read_text())
+    line = next(f for f in document["features"] if f["properties"]["role"] == "path")
+    lonlat = np.array(line["geometry"]["coordinates"])[:, :2]
+    assert model.mesh.georef is not None
+    x, y = model.mesh.georef.frame.from_lonlat(lonlat[:, 0], lonlat[:, 1])
+    xy = np.column_stack([x, y])
+    seen = model.locator.interpolate(model.visibility, xy)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    edges = np.linspace(0.05 * along[-1], 0.95 * along[-1], 4)
+    for point, lo, hi in zip(rally, edges[:-1], edges[1:], strict=True):
+        assert lo - 1 <= point["along_m"] <= hi + 1  # one per stretch, in route order
+        stretch = (along >= lo) & (along <= hi)
+        assert point["visibility_index"] == pytest.approx(seen[stretch].min(), abs=2e-4)
+        assert point["visibility_index"] <= np.median(seen[stretch])
+    # the same points in the .plan's rallyPoints and in rally.waypoints, which MAVProxy's
+    # `rally load` (pymavlink's MissionItemProtocol_Rally) reads
+    with (out / "mission.plan").open() as fp:
+        in_plan = read_plan(fp).rally
+    assert [(it.lat_deg, it.lon_deg) for it in in_plan] == [(p["lat"], p["lon"]) for p in rally]
+    home = json.loads((out / "mission.plan").read_text())["mission"]["plannedHomePosition"]
+    for item, point in zip(in_plan, rally, strict=True):  # 40 m over the ground there
+        k = int(np.argmin(np.hypot(*(lonlat - [point["lon"], point["lat"]]).T)))
+        ground = line["geometry"]["coordinates"][k][2]
+        assert item.alt_m == pytest.approx(ground + 40.0 - home[2], abs=0.05)
+    monkeypatch.setenv("MAVLINK20", "1")
+    monkeypatch.setattr(mavutil, "mavlink", ardupilotmega)
+    loader = mavwp.MissionItemProtocol_Rally()
+    loader.load(str(out / "rally.waypoints"))
+    assert loader.count() == 3
+    assert [w.command for w in loader.wpoints] == [5100] * 3
+    assert [(round(w.x * 1e7), round(w.y * 1e7)) for w in loader.wpoints] == [
+        (round(p["lat"] * 1e7), round(p["lon"] * 1e7)) for p in rally
+    ]
 
 
 def test_upload_and_download_the_mission_and_its_fence(
