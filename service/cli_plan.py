@@ -252,11 +252,13 @@ def run_plan(
             mission_error = exc
             report["mission_error"] = {"code": exc.code, "detail": str(exc)}
             save_report()
+    rally_at = rally_points(path, model, rally) if rally and missions else []
     progress("picture", 0.0)
     flight = flight_profile(path, model, missions, options.clearance_m) if missions else None
     picture = write_preview(
-        preview or out_dir / "preview.png", model, path, request, title=title, flight=flight
-    )
+        preview or out_dir / "preview.png", model, path, request, title=title, flight=flight,
+        rally_xy_m=path.xyz_m[[p.index for p in rally_at], :2] if rally_at else None,
+    )  # fmt: skip
     built_fence: Fence | None = None
     fence_warnings: list[str] = []
     if mission_error is None and missions and fence is not None:
@@ -269,7 +271,6 @@ def run_plan(
     if mission_error is not None:
         progress.close()
         raise mission_error
-    rally_at = rally_points(path, model, rally) if rally and missions else []
     rally_list = rally_items(rally_at, missions, options.clearance_m) if rally_at else []
     mission_files: list[Path] = []
     for k, part in enumerate(missions, start=1):

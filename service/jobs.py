@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from mavlink import Mission, MissionError, missions_summary
+from mavlink import Mission, MissionError, MissionItem, missions_summary
 from mavlink.fence import Fence
 from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout, Terrain, read_terrain
 from planner.export import plan_geojson, plan_report
@@ -55,11 +55,18 @@ from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
 from planner.pipeline_types import PlannedPath, Tactic
+from planner.rally import rally_points
 from service import schemas
 from service.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
 from service.codec import item_to_dict, mission_to_dict
 from service.config import Settings
-from service.route_missions import fence_report, route_fence, route_missions
+from service.route_missions import (
+    fence_report,
+    rally_items,
+    rally_report,
+    route_fence,
+    route_missions,
+)
 from service.store import PlanRecord, PlanResult, Store, TileRecord
 
 log = logging.getLogger(__name__)
@@ -404,6 +411,12 @@ def _plan(
         except MissionError as exc:  # no mission without its fence, as in the CLI
             missions, mission_error = (), {"code": exc.code, "detail": str(exc)}
             summary["fence_error"] = mission_error
+    rally: list[MissionItem] = []
+    if missions and create.rally:
+        points = rally_points(path, model, create.rally)
+        clearance = schemas.mission_options(create, path.vertical_datum).clearance_m
+        rally = rally_items(points, missions, clearance)
+        summary["rally"] = rally_report(points, rally)
     tracker("mission", "done" if missions else "failed")
     if missions:
         summary["mission"] = missions_summary(missions)
@@ -417,6 +430,7 @@ def _plan(
         missions=tuple(mission_to_dict(m) for m in missions),
         mission_error=mission_error,
         fence=None if fence is None else [item_to_dict(it) for it in fence.items],
+        rally=[item_to_dict(it) for it in rally] or None,
     )
     tracker.doc["stage"], tracker.doc["fraction"] = None, 1.0
     if not store.finish_done(plan.id, job.lease, result, tracker.doc):

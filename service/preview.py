@@ -53,6 +53,7 @@ PATH_COLOUR = "#ffd60a"
 PATH_CASING = "#111111"
 START_COLOUR = "#00c853"
 GOAL_COLOUR = "#ffffff"
+RALLY_COLOUR = "#ffb300"
 STRAIGHT_COLOUR = "#222222"
 SHORTEST_COLOUR = "#7b3294"
 NODATA_COLOUR = "#d9d9d9"
@@ -360,12 +361,15 @@ def render_preview(
     title: str | None = None,
     dpi: int = 100,
     flight: FlightProfile | None = None,
+    rally_xy_m: np.ndarray | None = None,
 ) -> bytes:
     """Draw the plan as a PNG: map, legend and key figures, and the elevation profile.
 
     See :func:`preview_figure` for the parameters; returns the PNG file's bytes.
     """
-    fig = preview_figure(model, path, request, title=title, dpi=dpi, flight=flight)
+    fig = preview_figure(
+        model, path, request, title=title, dpi=dpi, flight=flight, rally_xy_m=rally_xy_m
+    )
     buffer = io.BytesIO()
     # zlib level 3: a quarter of the encoding time of the default for a few % more bytes
     fig.savefig(buffer, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
@@ -380,6 +384,7 @@ def preview_figure(
     title: str | None = None,
     dpi: int = 100,
     flight: FlightProfile | None = None,
+    rally_xy_m: np.ndarray | None = None,
 ) -> Figure:
     """Build the preview figure (``fig.axes[0]`` is the map, in km of the local frame).
 
@@ -398,6 +403,8 @@ def preview_figure(
     flight : FlightProfile, optional
         An aircraft mission's flown altitude and clearance along the path, drawn on the
         profile.
+    rally_xy_m : ndarray of shape (R, 2), optional
+        Rally points in the local frame, metres, marked on the map.
 
     Returns
     -------
@@ -489,6 +496,12 @@ def preview_figure(
                 path_effects=_halo(3.0),
                 zorder=7,
             )
+    if rally_xy_m is not None and len(rally_xy_m):
+        rally_km = np.asarray(rally_xy_m, dtype=np.float64) / 1000
+        ax.plot(*rally_km.T, "D", ms=9, mfc=RALLY_COLOUR, mec="black", mew=1.2, zorder=6.5)
+        for k, (px, py) in enumerate(rally_km, start=1):
+            ax.annotate(f"R{k}", (px, py), xytext=(7, 5), textcoords="offset points",
+                        fontsize=8.5, path_effects=_halo(3.0), zorder=7)  # fmt: skip
     sx, sy = np.asarray(request.start_xy_m) / 1000
     gx, gy = np.asarray(request.goal_xy_m) / 1000
     ax.plot(sx, sy, "o", ms=12, mfc=START_COLOUR, mec="black", mew=1.6, zorder=6)
@@ -548,6 +561,19 @@ def preview_figure(
         Line2D([], [], ls="", marker="o", ms=10, mfc=START_COLOUR, mec="black", label="start"),
         Line2D([], [], ls="", marker="s", ms=9, mfc=GOAL_COLOUR, mec="black", label="goal"),
     ]
+    if rally_xy_m is not None and len(rally_xy_m):
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="D",
+                ms=8,
+                mfc=RALLY_COLOUR,
+                mec="black",
+                label="rally point (least seen)",
+            )
+        )
     if exposure is not None:
         who = "given observers" if path.report.observer_exposure is not None else "random observers"
         handles.append(
@@ -843,10 +869,14 @@ def write_preview(
     *,
     title: str | None = None,
     flight: FlightProfile | None = None,
+    rally_xy_m: np.ndarray | None = None,
 ) -> Path:
     """Render the preview of a plan and write it to `out` atomically; return `out`."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(out, render_preview(model, path, request, title=title, flight=flight))
+    picture = render_preview(
+        model, path, request, title=title, flight=flight, rally_xy_m=rally_xy_m
+    )
+    atomic_write(out, picture)
     return out
 
 

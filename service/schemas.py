@@ -30,6 +30,7 @@ from planner.params import (
     vehicle_max_slope_deg,
 )
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest, Tactic
+from planner.rally import MAX_RALLY_POINTS
 from planner.visibility import Observer
 from service.route_missions import FenceOptions
 from service.store import PlanRecord, PlanResult, TileRecord
@@ -389,6 +390,13 @@ class PlanCreate(_Wire):
         default_factory=list, max_length=100, description="polygons the path must not enter"
     )
     fence: FenceIn = Field(default_factory=FenceIn)
+    rally: int = Field(
+        default=0,
+        ge=0,
+        le=MAX_RALLY_POINTS,
+        description="rally points to send with the mission: the least-seen places along the "
+        "route, one per equal stretch (ArduPilot's RTL flies to the nearest)",
+    )
     observers: list[ObserverIn] = Field(
         default_factory=list,
         max_length=MAX_OBSERVERS,
@@ -541,6 +549,11 @@ class PlanResultPublic(BaseModel):
         description="the geofence sent with the mission (counts, storage, warnings such as "
         "an RTL leg crossing an exclusion); download it at links.fence or in the .plan",
     )
+    rally: list[dict[str, Any]] | None = Field(
+        default=None,
+        description="the rally points (lon, lat, alt_above_home_m, along_m, "
+        "visibility_index); download them at links.rally or in the .plan",
+    )
 
 
 class PlanPublic(BaseModel):
@@ -600,6 +613,11 @@ class UploadCreate(_Wire):
         description="also upload the plan's geofence (mission_type FENCE) after the mission, "
         "read back and compared like it; 409 no_fence when the plan has none",
     )
+    rally: bool = Field(
+        default=False,
+        description="also upload the plan's rally points (mission_type RALLY), read back and "
+        "compared; 409 no_rally when the plan has none",
+    )
 
 
 class UploadPublic(BaseModel):
@@ -612,6 +630,9 @@ class UploadPublic(BaseModel):
     items: int
     fence_items: int | None = Field(
         default=None, description="geofence items uploaded and read back identical"
+    )
+    rally_items: int | None = Field(
+        default=None, description="rally points uploaded and read back identical"
     )
     verified: bool
     system_id: int
@@ -758,6 +779,7 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
             if result.mission_error is None
             else ErrorPublic(**result.mission_error),
             fence=summary.get("fence"),
+            rally=summary.get("rally"),
         )
     error = None
     if plan.status == "failed":
@@ -771,6 +793,8 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
         }
         if result is not None and result.fence:
             links["fence"] = f"/v1/plans/{plan.id}/fence"
+        if result is not None and result.rally:
+            links["rally"] = f"/v1/plans/{plan.id}/rally"
     return PlanPublic(
         id=plan.id,
         status=plan.status,
@@ -884,6 +908,7 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
         "search": dataclasses.asdict(search_params(create)),
         "mission": create.mission.model_dump(),
         "fence": create.fence.model_dump(),
+        "rally": create.rally,
         "observers": [
             {"eye_m": o.eye_m, "range_m": o.range_m, "label": o.label} for o in create.observers
         ],

@@ -152,6 +152,8 @@ class PlanResult:
     mission_error: dict[str, str] | None
     fence: list[dict[str, Any]] | None = None
     """The geofence items sent with the missions (``codec.item_to_dict``), if any."""
+    rally: list[dict[str, Any]] | None = None
+    """The rally point items sent with the missions (``codec.item_to_dict``), if any."""
 
 
 @dataclass(frozen=True)
@@ -215,12 +217,12 @@ def _missions(text: str | None) -> tuple[dict[str, Any], ...]:
     return tuple(value) if isinstance(value, list) else (value,)
 
 
-def _fence(text: str | None) -> list[dict[str, Any]] | None:
-    """Read the ``mission`` column's fence items (None: no fence, or an older row)."""
+def _extra(text: str | None, key: str) -> list[dict[str, Any]] | None:
+    """Read the ``mission`` column's fence or rally items (None: none, or an older row)."""
     if text is None:
         return None
     value = json.loads(text)
-    return value.get("fence") if isinstance(value, dict) and "parts" in value else None
+    return value.get(key) if isinstance(value, dict) and "parts" in value else None
 
 
 def _dumps(value: Any) -> str:
@@ -576,7 +578,13 @@ class Store:
                     plan_id,
                     _dumps(result.summary),
                     result.path_geojson,
-                    _dumps({"parts": list(result.missions), "fence": result.fence})
+                    _dumps(
+                        {
+                            "parts": list(result.missions),
+                            "fence": result.fence,
+                            "rally": result.rally,
+                        }
+                    )
                     if result.missions
                     else None,
                     None if result.mission_error is None else _dumps(result.mission_error),
@@ -693,7 +701,8 @@ class Store:
             summary=json.loads(row["summary"]),
             path_geojson=row["path_geojson"],
             missions=_missions(row["mission"]),
-            fence=_fence(row["mission"]),
+            fence=_extra(row["mission"], "fence"),
+            rally=_extra(row["mission"], "rally"),
             mission_error=None
             if row["mission_error"] is None
             else json.loads(row["mission_error"]),

@@ -77,6 +77,7 @@ def test_cli_and_api_plan_the_same_request_identically(
         "observers": [{"lon": observer[0], "lat": observer[1], "eye_m": 3.0, "range_m": 1500.0}],
         "exposure": {"random_observers": 8},
         "mission": mission,
+        "rally": 2,
     }
     response = client.post("/v1/plans", json=body)
     assert response.status_code == 202, response.text
@@ -96,7 +97,7 @@ def test_cli_and_api_plan_the_same_request_identically(
             "--start", f"{start[0]!r},{start[1]!r}", "--goal", f"{goal[0]!r},{goal[1]!r}",
             "--tactic", "covert", "--vehicle", "ardupilot-copter", "--no-go", str(no_go),
             "--observer", f"{observer[0]!r},{observer[1]!r},3,1500", "--random-observers", "8",
-            "-q", "-o", str(out), *mission_args,
+            "--rally", "2", "-q", "-o", str(out), *mission_args,
         ],
         capture_output=True, text=True, timeout=240, check=False,
     )  # fmt: skip
@@ -132,6 +133,9 @@ def test_cli_and_api_plan_the_same_request_identically(
             assert download.content == (out / f"{stem}.{fmt}").read_bytes(), (stem, fmt)
             if parts > 1:
                 assert plan["result"]["missions"][k - 1]["downloads"][fmt].endswith(f"&part={k}")
+    rally = client.get(f"/v1/plans/{plan_id}/rally")
+    assert rally.status_code == 200 and rally.content == (out / "rally.waypoints").read_bytes()
+    assert len(api_report["rally"]) == 2
     fence = client.get(f"/v1/plans/{plan_id}/fence")
     assert fence.status_code == 200, fence.text
     assert fence.content == (out / "fence.waypoints").read_bytes()

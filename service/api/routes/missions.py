@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Response
 
-from mavlink import Mission
+from mavlink import Mission, MissionItem
 from mavlink.fence import Fence, fence_from_items, write_fence_wpl
 from mavlink.geojson import write_geojson
 from mavlink.plan_file import write_plan
@@ -69,13 +70,26 @@ def stored_fence(store: Store, plan_id: str) -> Fence | None:
     return fence_from_items([item_from_dict(item) for item in result.fence])
 
 
-def render(mission: Mission, fmt: MissionFormat, fence: Fence | None = None) -> str:
-    """Render the mission file in `fmt` as text (a .plan carries `fence` in its geoFence)."""
+def stored_rally(store: Store, plan_id: str) -> list[MissionItem]:
+    """Return the rally points sent with a finished plan's missions (empty: none)."""
+    result = store.get_result(plan_id)
+    if result is None or not result.rally:
+        return []
+    return [item_from_dict(item) for item in result.rally]
+
+
+def render(
+    mission: Mission,
+    fmt: MissionFormat,
+    fence: Fence | None = None,
+    rally: Sequence[MissionItem] = (),
+) -> str:
+    """Render the mission file in `fmt` as text (a .plan carries `fence` and `rally`)."""
     buffer = io.StringIO()
     if fmt == "waypoints":
         write_qgc_wpl(buffer, mission.items)
     elif fmt == "plan":
-        write_plan(buffer, mission, fence=fence)
+        write_plan(buffer, mission, fence=fence, rally=rally)
     else:
         write_geojson(buffer, mission)
     return buffer.getvalue()
@@ -108,7 +122,7 @@ def download(
 ) -> Response:
     """Download the plan's mission for its vehicle profile (one part of a split route)."""
     mission = stored_mission(store, plan_id, part)
-    text = render(mission, format, stored_fence(store, plan_id))
+    text = render(mission, format, stored_fence(store, plan_id), stored_rally(store, plan_id))
     if format != "waypoints":
         json.loads(text)  # the writers emit strict JSON; fail here rather than at the client
     media_type, suffix = _MEDIA[format]
@@ -145,4 +159,32 @@ def download_fence(plan_id: str, store: StoreDep) -> Response:
         content=buffer.getvalue(),
         media_type="text/plain; charset=utf-8",
         headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}-fence.waypoints"'},
+    )
+
+
+@router.get(
+    "/{plan_id}/rally",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "The rally points sent with the mission (the least-seen places "
+            "along the route): QGC WPL 110 NAV_RALLY_POINT items, what MAVProxy's "
+            "`rally load` reads; the .plan download carries them as rallyPoints",
+            "content": {"text/plain": {"schema": {"type": "string"}}},
+        },
+        **problem_responses(404, 409),
+    },
+)
+def download_rally(plan_id: str, store: StoreDep) -> Response:
+    """Download the plan's rally points (rally.waypoints)."""
+    stored_mission(store, plan_id)  # the plan exists, is done and has a mission
+    rally = stored_rally(store, plan_id)
+    if not rally:
+        raise ApiError(404, "no_rally", f"plan {plan_id} has no rally points (ask for rally: N)")
+    buffer = io.StringIO()
+    write_qgc_wpl(buffer, rally)
+    return Response(
+        content=buffer.getvalue(),
+        media_type="text/plain; charset=utf-8",
+        headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}-rally.waypoints"'},
     )

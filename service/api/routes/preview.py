@@ -157,9 +157,15 @@ def _render_plan_preview(spec: PreviewSpec) -> bytes:
             missions = tuple(mission_from_dict(m) for m in result.missions)
             clearance = schemas.mission_options(create, path.vertical_datum).clearance_m
             flight = flight_profile(path, model, missions, clearance)
+        rally_xy = None
+        if result.rally and frame is not None:  # marked where the CLI's picture marks them
+            lon = np.array([item["lon_deg"] for item in result.rally])
+            lat = np.array([item["lat_deg"] for item in result.rally])
+            rally_xy = np.column_stack(frame.from_lonlat(lon, lat))
         return render_preview(
-            model, path, request, title=f"{tile.name}  ·  plan {plan.id[:12]}", flight=flight
-        )
+            model, path, request, title=f"{tile.name}  ·  plan {plan.id[:12]}", flight=flight,
+            rally_xy_m=rally_xy,
+        )  # fmt: skip
 
 
 def _stored_path(

@@ -19,7 +19,13 @@ from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
 from service.api.routes import vehicles
 from service.api.routes.missions import _MEDIA as MISSION_MEDIA
-from service.api.routes.missions import MissionFormat, render, stored_fence, stored_mission
+from service.api.routes.missions import (
+    MissionFormat,
+    render,
+    stored_fence,
+    stored_mission,
+    stored_rally,
+)
 from service.schemas import (
     Bounds,
     ChangeReportPublic,
@@ -284,7 +290,8 @@ def _download(
     standing = _standing(store, tolerance_m)
     found = _revision_or_error(standing, mission_id, revision)
     fence = stored_fence(store, found.plan_id)
-    text = render(stored_mission(store, found.plan_id), fmt, fence)
+    rally = stored_rally(store, found.plan_id)
+    text = render(stored_mission(store, found.plan_id), fmt, fence, rally)
     media_type, suffix = MISSION_MEDIA[fmt]
     name = f"standing-{mission_id}-r{found.revision}.{suffix}"
     return Response(

@@ -14,7 +14,7 @@ from fastapi import APIRouter
 from mavlink.transfer import MissionClient, MissionType, open_link
 from service.api.deps import SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.api.routes.missions import stored_fence, stored_mission
+from service.api.routes.missions import stored_fence, stored_mission, stored_rally
 from service.config import VehicleConfig
 from service.schemas import UploadCreate, UploadPublic, VehicleList, VehiclePublic
 
@@ -52,6 +52,9 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
     fence = stored_fence(store, body.plan_id) if body.fence else None
     if body.fence and fence is None:
         raise ApiError(409, "no_fence", f"plan {body.plan_id} has no geofence to upload")
+    rally = stored_rally(store, body.plan_id) if body.rally else []
+    if body.rally and not rally:
+        raise ApiError(409, "no_rally", f"plan {body.plan_id} has no rally points to upload")
     lock = _vehicle_lock(name)
     if not lock.acquire(blocking=False):
         raise ApiError(409, "vehicle_busy", f"an upload to {name!r} is in progress")
@@ -61,10 +64,14 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
         ) as client:
             info = client.connect()
             report = client.upload_verified(mission.items)
-            fenced = None
+            fenced = rallied = None
             if fence is not None:
                 fenced = client.upload_verified(
                     fence.items, skip_seq0_position=False, mission_type=MissionType.FENCE
+                )
+            if rally:
+                rallied = client.upload_verified(
+                    rally, skip_seq0_position=False, mission_type=MissionType.RALLY
                 )
     finally:
         lock.release()
@@ -75,6 +82,7 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
         profile=mission.profile.name,
         items=len(report.received),
         fence_items=None if fenced is None else len(fenced.received),
+        rally_items=None if rallied is None else len(rallied.received),
         verified=True,
         system_id=info.system_id,
         component_id=info.component_id,

@@ -161,11 +161,14 @@ def test_the_geofence_goes_up_with_the_mission(
     body = {
         "tile_id": tile["id"], "start": local_lonlat(tile, 0.3, 0.4),
         "goal": local_lonlat(tile, 0.7, 0.6), "profile": "ardupilot-copter",
-        "no_go": [square],
+        "no_go": [square], "rally": 2,
     }  # fmt: skip
     plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
     assert plan["status"] == "done", plan["error"]
     assert plan["result"]["fence"]["exclusion_polygons"] == 1
+    rally = plan["result"]["rally"]
+    assert len(rally) == 2 and rally[0]["along_m"] < rally[1]["along_m"]
+    assert client.get(plan["links"]["rally"]).text.startswith("QGC WPL 110")
     assert plan["links"]["fence"] == f"/v1/plans/{plan['id']}/fence"
     fence_file = client.get(plan["links"]["fence"])
     assert fence_file.status_code == 200 and fence_file.text.startswith("QGC WPL 110")
@@ -176,11 +179,17 @@ def test_the_geofence_goes_up_with_the_mission(
     assert got == sorted((round(lon, 7), round(lat, 7)) for lon, lat in square)  # degE7
 
     response = client.post(
-        "/v1/vehicles/alpha/mission", json={"plan_id": plan["id"], "fence": True}
+        "/v1/vehicles/alpha/mission", json={"plan_id": plan["id"], "fence": True, "rally": True}
     )
     assert response.status_code == 200, response.text
     report = response.json()
     assert report["fence_items"] == 4 == len(sim.lists[mav.MAV_MISSION_TYPE_FENCE])
+    assert report["rally_items"] == 2 == len(sim.lists[mav.MAV_MISSION_TYPE_RALLY])
+    held = sim.lists[mav.MAV_MISSION_TYPE_RALLY]
+    assert [it.command for it in held] == [5100, 5100]
+    assert [(round(it.lat_deg, 7), round(it.lon_deg, 7)) for it in held] == [
+        (p["lat"], p["lon"]) for p in rally
+    ]
     assert [it.command for it in sim.lists[mav.MAV_MISSION_TYPE_FENCE]] == [5002] * 4
     assert report["items"] == len(sim.mission)
 
