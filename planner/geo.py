@@ -19,6 +19,7 @@ Poder/Engsager algorithm). ``z`` keeps the source's heights and datum.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -33,10 +34,15 @@ from planner.types import FloatArray
 WGS84 = CRS.from_epsg(4326)
 
 
-_UNSAFE_CRS_WORDS = (
-    "+nadgrids", "+geoidgrids", "+init", "+hgridshift", "+vgridshift", "+xy_grids",
-    "+z_grids", "parameterfile", "http://", "https://", "ftp://", "file:",
+_FILE_WORDS = (
+    "nadgrids", "geoidgrids", "init=", "gridshift", "xy_grids", "z_grids", "grids=",
+    "parameterfile", "proj4_grids",
 )  # fmt: skip
+"""Words of PROJ parameters that name files (PROJ takes them with or without a ``+``),
+refused in the text given and in what PROJ parsed it into."""
+_ADDRESS_WORDS = ("http://", "https://", "ftp://", "file:")
+"""Addresses, refused in the text given (a parsed CRS's JSON names its schema's URL)."""
+_UNSAFE_CRS_WORDS = _FILE_WORDS + _ADDRESS_WORDS
 
 
 def parse_crs(value: Any) -> CRS:
@@ -61,9 +67,20 @@ def parse_crs(value: Any) -> CRS:
                 "and URLs are not read)"
             )
     try:
-        return CRS.from_user_input(value)
+        crs = CRS.from_user_input(value)
     except CRSError as exc:
         raise InvalidInputError(f"unknown coordinate reference system {value!r}") from exc
+    if isinstance(value, str):  # what PROJ made of it: no grid or file may hide in there
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # to_proj4 warns that PROJ strings lose detail
+            parsed = " ".join((crs.to_wkt() or "", crs.to_proj4() or "")).lower()
+        named = [word for word in _FILE_WORDS if word in parsed]
+        if named:
+            raise InvalidInputError(
+                f"coordinate reference system refused: it names {', '.join(named)} (grid "
+                "files, init files and URLs are not read)"
+            )
+    return crs
 
 
 def crs_label(crs: CRS) -> str:

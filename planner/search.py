@@ -215,9 +215,11 @@ def segments_meet_polygon(p: FloatArray, q: FloatArray, polygon: FloatArray) -> 
     """Return (N,) bool: which plan segments ``p[i] -> q[i]`` meet an edge of `polygon`.
 
     `p` and `q` are (N, 2) metres, `polygon` an (M, 2) ring (closed or not); touching
-    counts as meeting. Only segments whose bounding box overlaps the polygon's are
-    tested, edge by edge (``O(M x candidates)``), so a small no-go area costs little on
-    a large graph.
+    counts as meeting. The segments near the polygon's box are sorted by their western
+    end once; each edge then tests only those whose x-range can reach it (a
+    ``searchsorted`` window, as wide as the longest segment), so the cost is about
+    ``N log N + M x window`` and a long thin strip across a 1201 x 1201 grid takes
+    seconds, not minutes.
     """
     ring = np.asarray(polygon, dtype=np.float64)[:, :2]
     lo_p, hi_p = np.minimum(p, q), np.maximum(p, q)
@@ -226,22 +228,34 @@ def segments_meet_polygon(p: FloatArray, q: FloatArray, polygon: FloatArray) -> 
     idx = np.flatnonzero(near)
     if len(idx) == 0:
         return hit
-    a_all, b_all = ring, np.roll(ring, -1, axis=0)
-    sp, sq = p[idx], q[idx]
-    slo, shi = lo_p[idx], hi_p[idx]
+    idx = idx[np.argsort(lo_p[idx, 0], kind="stable")]
+    sp, sq, slo, shi = p[idx], q[idx], lo_p[idx], hi_p[idx]
+    west = slo[:, 0]
+    reach = float((shi[:, 0] - slo[:, 0]).max())  # the widest segment's x extent
     met = np.zeros(len(idx), dtype=bool)
 
     def orient(o: FloatArray, u: FloatArray, v: FloatArray) -> FloatArray:
         return np.sign((u[..., 0] - o[..., 0]) * (v[..., 1] - o[..., 1])
                        - (u[..., 1] - o[..., 1]) * (v[..., 0] - o[..., 0]))  # fmt: skip
 
-    for a, b in zip(a_all, b_all, strict=True):
+    for a, b in zip(ring, np.roll(ring, -1, axis=0), strict=True):
         if np.array_equal(a, b):
             continue  # the closing vertex of a closed ring
-        boxes = np.all(shi >= np.minimum(a, b), axis=1) & np.all(slo <= np.maximum(a, b), axis=1)
-        o1, o2 = orient(a, b, sp), orient(a, b, sq)
-        o3, o4 = orient(sp, sq, a), orient(sp, sq, b)
-        met |= boxes & (o1 * o2 <= 0) & (o3 * o4 <= 0)
+        e_lo, e_hi = np.minimum(a, b), np.maximum(a, b)
+        # segments whose western end lies in [edge west - reach, edge east] may reach it
+        window = slice(
+            int(np.searchsorted(west, e_lo[0] - reach, side="left")),
+            int(np.searchsorted(west, e_hi[0], side="right")),
+        )
+        w_lo, w_hi = slo[window], shi[window]
+        boxes = np.all(w_hi >= e_lo, axis=1) & np.all(w_lo <= e_hi, axis=1)
+        if not boxes.any():
+            continue
+        cand = np.flatnonzero(boxes) + window.start
+        c_p, c_q = sp[cand], sq[cand]
+        o1, o2 = orient(a, b, c_p), orient(a, b, c_q)
+        o3, o4 = orient(c_p, c_q, a), orient(c_p, c_q, b)
+        met[cand[(o1 * o2 <= 0) & (o3 * o4 <= 0)]] = True
     hit[idx] = met
     return hit
 

@@ -319,10 +319,11 @@ _NPZ_SCALARS = ("xmin", "xmax", "ymin", "ymax", "dx", "dy")
 def _npz_fields(data: bytes, max_cells: int) -> dict[str, np.ndarray]:
     """Read the DEM members of an ``.npz`` archive, checking each before inflating it.
 
-    An archive is a zip: a few hundred bytes can inflate to gigabytes. Only the expected
-    members are accepted; each member's ``.npy`` header (shape and dtype) is read first,
-    its declared inflated size must match it, the elevation must be a 2-D numeric array
-    within `max_cells` and the bounds numeric scalars, and only then is it inflated.
+    An archive is a zip: a few hundred bytes can inflate to gigabytes. Only a DEM's
+    members are read (others are skipped unread); each one's ``.npy`` header (shape and
+    dtype) is read first, its declared inflated size must match it, the elevation must
+    be a 2-D numeric array within `max_cells` and the bounds numeric scalars (or
+    one-element arrays), and only then is it inflated.
     """
     import zipfile
 
@@ -335,10 +336,7 @@ def _npz_fields(data: bytes, max_cells: int) -> dict[str, np.ndarray]:
         for info in archive.infolist():
             key = info.filename.removesuffix(".npy")
             if key != "elevation" and key not in _NPZ_SCALARS:
-                raise UnknownFormatError(
-                    f"the .npz archive holds {info.filename!r}; a DEM holds only elevation "
-                    f"and {', '.join(_NPZ_SCALARS)}"
-                )
+                continue  # not a DEM field: never inflated (np.load ignored them too)
             try:
                 with archive.open(info) as member:
                     version = np.lib.format.read_magic(member)
@@ -360,7 +358,7 @@ def _npz_fields(data: bytes, max_cells: int) -> dict[str, np.ndarray]:
                             )
                         if cells > max_cells:
                             raise TerrainTooLargeError(cells, max_cells)
-                    elif shape != ():
+                    elif cells != 1:  # a scalar, or a one-element array
                         raise CorruptFileError(f"the .npz {key} must be a scalar, got {shape}")
                     if info.file_size > cells * dtype.itemsize + 65_536:
                         raise CorruptFileError(
@@ -376,7 +374,10 @@ def _npz_fields(data: bytes, max_cells: int) -> dict[str, np.ndarray]:
                 ) from exc
             if values.size != cells:
                 raise CorruptFileError(f"the .npz {key} is truncated")
-            fields[key] = values.reshape(shape, order="F" if fortran else "C")
+            if key == "elevation":
+                fields[key] = values.reshape(shape, order="F" if fortran else "C")
+            else:  # a one-element array is the same scalar
+                fields[key] = values.reshape(())
     return fields
 
 

@@ -690,6 +690,18 @@ class JobRunner:
     def _spec(self, plan: PlanRecord, lease: str) -> JobSpec:
         return JobSpec(plan_id=plan.id, lease=lease, **WorkerLimits.of(self.settings))
 
+    def cancel(self, plan_id: str) -> bool:
+        """Kill the worker computing `plan_id` (after the store cancelled it); True if one was.
+
+        Its slot gets a fresh worker at once; the killed attempt's lease is already gone, so
+        nothing it did is stored.
+        """
+        for slot in self._slots:
+            if slot.plan_id == plan_id:
+                slot.kill()
+                return True
+        return False
+
     async def _run(self, slot: Slot, plan: PlanRecord, lease: str) -> None:
         s = self.settings
         slot.plan_id = plan.id

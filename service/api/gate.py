@@ -62,7 +62,11 @@ class GateMiddleware:
             await self.app(scope, receive, send)
             return
         path: str = scope.get("path", "")
-        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
+        # the first of repeated headers, as Starlette (and so FastAPI) reads them: a second
+        # Content-Type must not make the cap look at a different body than the parser does
+        headers: dict[str, str] = {}
+        for key, value in scope["headers"]:
+            headers.setdefault(key.decode("latin-1").lower(), value.decode("latin-1"))
         refusal = self._refusal(scope, path, headers)
         if refusal is not None:
             status, code, detail = refusal

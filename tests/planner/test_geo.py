@@ -108,3 +108,13 @@ def test_crs_strings_that_read_files_or_urls_are_refused(text: str) -> None:
     with pytest.raises(InvalidInputError, match="refused"):
         parse_crs(text)
     assert parse_crs("EPSG:32611").to_epsg() == 32611  # ordinary ones still work
+
+
+def test_proj_parameters_without_a_plus_are_refused_too() -> None:
+    for text in (
+        "proj=longlat ellps=clrk66 nadgrids=/tmp/secret.gsb type=crs",
+        "+proj=longlat\t+ nadgrids=/tmp/secret.gsb",
+    ):
+        with pytest.raises(InvalidInputError, match="refused"):
+            parse_crs(text)
+    assert parse_crs("+proj=utm +zone=11 +datum=WGS84").to_epsg() == 32611

@@ -428,9 +428,15 @@ def test_npz_bombs_are_refused_before_they_inflate() -> None:
         read_terrain(archive.getvalue(), name="huge.npz", max_cells=10**11)
 
     # only a DEM's members; no pickles, no strings
-    with pytest.raises(UnknownFormatError, match="payload"):
-        read_terrain(_npz(elevation=np.zeros((3, 3)), payload=np.zeros(3), **_bounds()),
-                     name="extra.npz")  # fmt: skip
+    # members that are not a DEM's are skipped unread, however large they claim to be
+    extra = io.BytesIO()
+    with zipfile.ZipFile(extra, "w") as zf:
+        zf.writestr("payload.npy", header.getvalue())  # the 80 GB header again
+        for key, value in {"elevation": np.zeros((3, 3)), **_bounds()}.items():
+            member = io.BytesIO()
+            np.save(member, value)
+            zf.writestr(f"{key}.npy", member.getvalue())
+    assert read_terrain(extra.getvalue(), name="extra.npz").elevation_m.shape == (3, 3)
     with pytest.raises(CorruptFileError, match="not numeric"):
         read_terrain(_npz(elevation=np.array([["a", "b"], ["c", "d"]]), **_bounds()),
                      name="text.npz")  # fmt: skip

@@ -7,6 +7,7 @@ spending memory on it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Iterator
@@ -29,6 +30,15 @@ def servers() -> Iterator[list[Server]]:
     yield started
     for server in started:
         server.stop()
+
+
+def _alive(pid: int) -> bool:
+    """True while process `pid` runs (a zombie counts as gone)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
 
 
 def rss_mib(pid: int, field: str = "VmRSS") -> float:
@@ -145,12 +155,29 @@ def test_the_queue_is_bounded_and_plans_can_be_cancelled(
     refused = post(demo, 0.6)
     assert refused.status_code == 429 and refused.json()["code"] == "queue_full"
     assert refused.headers["Retry-After"] == "30"
+    # the first is running in a worker process: cancelling it kills that worker
+    import sqlite3
+
+    pid = None
+    deadline = time.monotonic() + 60
+    while pid is None and time.monotonic() < deadline:
+        with sqlite3.connect(settings.database_path) as conn:
+            row = conn.execute(
+                "SELECT worker_pid FROM plans WHERE status = 'running' AND worker_pid IS NOT NULL"
+            ).fetchone()
+        pid = None if row is None else int(row[0])
+        time.sleep(0.05)
+    assert pid is not None, "no plan started"
     # cancel them all: the running one and the queued ones
     for response in accepted:
         cancelled = client.delete(response.headers["location"])
         assert cancelled.status_code == 200, cancelled.text
         body = cancelled.json()
         assert body["status"] == "failed" and body["error"]["code"] == "cancelled"
+    deadline = time.monotonic() + 10
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(pid), "the cancelled plan's worker still runs"
     again = client.delete(accepted[0].headers["location"])
     assert again.status_code == 409 and again.json()["code"] == "plan_finished"
     assert client.delete("/v1/plans/nope").status_code == 404
@@ -191,3 +218,28 @@ def test_requests_that_cannot_plan_are_refused_before_queueing(
     assert response.status_code == 422, response.text
     assert response.json()["code"] == code
     assert client.get("/v1/plans").json()["total"] == 0  # nothing was queued
+
+
+def test_a_second_content_type_does_not_lift_the_json_cap(
+    tmp_path: Path, servers: list[Server]
+) -> None:
+    """uvicorn passes repeated headers through; the gate reads the first, as FastAPI does."""
+    import socket
+
+    server = Server(tmp_path / "db.sqlite3", workers=1).start()
+    servers.append(server)
+    body = b"[" + b"{}," * 2**20 + b"{}]"  # 3 MiB of JSON
+    request = (
+        f"POST /v1/plans HTTP/1.1\r\nHost: 127.0.0.1:{server.port}\r\n"
+        "Content-Type: application/json\r\nContent-Type: text/plain\r\n"
+        f"Content-Length: {len(body)}\r\nConnection: close\r\n\r\n"
+    ).encode()
+    with socket.create_connection(("127.0.0.1", server.port), timeout=30) as sock:
+        sock.sendall(request)
+        with contextlib.suppress(OSError):  # the server may answer before reading it all
+            sock.sendall(body)
+        answer = b""
+        while chunk := sock.recv(65536):
+            answer += chunk
+    assert answer.startswith(b"HTTP/1.1 413"), answer[:200]
+    assert b"body_too_large" in answer

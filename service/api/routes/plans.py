@@ -197,7 +197,7 @@ def report(plan_id: str, store: StoreDep) -> dict[str, Any]:
 
 @router.delete("/{plan_id}", responses=problem_responses(404, 409))
 def cancel(plan_id: str, store: StoreDep, jobs: JobsDep) -> PlanPublic:
-    """Cancel a queued or running plan; its worker stops and is free for the next one.
+    """Cancel a queued or running plan; a running one's worker is killed and replaced.
 
     The plan ends ``failed`` with code ``cancelled``; posting the same request again plans
     it again.
@@ -207,6 +207,7 @@ def cancel(plan_id: str, store: StoreDep, jobs: JobsDep) -> PlanPublic:
         raise NotFoundError("plan", plan_id)
     if not store.cancel_plan(plan_id, "cancelled by its client"):
         raise ApiError(409, "plan_finished", f"plan {plan_id} is {plan.status}: nothing to cancel")
+    jobs.cancel(plan_id)  # a running plan's worker is killed, so its slot is free at once
     jobs.notify()
     cancelled = store.get_plan(plan_id)
     assert cancelled is not None
