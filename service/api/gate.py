@@ -20,9 +20,10 @@ import hmac
 import ipaddress
 from urllib.parse import urlsplit
 
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
-from service.api.errors import BodyTooLargeError, problem
+from service.api.errors import problem
+from service.api.limits import serve_limited
 from service.config import Settings, is_loopback
 
 _UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
@@ -76,7 +77,11 @@ class GateMiddleware:
             return
         content_type = headers.get("content-type", "").split(";")[0].strip().lower()
         if content_type.endswith("json") or content_type.startswith("application/x-www-form"):
-            await self._capped(scope, receive, send, self.settings.max_json_bytes, headers)
+            await serve_limited(
+                self.app, scope, receive, send, limit=self.settings.max_json_bytes,
+                declared=headers.get("content-length"),
+                what="JSON body", setting="max_json_bytes",
+            )  # fmt: skip
             return
         await self.app(scope, receive, send)
 
@@ -121,44 +126,3 @@ class GateMiddleware:
                     "open development mode refuses writes from pages of other sites",
                 )
         return None
-
-    async def _capped(
-        self, scope: Scope, receive: Receive, send: Send, limit: int, headers: dict[str, str]
-    ) -> None:
-        declared = headers.get("content-length")
-        if declared is not None and declared.isdigit() and int(declared) > limit:
-            response = problem(
-                413,
-                "body_too_large",
-                f"JSON body of {int(declared):,} bytes is larger than the limit of "
-                f"{limit:,} bytes (max_json_bytes)",
-                instance=scope.get("path"),
-                headers={"Connection": "close"},
-            )
-            await response(scope, receive, send)
-            return
-        received = 0
-        started = False
-
-        async def limited_receive() -> Message:
-            nonlocal received
-            message = await receive()
-            if message["type"] == "http.request":
-                received += len(message.get("body", b""))
-                if received > limit:
-                    raise BodyTooLargeError(limit)
-            return message
-
-        async def tracking_send(message: Message) -> None:
-            nonlocal started
-            if message["type"] == "http.response.start":
-                started = True
-            await send(message)
-
-        try:
-            await self.app(scope, limited_receive, tracking_send)
-        except BodyTooLargeError as exc:
-            if started:
-                raise
-            response = problem(413, exc.code, str(exc.detail), instance=scope.get("path"))
-            await response(scope, receive, send)

@@ -345,7 +345,9 @@ def test_tile_elsewhere_triggers_nothing_and_a_corrupt_file_is_quarantined(
         assert [s["mission_id"] for s in report["skipped"]] == [mission_id]
 
 
-def test_killed_mid_run_the_next_run_finishes_without_repeating(tmp_path: Path) -> None:
+def _standing_mission_and_new_ridge(tmp_path: Path) -> Settings:
+    """A standing mission planned on the demo, then a DEM with a ridge across its path in
+    the inbox (for the re-plan job to find); return the settings."""
     inbox = tmp_path / "inbox"
     inbox.mkdir()
     settings = make_settings(tmp_path, terrain_inbox=inbox)
@@ -359,9 +361,14 @@ def test_killed_mid_run_the_next_run_finishes_without_repeating(tmp_path: Path) 
         )
         wait_done(client, mission_id, 1, timeout_s=120)
         old_path = path_of(client, mission_id)
-    # The service is down now: the cron job's own pool does the planning.
     new_grid, _ = demo.ridge_across(old_path, half_length_m=3000.0, height_m=400.0)
     (inbox / "jacksboro-v2.npz").write_bytes(new_grid.npz())
+    return settings
+
+
+def test_killed_mid_run_the_next_run_finishes_without_repeating(tmp_path: Path) -> None:
+    settings = _standing_mission_and_new_ridge(tmp_path)
+    # The service is down now: the cron job's own pool does the planning.
 
     runner = subprocess.Popen(
         [sys.executable, "-m", "service.cli", *replan_args(settings)],
@@ -499,21 +506,7 @@ def test_a_standing_mission_keeps_its_observers(tmp_path: Path) -> None:
 def test_a_run_that_times_out_is_incomplete_and_frees_the_lock(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    inbox = tmp_path / "inbox"
-    inbox.mkdir()
-    settings = make_settings(tmp_path, terrain_inbox=inbox)
-    demo = Grid.demo()
-    from service.files import DemoDEM
-
-    with TestClient(create_app(settings), base_url=LOCAL) as client:
-        upload(client, demo.npz(), name="jacksboro.npz")
-        mission_id = create_standing(
-            client, None, list(DemoDEM.start_lonlat), list(DemoDEM.goal_lonlat)
-        )
-        wait_done(client, mission_id, 1, timeout_s=120)
-        old_path = path_of(client, mission_id)
-    new_grid, _ = demo.ridge_across(old_path, half_length_m=3000.0, height_m=400.0)
-    (inbox / "jacksboro-v2.npz").write_bytes(new_grid.npz())
+    settings = _standing_mission_and_new_ridge(tmp_path)
     monkeypatch.setenv("RIDGEVALLEY_REPLAN_TIMEOUT_S", "0.2")  # far less than one plan
     code, report = replan(settings)
     assert code == 4 and report["status"] == "incomplete", report

@@ -155,11 +155,7 @@ def download_fence(plan_id: str, store: StoreDep) -> Response:
         raise ApiError(404, "no_fence", f"plan {plan_id} has no geofence (no no_go areas)")
     buffer = io.StringIO()
     write_fence_wpl(buffer, fence)
-    return Response(
-        content=buffer.getvalue(),
-        media_type="text/plain; charset=utf-8",
-        headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}-fence.waypoints"'},
-    )
+    return _waypoints_file(buffer.getvalue(), f"plan-{plan_id}-fence.waypoints")
 
 
 @router.get(
@@ -183,8 +179,13 @@ def download_rally(plan_id: str, store: StoreDep) -> Response:
         raise ApiError(404, "no_rally", f"plan {plan_id} has no rally points (ask for rally: N)")
     buffer = io.StringIO()
     write_qgc_wpl(buffer, rally)
+    return _waypoints_file(buffer.getvalue(), f"plan-{plan_id}-rally.waypoints")
+
+
+def _waypoints_file(text: str, filename: str) -> Response:
+    """Return a QGC WPL 110 download named `filename`."""
     return Response(
-        content=buffer.getvalue(),
+        content=text,
         media_type="text/plain; charset=utf-8",
-        headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}-rally.waypoints"'},
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
     )
