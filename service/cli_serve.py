@@ -23,9 +23,15 @@ def _settings(args: argparse.Namespace) -> Settings:
     )
 
 
+def bind_host(host: str) -> str:
+    """Return `host` as the server binds it: ``[::1]`` (as URLs write it) is ``::1``."""
+    return host.strip().strip("[]")
+
+
 def banner(settings: Settings) -> str:
     """Return the start-up lines: where the service listens and how it authenticates."""
-    url = f"http://{settings.host}:{settings.port}"
+    bind = bind_host(settings.host)
+    url = f"http://{'[' + bind + ']' if ':' in bind else bind}:{settings.port}"
     if settings.auth_mode == "open":
         auth = (
             "auth: OPEN development mode (no tokens configured): any local client may use "
@@ -53,7 +59,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     uvicorn.run(
         create_app(settings),
-        host=settings.host,
+        host=bind_host(settings.host),
         port=settings.port,
         log_level=args.log_level,
         timeout_graceful_shutdown=10,

@@ -243,3 +243,39 @@ def test_a_second_content_type_does_not_lift_the_json_cap(
             answer += chunk
     assert answer.startswith(b"HTTP/1.1 413"), answer[:200]
     assert b"body_too_large" in answer
+
+
+def test_open_mode_serves_on_ipv6_loopback(tmp_path: Path) -> None:
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    try:
+        with socket.socket(socket.AF_INET6) as probe:
+            probe.bind(("::1", 0))
+            port = probe.getsockname()[1]
+    except OSError:
+        pytest.skip("this machine has no IPv6 loopback")
+    log = (tmp_path / "serve.log").open("w")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service.cli_serve", "--host", "[::1]", "--port", str(port),
+         "--db", str(tmp_path / "db.sqlite3"), "--workers", "1", "--log-level", "warning"],
+        stdout=log, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        health = None
+        while health is None and time.monotonic() < deadline:
+            assert process.poll() is None, (tmp_path / "serve.log").read_text()
+            with contextlib.suppress(httpx.HTTPError):
+                health = httpx.get(f"http://[::1]:{port}/v1/health", timeout=1)
+            time.sleep(0.1)
+        assert health is not None and health.status_code == 200
+        tiles = httpx.get(f"http://[::1]:{port}/v1/tiles", timeout=5)
+        assert tiles.status_code == 200  # a loopback Host ([::1]) passes the gate
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(10)
+        log.close()
