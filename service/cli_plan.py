@@ -21,6 +21,7 @@ from mavlink import (
 )
 from planner import Mesh, Terrain
 from planner.export import plan_geojson, plan_report
+from planner.exposure import sight_options
 from planner.geo import parse_crs
 from planner.params import (
     ExposureParams,
@@ -252,7 +253,17 @@ def run_plan(
             mission_error = exc
             report["mission_error"] = {"code": exc.code, "detail": str(exc)}
             save_report()
-    rally_at = rally_points(path, model, rally) if rally and missions else []
+    rally_at = (
+        rally_points(
+            path,
+            model,
+            rally,
+            observers=request.observers,
+            options=sight_options(request.exposure),
+        )
+        if rally and missions
+        else []
+    )
     progress("picture", 0.0)
     flight = flight_profile(path, model, missions, options.clearance_m) if missions else None
     picture = write_preview(

@@ -413,7 +413,10 @@ def _plan(
             summary["fence_error"] = mission_error
     rally: list[MissionItem] = []
     if missions and create.rally:
-        points = rally_points(path, model, create.rally)
+        points = rally_points(
+            path, model, create.rally, observers=request.observers,
+            options=sight_options(request.exposure),
+        )  # fmt: skip
         clearance = schemas.mission_options(create, path.vertical_datum).clearance_m
         rally = rally_items(points, missions, clearance)
         summary["rally"] = rally_report(points, rally)

@@ -210,6 +210,7 @@ def rally_report(
             "alt_above_home_m": round(it.alt_m, 2),
             "along_m": p.along_m,
             "visibility_index": p.visibility,
+            "given_observers_share": p.observers_share,
         }
         for p, it in zip(points, items, strict=True)
     ]
