@@ -452,12 +452,12 @@ def _read_mesh(
         faces = np.asarray(loaded.faces, dtype=np.int64)
     except Exception as exc:  # trimesh raises anything from struct.error to IndexError
         raise CorruptFileError(f"{label} is corrupt or truncated ({_first_line(exc)})") from exc
+    if declared is not None and len(vertices) != declared:  # first: it names the lie
+        raise CorruptFileError(f"{label} declares {declared} vertices but holds {len(vertices)}")
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 3:
         raise CorruptFileError(f"{label} has no usable vertices")
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
         raise CorruptFileError(f"{label} has no triangles")
-    if declared is not None and len(vertices) != declared:
-        raise CorruptFileError(f"{label} declares {declared} vertices but holds {len(vertices)}")
     if len(vertices) > max_cells:
         raise TerrainTooLargeError(len(vertices), max_cells)
     if faces.min() < 0 or faces.max() >= len(vertices):

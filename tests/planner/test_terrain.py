@@ -457,3 +457,14 @@ def test_a_raster_with_many_bands_is_not_a_dem() -> None:
         data = bytes(memfile.read())
     with pytest.raises(UnknownFormatError, match="200 bands"):
         read_terrain(data, name="imagery.tif")
+
+
+def test_a_ply_header_that_lies_about_its_size_is_named() -> None:
+    header = (
+        b"ply\nformat ascii 1.0\nelement vertex 3000000\nproperty float x\nproperty float y\n"
+        b"property float z\nelement face 900000000\nproperty list uchar int vertex_indices\n"
+        b"end_header\n"
+    )
+    body = b"0 0 0\n10 0 1\n0 10 2\n3 0 1 2\n"
+    with pytest.raises(CorruptFileError, match="declares 3000000 vertices but holds"):
+        read_terrain(header + body, name="liar.ply", crs="EPSG:32611", max_cells=4_000_000)
