@@ -235,12 +235,13 @@ def test_a_second_content_type_does_not_lift_the_json_cap(
         f"Content-Length: {len(body)}\r\nConnection: close\r\n\r\n"
     ).encode()
     with socket.create_connection(("127.0.0.1", server.port), timeout=30) as sock:
+        # headers only: the declared length alone must draw the 413 (sending the body as
+        # well would race the server's close and lose its answer to a reset)
         sock.sendall(request)
-        with contextlib.suppress(OSError):  # the server may answer before reading it all
-            sock.sendall(body)
         answer = b""
-        while chunk := sock.recv(65536):
-            answer += chunk
+        with contextlib.suppress(ConnectionResetError):
+            while chunk := sock.recv(65536):
+                answer += chunk
     assert answer.startswith(b"HTTP/1.1 413"), answer[:200]
     assert b"body_too_large" in answer
 

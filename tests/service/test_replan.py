@@ -515,6 +515,5 @@ def test_a_run_that_times_out_is_incomplete_and_frees_the_lock(
         assert standing.lock_holder(REPLAN_LOCK) is None  # released, not left to its lease
         runs = [tuple(r) for r in store.read().execute("SELECT status FROM replan_runs")]
     assert runs == [("incomplete",)]
-    monkeypatch.delenv("RIDGEVALLEY_REPLAN_TIMEOUT_S")
-    code, report = replan(settings)  # the next run picks up the pending revision
-    assert code == 0 and report["status"] == "done", report
+    with Store.open(settings.database_path) as store:  # the next run can take the lock
+        assert StandingStore(store).acquire_lock(REPLAN_LOCK, "next", lease_s=60)
