@@ -12,16 +12,12 @@ import numpy as np
 
 from mavlink import (
     PROFILES,
-    Fence,
-    MissionError,
     MissionOptions,
     get_profile,
     mission_datum,
-    missions_summary,
 )
 from planner import Mesh, Terrain
 from planner.export import plan_geojson, plan_report
-from planner.exposure import sight_options
 from planner.geo import parse_crs
 from planner.params import (
     ExposureParams,
@@ -32,7 +28,6 @@ from planner.params import (
 )
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
-from planner.rally import rally_points
 from planner.visibility import Observer, RouteExposure
 from service.cli_mission import (
     add_fence_options,
@@ -46,14 +41,7 @@ from service.cli_mission import (
 from service.files import atomic_write, load_terrain, read_bytes
 from service.preview import flight_profile, write_preview
 from service.progress import TerminalProgress
-from service.route_missions import (
-    FenceOptions,
-    fence_report,
-    rally_items,
-    rally_report,
-    route_fence,
-    route_missions,
-)
+from service.route_missions import FenceOptions, VehicleProducts, vehicle_products
 
 
 class PlanInputError(Exception):
@@ -234,12 +222,11 @@ def run_plan(
     # The path and its report are written before the mission is built, so a mission
     # error never loses the plan; the report then names the error.
     save_report()
-    missions: tuple[Any, ...] = ()
-    mission_error: MissionError | None = None
     options = replace(
         mission or MissionOptions(vertical_datum="unknown"),
         vertical_datum=mission_datum(path.vertical_datum),
     )
+    products = VehicleProducts()
     if vehicle is not None:
         progress("mission", 0.0)
         for old in [
@@ -247,65 +234,36 @@ def run_plan(
             *out_dir.glob("fence.waypoints"), *out_dir.glob("rally.waypoints"),
         ]:  # fmt: skip
             old.unlink()  # an earlier run's missions must not sit beside this report
-        try:
-            missions = route_missions(path, model, vehicle, options)
-        except MissionError as exc:
-            mission_error = exc
-            report["mission_error"] = {"code": exc.code, "detail": str(exc)}
-            save_report()
-    rally_at = (
-        rally_points(
-            path,
-            model,
-            rally,
-            observers=request.observers,
-            options=sight_options(request.exposure),
+        products = vehicle_products(
+            path, model, request, vehicle, options, fence=fence, rally=rally
         )
-        if rally and missions
-        else []
-    )
+    missions = products.missions
     progress("picture", 0.0)
     flight = flight_profile(path, model, missions, options.clearance_m) if missions else None
+    rally_at = products.rally_points
     picture = write_preview(
         preview or out_dir / "preview.png", model, path, request, title=title, flight=flight,
         rally_xy_m=path.xyz_m[[p.index for p in rally_at], :2] if rally_at else None,
     )  # fmt: skip
-    built_fence: Fence | None = None
-    fence_warnings: list[str] = []
-    if mission_error is None and missions and fence is not None:
-        try:
-            built_fence, fence_warnings = route_fence(fence, missions, path.lon_deg, path.lat_deg)
-        except MissionError as exc:  # no mission without its fence: the report says why
-            mission_error = exc
-            report["fence_error"] = {"code": exc.code, "detail": str(exc)}
-            save_report()
-    if mission_error is not None:
+    if products.error is not None:  # the report names it; the path and picture stay
+        report.update(products.report())
+        save_report()
         progress.close()
-        raise mission_error
-    rally_list = rally_items(rally_at, missions, options.clearance_m) if rally_at else []
+        raise products.error
     mission_files: list[Path] = []
     for k, part in enumerate(missions, start=1):
         stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"
         mission_files += write_mission_files(
-            out_dir, part, stem=stem, fence=built_fence, rally=rally_list
+            out_dir, part, stem=stem, fence=products.fence, rally=products.rally
         )
     if missions:
-        assert vehicle is not None
-        report["mission"] = {
-            **missions_summary(missions),
-            "files": [p.name for p in mission_files],
-        }
-        if fence is not None and built_fence is not None:
-            fence_files = write_fence_files(out_dir, built_fence)
-            mission_files += fence_files
-            report["fence"] = {
-                **fence_report(built_fence, fence),
-                "files": [p.name for p in fence_files],
-                "warnings": fence_warnings,
-            }
-        if rally_list:
-            mission_files += write_rally_file(out_dir, rally_list)
-            report["rally"] = rally_report(rally_at, rally_list)
+        report.update(products.report())
+        report["mission"]["files"] = [p.name for p in mission_files]
+        if products.fence is not None:
+            report["fence"]["files"] = [p.name for p in write_fence_files(out_dir, products.fence)]
+            mission_files += [out_dir / name for name in report["fence"]["files"]]
+        if products.rally:
+            mission_files += write_rally_file(out_dir, products.rally)
         save_report()
     progress.close()
     return path, PlanOutputs(path_file, report_file, picture, mission_files)

@@ -8,6 +8,7 @@ JSON, e.g. ``RIDGEVALLEY_TOKENS='{"ops": "…"}'``), from a TOML file given to
 
 from __future__ import annotations
 
+import hmac
 import ipaddress
 import tomllib
 from functools import lru_cache
@@ -218,6 +219,19 @@ class Settings(BaseSettings):
                 f"not on {self.host!r}; set RIDGEVALLEY_TOKENS to serve other hosts"
             )
         return self
+
+    def operator_for(self, token: str) -> str | None:
+        """Return the operator whose bearer token `token` is (None: no one's).
+
+        Every configured token is compared in constant time, so the time taken says
+        nothing about which one (or whether any) matched.
+        """
+        presented = token.encode()
+        match = None
+        for name, secret in self.tokens.items():
+            if hmac.compare_digest(presented, secret.get_secret_value().encode()):
+                match = name
+        return match
 
     @property
     def auth_mode(self) -> AuthMode:

@@ -47,26 +47,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from mavlink import Mission, MissionError, MissionItem, missions_summary
-from mavlink.fence import Fence
+from mavlink import MissionError
 from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout, Terrain, read_terrain
 from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
-from planner.pipeline_types import PlannedPath, Tactic
-from planner.rally import rally_points
+from planner.pipeline_types import Tactic
 from service import schemas
 from service.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
 from service.codec import item_to_dict, mission_to_dict
 from service.config import Settings
-from service.route_missions import (
-    fence_report,
-    rally_items,
-    rally_report,
-    route_fence,
-    route_missions,
-)
+from service.route_missions import vehicle_products
 from service.store import PlanRecord, PlanResult, Store, TileRecord
 
 log = logging.getLogger(__name__)
@@ -293,17 +285,6 @@ def _model(
     return model
 
 
-def _build_missions(
-    create: schemas.PlanCreate, model: TerrainModel, path: PlannedPath
-) -> tuple[tuple[Mission, ...], dict[str, str] | None]:
-    """Return the path's missions (the CLI's builder), or none and the mission error."""
-    options = schemas.mission_options(create, path.vertical_datum)
-    try:
-        return route_missions(path, model, create.profile, options), None
-    except MissionError as exc:
-        return (), {"code": exc.code, "detail": str(exc)}
-
-
 def run_plan(job: JobSpec) -> str:
     """Run one attempt of one plan in a worker process; return the status it ended in.
 
@@ -361,7 +342,7 @@ def _plan(
     if tile is None:
         raise TileGoneError(f"tile {plan.tile_id} was deleted before the plan ran")
     create = schemas.PlanCreate.model_validate(plan.request["create"])
-    request = schemas.plan_request(plan.request)
+    request = schemas.plan_request(plan.request, create)
     model = _model(
         store,
         tile,
@@ -395,45 +376,26 @@ def _plan(
     )
     tracker("path", "done")
     tracker("mission", "running")
-    missions, mission_error = _build_missions(create, model, path)
+    georef = model.mesh.georef
+    products = vehicle_products(
+        path, model, request, create.profile,
+        schemas.mission_options(create, path.vertical_datum),
+        fence=None if georef is None
+        else schemas.fence_options(create, plan.request["local"], georef.frame),
+        rally=create.rally,
+    )  # fmt: skip
+    tracker("mission", "done" if products.missions else "failed")
     # The report the CLI writes as report.json (without its file names).
-    summary = plan_report(path, model, request)
-    fence: Fence | None = None
-    options = (
-        None
-        if model.mesh.georef is None
-        else schemas.fence_options(plan.request, model.mesh.georef.frame)
-    )
-    if missions and options is not None:
-        try:
-            fence, warnings = route_fence(options, missions, path.lon_deg, path.lat_deg)
-            summary["fence"] = {**fence_report(fence, options), "warnings": warnings}
-        except MissionError as exc:  # no mission without its fence, as in the CLI
-            missions, mission_error = (), {"code": exc.code, "detail": str(exc)}
-            summary["fence_error"] = mission_error
-    rally: list[MissionItem] = []
-    if missions and create.rally:
-        points = rally_points(
-            path, model, create.rally, observers=request.observers,
-            options=sight_options(request.exposure),
-        )  # fmt: skip
-        clearance = schemas.mission_options(create, path.vertical_datum).clearance_m
-        rally = rally_items(points, missions, clearance)
-        summary["rally"] = rally_report(points, rally)
-    tracker("mission", "done" if missions else "failed")
-    if missions:
-        summary["mission"] = missions_summary(missions)
-    else:
-        summary["mission_error"] = mission_error
+    summary = {**plan_report(path, model, request), **products.report()}
     geojson = json.dumps(plan_geojson(path, model, request), allow_nan=False, separators=(",", ":"))
     result = PlanResult(
         plan_id=plan.id,
         summary=summary,
         path_geojson=geojson,
-        missions=tuple(mission_to_dict(m) for m in missions),
-        mission_error=mission_error,
-        fence=None if fence is None else [item_to_dict(it) for it in fence.items],
-        rally=[item_to_dict(it) for it in rally] or None,
+        missions=tuple(mission_to_dict(m) for m in products.missions),
+        mission_error=summary.get("mission_error"),
+        fence=None if products.fence is None else [item_to_dict(i) for i in products.fence.items],
+        rally=[item_to_dict(it) for it in products.rally] or None,
     )
     tracker.doc["stage"], tracker.doc["fraction"] = None, 1.0
     if not store.finish_done(plan.id, job.lease, result, tracker.doc):

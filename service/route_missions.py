@@ -13,14 +13,15 @@ from typing import Any
 import numpy as np
 
 import mavlink
-from mavlink import Command, Mission, MissionItem, MissionOptions, VehicleProfile
-from mavlink.errors import FenceRouteConflictError
+from mavlink import Command, Mission, MissionItem, MissionOptions, VehicleProfile, missions_summary
+from mavlink.errors import FenceRouteConflictError, MissionError
 from mavlink.fence import Fence, build_fence, corridor_fence, route_conflicts
 from mavlink.mission import quantise_deg
 from mavlink.plan_file import rally_item
+from planner.exposure import sight_options
 from planner.pipeline import TerrainModel
-from planner.pipeline_types import PlannedPath
-from planner.rally import RallyPoint
+from planner.pipeline_types import PlannedPath, PlanRequest
+from planner.rally import RallyPoint, rally_points
 
 HeightSampler = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -214,3 +215,95 @@ def rally_report(
         }
         for p, it in zip(points, items, strict=True)
     ]
+
+
+@dataclass(frozen=True)
+class VehicleProducts:
+    """What a planned path becomes for its vehicle: missions, fence, rally points.
+
+    Attributes
+    ----------
+    missions : tuple of Mission
+        One, or consecutive parts; empty when `error` is set.
+    error : MissionError or None
+        Why there is no mission (`fence_failed`: the fence could not be built or the
+        legs would breach it; no mission goes out without its fence).
+    fence, fence_warnings
+        The geofence and its warnings (e.g. an RTL leg crossing an exclusion).
+    rally_points, rally
+        The rally points on the route and their NAV_RALLY_POINT items.
+    """
+
+    missions: tuple[Mission, ...] = ()
+    error: MissionError | None = None
+    fence_failed: bool = False
+    fence_options: FenceOptions | None = None
+    fence: Fence | None = None
+    fence_warnings: tuple[str, ...] = ()
+    rally_points: tuple[RallyPoint, ...] = ()
+    rally: tuple[MissionItem, ...] = ()
+
+    def report(self) -> dict[str, Any]:
+        """Return the report's vehicle entries.
+
+        ``mission`` or ``mission_error``, ``fence`` or ``fence_error``, ``rally``; the CLI
+        adds the names of the files it wrote.
+        """
+        out: dict[str, Any] = {}
+        if self.error is not None:
+            error = {"code": self.error.code, "detail": str(self.error)}
+            if self.fence_failed:
+                out["fence_error"] = error
+            out["mission_error"] = error
+            return out
+        if self.fence is not None and self.fence_options is not None:
+            out["fence"] = {
+                **fence_report(self.fence, self.fence_options),
+                "warnings": list(self.fence_warnings),
+            }
+        if self.rally:
+            out["rally"] = rally_report(self.rally_points, self.rally)
+        out["mission"] = missions_summary(self.missions)
+        return out
+
+
+def vehicle_products(
+    path: PlannedPath,
+    model: TerrainModel,
+    request: PlanRequest,
+    profile: VehicleProfile | str,
+    options: MissionOptions,
+    *,
+    fence: FenceOptions | None = None,
+    rally: int = 0,
+) -> VehicleProducts:
+    """Build the path's missions, their fence and `rally` rally points.
+
+    The CLI and the API's worker both call this, so their products cannot drift apart. A
+    mission or fence error is returned in the result, not raised.
+    """
+    try:
+        missions = route_missions(path, model, profile, options)
+    except MissionError as exc:
+        return VehicleProducts(error=exc)
+    built: Fence | None = None
+    warnings: list[str] = []
+    if fence is not None:
+        try:
+            built, warnings = route_fence(fence, missions, path.lon_deg, path.lat_deg)
+        except MissionError as exc:
+            return VehicleProducts(error=exc, fence_failed=True)
+    points: list[RallyPoint] = []
+    if rally:
+        points = rally_points(
+            path, model, rally, observers=request.observers,
+            options=sight_options(request.exposure),
+        )  # fmt: skip
+    return VehicleProducts(
+        missions=missions,
+        fence_options=fence,
+        fence=built,
+        fence_warnings=tuple(warnings),
+        rally_points=tuple(points),
+        rally=tuple(rally_items(points, missions, options.clearance_m)) if points else (),
+    )

@@ -935,9 +935,12 @@ def search_params(create: PlanCreate) -> SearchParams:
     return SearchParams(**values)
 
 
-def plan_request(stored: dict[str, Any]) -> PlanRequest:
-    """Rebuild the planner's :class:`PlanRequest` from a stored request."""
-    create = PlanCreate.model_validate(stored["create"])
+def plan_request(stored: dict[str, Any], create: PlanCreate | None = None) -> PlanRequest:
+    """Rebuild the planner's :class:`PlanRequest` from a stored request.
+
+    `create` is its wire model when the caller has already validated it (once is enough).
+    """
+    create = create or PlanCreate.model_validate(stored["create"])
     local = stored["local"]
     return PlanRequest(
         start_xy_m=tuple(local["start_xy_m"]),
@@ -961,13 +964,15 @@ def plan_request(stored: dict[str, Any]) -> PlanRequest:
     )
 
 
-def fence_options(stored: dict[str, Any], frame: LocalFrame) -> FenceOptions | None:
-    """Return the fence a stored request asks for (None: no fence), rings in lon/lat.
+def fence_options(
+    create: PlanCreate, local: dict[str, Any], frame: LocalFrame
+) -> FenceOptions | None:
+    """Return the fence a request asks for (None: no fence), rings in lon/lat.
 
     Rings given in lon/lat are used as given (so the CLI and the API fence the same
-    polygon to the last digit); others come back from the tile's local frame.
+    polygon to the last digit); others come back from the tile's local frame through the
+    stored request's `local` positions.
     """
-    create = PlanCreate.model_validate(stored["create"])
     if not create.fence.enabled or (not create.no_go and create.fence.corridor_m is None):
         return None
     if create.coordinates == "lonlat":
@@ -975,7 +980,7 @@ def fence_options(stored: dict[str, Any], frame: LocalFrame) -> FenceOptions | N
     else:
         rings = tuple(
             np.column_stack(frame.to_lonlat(*np.asarray(ring, dtype=np.float64).T))
-            for ring in stored["local"]["no_go_xy_m"]
+            for ring in local["no_go_xy_m"]
         )
     return FenceOptions(no_go_lonlat=rings, corridor_m=create.fence.corridor_m)
 

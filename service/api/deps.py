@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hmac
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -61,12 +60,7 @@ def current_operator(
         return None
     if credentials is None or credentials.scheme.lower() != "bearer":
         raise _unauthorized("missing bearer token (Authorization: Bearer <token>)")
-    presented = credentials.credentials.encode()
-    match = None
-    for name, token in settings.tokens.items():
-        # compare_digest on every token: the time taken says nothing about which matched.
-        if hmac.compare_digest(presented, token.get_secret_value().encode()):
-            match = name
+    match = settings.operator_for(credentials.credentials)
     if match is None:
         raise _unauthorized("unknown bearer token")
     return match

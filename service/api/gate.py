@@ -16,8 +16,6 @@ stored for a request that will be refused:
 
 from __future__ import annotations
 
-import hmac
-import ipaddress
 from urllib.parse import urlsplit
 
 from starlette.types import ASGIApp, Receive, Scope, Send
@@ -40,22 +38,12 @@ def host_of(value: str) -> str:
     return value
 
 
-def _loopback_name(host: str) -> bool:
-    if is_loopback(host):
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 class GateMiddleware:
     """Refuse unauthenticated, off-machine (open mode) and oversized-JSON requests early."""
 
     def __init__(self, app: ASGIApp, *, settings: Settings) -> None:
         self.app = app
         self.settings = settings
-        self.tokens = [t.get_secret_value().encode() for t in settings.tokens.values()]
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         """Handle one ASGI call."""
@@ -95,16 +83,12 @@ class GateMiddleware:
             scheme, _, presented = headers.get("authorization", "").partition(" ")
             if scheme.lower() != "bearer" or not presented:
                 return 401, "unauthorized", "missing bearer token (Authorization: Bearer <token>)"
-            # compare_digest on every token: the time taken says nothing about which matched
-            matched = False
-            for token in self.tokens:
-                matched |= hmac.compare_digest(presented.strip().encode(), token)
-            if not matched:
+            if self.settings.operator_for(presented.strip()) is None:
                 return 401, "unauthorized", "unknown bearer token"
             return None
         # open development mode: this machine only, by address, by name and by origin
         host = host_of(headers.get("host", "localhost"))
-        if not _loopback_name(host):
+        if not is_loopback(host):
             return (
                 421,
                 "host_not_allowed",
@@ -118,7 +102,7 @@ class GateMiddleware:
             if (
                 site == "cross-site"
                 or origin == "null"
-                or (origin_host is not None and not _loopback_name(origin_host))
+                or (origin_host is not None and not is_loopback(origin_host))
             ):
                 return (
                     403,

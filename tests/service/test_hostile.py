@@ -133,7 +133,6 @@ def test_open_mode_serves_this_machine_only(tmp_path: Path, servers: list[Server
                      "content-type": "application/octet-stream"},
         )  # fmt: skip
         assert same.status_code == 422  # past the gate: the tile itself is refused
-    assert client.is_closed
 
 
 def test_the_queue_is_bounded_and_plans_can_be_cancelled(

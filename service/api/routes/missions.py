@@ -17,7 +17,7 @@ from mavlink.qgc_wpl import write_qgc_wpl
 from service.api.deps import StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
 from service.codec import item_from_dict, mission_from_dict
-from service.store import Store
+from service.store import PlanResult, Store
 
 router = APIRouter(prefix="/plans", tags=["missions"])
 
@@ -30,19 +30,15 @@ _MEDIA = {
 }
 
 
-def stored_mission(store: Store, plan_id: str, part: int = 1) -> Mission:
-    """Return part `part` (1-based) of a finished plan's missions.
-
-    A route too long for one mission is stored as consecutive parts (``parts`` in the
-    plan's mission); a route that fits has one part.
+def done_result(store: Store, plan_id: str) -> PlanResult:
+    """Return a finished plan's result.
 
     Raises
     ------
     NotFoundError
-        No such plan, or no such part.
+        No such plan.
     ApiError
-        409 ``plan_not_done`` while it is not done; 422 with the mission's own error code
-        when the path could not become a mission for the plan's vehicle profile.
+        409 ``plan_not_done`` while it is not done.
     """
     plan = store.get_plan(plan_id)
     if plan is None:
@@ -50,6 +46,23 @@ def stored_mission(store: Store, plan_id: str, part: int = 1) -> Mission:
     result = store.get_result(plan_id)
     if plan.status != "done" or result is None:
         raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
+    return result
+
+
+def mission_of(result: PlanResult, part: int = 1) -> Mission:
+    """Return part `part` (1-based) of a result's missions.
+
+    A route too long for one mission is stored as consecutive parts; a route that fits
+    has one part.
+
+    Raises
+    ------
+    NotFoundError
+        No such part.
+    ApiError
+        422 with the mission's own error code when the path could not become a mission
+        for the plan's vehicle profile.
+    """
     if not result.missions:
         error = result.mission_error or {"code": "mission_error", "detail": "no mission"}
         raise ApiError(422, error["code"], f"no mission for this plan: {error['detail']}")
@@ -57,25 +70,19 @@ def stored_mission(store: Store, plan_id: str, part: int = 1) -> Mission:
         raise ApiError(
             404,
             "mission_part_not_found",
-            f"plan {plan_id}'s route has {len(result.missions)} mission part(s), not {part}",
+            f"plan {result.plan_id}'s route has {len(result.missions)} mission part(s), not {part}",
         )
     return mission_from_dict(result.missions[part - 1])
 
 
-def stored_fence(store: Store, plan_id: str) -> Fence | None:
-    """Return the geofence sent with a finished plan's missions, None when it has none."""
-    result = store.get_result(plan_id)
-    if result is None or not result.fence:
-        return None
-    return fence_from_items([item_from_dict(item) for item in result.fence])
+def fence_of(result: PlanResult) -> Fence | None:
+    """Return the geofence sent with a result's missions, None when it has none."""
+    return fence_from_items([item_from_dict(i) for i in result.fence]) if result.fence else None
 
 
-def stored_rally(store: Store, plan_id: str) -> list[MissionItem]:
-    """Return the rally points sent with a finished plan's missions (empty: none)."""
-    result = store.get_result(plan_id)
-    if result is None or not result.rally:
-        return []
-    return [item_from_dict(item) for item in result.rally]
+def rally_of(result: PlanResult) -> list[MissionItem]:
+    """Return the rally points sent with a result's missions (empty: none)."""
+    return [item_from_dict(item) for item in result.rally or ()]
 
 
 def render(
@@ -121,8 +128,8 @@ def download(
     ] = 1,
 ) -> Response:
     """Download the plan's mission for its vehicle profile (one part of a split route)."""
-    mission = stored_mission(store, plan_id, part)
-    text = render(mission, format, stored_fence(store, plan_id), stored_rally(store, plan_id))
+    result = done_result(store, plan_id)
+    text = render(mission_of(result, part), format, fence_of(result), rally_of(result))
     if format != "waypoints":
         json.loads(text)  # the writers emit strict JSON; fail here rather than at the client
     media_type, suffix = _MEDIA[format]
@@ -149,8 +156,9 @@ def download(
 )
 def download_fence(plan_id: str, store: StoreDep) -> Response:
     """Download the plan's geofence (fence.waypoints)."""
-    stored_mission(store, plan_id)  # the plan exists, is done and has a mission
-    fence = stored_fence(store, plan_id)
+    result = done_result(store, plan_id)
+    mission_of(result)  # a plan without a mission has no fence either: say why
+    fence = fence_of(result)
     if fence is None:
         raise ApiError(404, "no_fence", f"plan {plan_id} has no geofence (no no_go areas)")
     buffer = io.StringIO()
@@ -173,8 +181,9 @@ def download_fence(plan_id: str, store: StoreDep) -> Response:
 )
 def download_rally(plan_id: str, store: StoreDep) -> Response:
     """Download the plan's rally points (rally.waypoints)."""
-    stored_mission(store, plan_id)  # the plan exists, is done and has a mission
-    rally = stored_rally(store, plan_id)
+    result = done_result(store, plan_id)
+    mission_of(result)  # a plan without a mission has no rally points either: say why
+    rally = rally_of(result)
     if not rally:
         raise ApiError(404, "no_rally", f"plan {plan_id} has no rally points (ask for rally: N)")
     buffer = io.StringIO()

@@ -11,6 +11,7 @@ from planner import LocalFrame
 from planner.errors import InvalidInputError
 from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
+from service.api.routes.missions import done_result
 from service.config import Settings
 from service.jobs import RETRYABLE_CODES
 from service.schemas import PlanCreate, PlanList, PlanPublic, normalise_plan, plan_public
@@ -160,12 +161,7 @@ def show(plan_id: str, store: StoreDep) -> PlanPublic:
 )
 def path(plan_id: str, store: StoreDep) -> Response:
     """Return the planned path as GeoJSON."""
-    plan = store.get_plan(plan_id)
-    if plan is None:
-        raise NotFoundError("plan", plan_id)
-    result = store.get_result(plan_id)
-    if plan.status != "done" or result is None:
-        raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
+    result = done_result(store, plan_id)
     return Response(content=result.path_geojson, media_type=GEOJSON)
 
 
@@ -186,13 +182,7 @@ def path(plan_id: str, store: StoreDep) -> Response:
 )
 def report(plan_id: str, store: StoreDep) -> dict[str, Any]:
     """Return the plan's report (the CLI's report.json)."""
-    plan = store.get_plan(plan_id)
-    if plan is None:
-        raise NotFoundError("plan", plan_id)
-    result = store.get_result(plan_id)
-    if plan.status != "done" or result is None:
-        raise ApiError(409, "plan_not_done", f"plan {plan_id} is {plan.status}, not done")
-    return result.summary
+    return done_result(store, plan_id).summary
 
 
 @router.delete("/{plan_id}", responses=problem_responses(404, 409))

@@ -133,7 +133,7 @@ def _render_plan_preview(spec: PreviewSpec) -> bytes:
     if plan is None or result is None or tile is None:
         raise jobs.TileGoneError(f"plan {spec.plan_id} or its tile is gone")
     create = schemas.PlanCreate.model_validate(plan.request["create"])
-    request = schemas.plan_request(plan.request)
+    request = schemas.plan_request(plan.request, create)
     deadline = time.monotonic() + spec.timeout_s
 
     def should_stop() -> bool:

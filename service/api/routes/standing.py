@@ -21,10 +21,11 @@ from service.api.routes import vehicles
 from service.api.routes.missions import _MEDIA as MISSION_MEDIA
 from service.api.routes.missions import (
     MissionFormat,
+    done_result,
+    fence_of,
+    mission_of,
+    rally_of,
     render,
-    stored_fence,
-    stored_mission,
-    stored_rally,
 )
 from service.schemas import (
     Bounds,
@@ -289,9 +290,8 @@ def _download(
 ) -> Response:
     standing = _standing(store, tolerance_m)
     found = _revision_or_error(standing, mission_id, revision)
-    fence = stored_fence(store, found.plan_id)
-    rally = stored_rally(store, found.plan_id)
-    text = render(stored_mission(store, found.plan_id), fmt, fence, rally)
+    result = done_result(store, found.plan_id)
+    text = render(mission_of(result), fmt, fence_of(result), rally_of(result))
     media_type, suffix = MISSION_MEDIA[fmt]
     name = f"standing-{mission_id}-r{found.revision}.{suffix}"
     return Response(

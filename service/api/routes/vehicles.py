@@ -14,7 +14,7 @@ from fastapi import APIRouter
 from mavlink.transfer import MissionClient, MissionType, open_link
 from service.api.deps import SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.api.routes.missions import stored_fence, stored_mission, stored_rally
+from service.api.routes.missions import done_result, fence_of, mission_of, rally_of
 from service.config import VehicleConfig
 from service.schemas import UploadCreate, UploadPublic, VehicleList, VehiclePublic
 
@@ -41,7 +41,8 @@ def list_vehicles(settings: SettingsDep) -> VehicleList:
 
 
 def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreDep) -> UploadPublic:
-    mission = stored_mission(store, body.plan_id, body.part)
+    result = done_result(store, body.plan_id)
+    mission = mission_of(result, body.part)
     if mission.profile.name != vehicle.profile:
         raise ApiError(
             409,
@@ -49,10 +50,10 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
             f"plan {body.plan_id} was built for {mission.profile.name}, but vehicle {name!r} "
             f"is {vehicle.profile}; plan again with profile={vehicle.profile!r}",
         )
-    fence = stored_fence(store, body.plan_id) if body.fence else None
+    fence = fence_of(result) if body.fence else None
     if body.fence and fence is None:
         raise ApiError(409, "no_fence", f"plan {body.plan_id} has no geofence to upload")
-    rally = stored_rally(store, body.plan_id) if body.rally else []
+    rally = rally_of(result) if body.rally else []
     if body.rally and not rally:
         raise ApiError(409, "no_rally", f"plan {body.plan_id} has no rally points to upload")
     lock = _vehicle_lock(name)
