@@ -1,5 +1,5 @@
 -- Terrain tiles and plans (the durable job queue).
--- Times are Unix seconds (REAL); JSON columns hold documents written by service/store.py.
+-- Times are Unix seconds (REAL); JSON columns hold documents written by service/storage/store.py.
 
 -- Uploaded terrain bytes, deduplicated by their sha256.
 CREATE TABLE blobs (

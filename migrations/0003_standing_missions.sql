@@ -1,5 +1,5 @@
 -- Standing missions and their revisions, terrain versions, the inbox, the re-plan lock.
--- Times are Unix seconds (REAL); JSON columns hold documents written by service/standing.py.
+-- Times are Unix seconds (REAL); JSON columns hold documents written by service/replan/standing.py.
 
 -- A saved planning request whose endpoints are in lon/lat, so it outlives any one tile.
 CREATE TABLE standing_missions (

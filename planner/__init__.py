@@ -32,8 +32,8 @@ from planner.pipeline_types import (
     PathReport,
     PlannedPath,
     PlanRequest,
-    Tactic,
 )
+from planner.tactics import TACTICS, Tactic, TacticSpec, tactic_spec
 from planner.terrain import describe, read_terrain
 from planner.types import Curvature, FeatureLines, GeoReference, Mesh, Terrain
 
@@ -42,6 +42,7 @@ ALGORITHM_VERSION = "4"
 
 __all__ = [
     "ALGORITHM_VERSION",
+    "TACTICS",
     "CRSMismatchError",
     "CorruptFileError",
     "Curvature",
@@ -68,6 +69,7 @@ __all__ = [
     "PointOffTerrainError",
     "SearchParams",
     "Tactic",
+    "TacticSpec",
     "Terrain",
     "TerrainModel",
     "TerrainTooLargeError",
@@ -82,4 +84,5 @@ __all__ = [
     "plan_path",
     "prepare_terrain",
     "read_terrain",
+    "tactic_spec",
 ]

@@ -41,14 +41,7 @@ from planner.locate import SurfaceLocator
 from planner.mesh import build_mesh
 from planner.objectives import cost_per_metre, total_potential
 from planner.params import FeatureParams, Lengths, MeshParams, SearchParams
-from planner.pipeline_types import (
-    Method,
-    ObstacleFields,
-    PathReport,
-    PlannedPath,
-    PlanRequest,
-    Tactic,
-)
+from planner.pipeline_types import Method, ObstacleFields, PathReport, PlannedPath, PlanRequest
 from planner.report import (
     height_above_surroundings_m,
     local_relief_m,
@@ -67,6 +60,7 @@ from planner.search import (
     segments_meet_polygon,
     surface_graph,
 )
+from planner.tactics import Tactic, tactic_spec
 from planner.types import BoolArray, FeatureLines, FloatArray, IndexArray, Mesh, Terrain
 from planner.visibility import (
     Observer,
@@ -362,7 +356,7 @@ def plan_path(
     lengths = model.lengths(params)
     start, goal = _endpoints(model, request)
     avoid_observers = (
-        bool(request.observers) and tactic is Tactic.COVERT and request.exposure.weight > 0
+        bool(request.observers) and tactic_spec(tactic).hides and request.exposure.weight > 0
     )
     if request.observers:
         observer_points(model.sight_grid, request.observers)  # off the tile: a typed error
@@ -647,9 +641,10 @@ def _tactical_cost(model: TerrainModel, request: PlanRequest, lengths: Lengths) 
         crossing_factor=terms[0],
         height_cost=terms[1],
     )
-    if request.tactic is Tactic.COVERT and request.exposure.visibility_weight > 0:
+    hides = tactic_spec(request.tactic).hides
+    if hides and request.exposure.visibility_weight > 0:
         cost = cost + request.exposure.visibility_weight * model.visibility
-    if request.observers and request.tactic is Tactic.COVERT and request.exposure.weight > 0:
+    if request.observers and hides and request.exposure.weight > 0:
         options = sight_options(request.exposure)
         share = np.zeros(model.sight_grid.shape)
         for observer in request.observers:
@@ -678,7 +673,7 @@ def _crossing_terms(
     if pass_weight <= 0:
         return None, None
     fields = model.fields
-    h = fields.height_above_m if tactic is Tactic.COVERT else fields.depth_below_m
+    h = fields.relief_m(tactic)
     near = fields.obstacle_m(tactic) <= keep_off_m
     sample = h[near & (h > 0)]
     if not sample.size:

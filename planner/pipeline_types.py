@@ -10,15 +10,9 @@ import numpy as np
 
 from planner.errors import InvalidInputError
 from planner.params import ExposureParams, SearchParams
+from planner.tactics import DEFAULT_TACTIC, LineKind, Tactic, tactic_spec
 from planner.types import FloatArray, frozen_copy
 from planner.visibility import Observer, RouteExposure
-
-
-class Tactic(StrEnum):
-    """Which terrain lines a route should follow."""
-
-    COVERT = "covert"  # keep to the valleys: ridges repel
-    SURVEIL = "surveil"  # keep to the ridges: valleys repel
 
 
 class Method(StrEnum):
@@ -60,13 +54,26 @@ class ObstacleFields:
         for name in ("height_above_m", "depth_below_m"):
             object.__setattr__(self, name, frozen_copy(getattr(self, name), np.float64, n, name))
 
+    def distance_m(self, lines: LineKind) -> FloatArray:
+        """Distance (V,) to the ridge or to the valley lines, metres."""
+        return self.ridge_distance_m if lines == "ridges" else self.valley_distance_m
+
     def obstacle_m(self, tactic: Tactic) -> FloatArray:
-        """Distance to the lines that repel under `tactic` (ridges for covert)."""
-        return self.ridge_distance_m if tactic is Tactic.COVERT else self.valley_distance_m
+        """Distance to the lines that repel under `tactic` (its spec's ``avoids``)."""
+        return self.distance_m(tactic_spec(tactic).avoids)
 
     def preferred_m(self, tactic: Tactic) -> FloatArray:
-        """Distance to the lines `tactic` seeks (valleys for covert)."""
-        return self.valley_distance_m if tactic is Tactic.COVERT else self.ridge_distance_m
+        """Distance to the lines `tactic` seeks (its spec's ``seeks``)."""
+        return self.distance_m(tactic_spec(tactic).seeks)
+
+    def relief_m(self, tactic: Tactic) -> FloatArray:
+        """How much a crossing of the avoided lines shows (V,), metres.
+
+        The height above the surroundings where ridges are avoided, the depth below
+        them where valleys are.
+        """
+        avoids = tactic_spec(tactic).avoids
+        return self.height_above_m if avoids == "ridges" else self.depth_below_m
 
 
 MAX_OBSERVERS = 64
@@ -96,7 +103,7 @@ class PlanRequest:
 
     start_xy_m: tuple[float, float]
     goal_xy_m: tuple[float, float]
-    tactic: Tactic = Tactic.COVERT
+    tactic: Tactic = DEFAULT_TACTIC
     method: Method = Method.AUTO
     params: SearchParams = field(default_factory=SearchParams)
     no_go_xy_m: tuple[FloatArray, ...] = ()

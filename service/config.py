@@ -116,6 +116,12 @@ class Settings(BaseSettings):
     host: str = Field(default="127.0.0.1", description="address to listen on")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port")
     workers: int = Field(default=2, ge=1, le=64, description="planning worker processes")
+    decode_workers: int = Field(
+        default=1, ge=1, le=16, description="worker processes that decode uploads and hillshades"
+    )
+    decode_timeout_s: float = Field(
+        default=60.0, gt=0, description="wall time to decode one upload or hillshade"
+    )
 
     tokens: dict[str, SecretStr] = Field(
         default_factory=dict, description="operator name -> bearer token (16 characters or more)"
@@ -164,7 +170,7 @@ class Settings(BaseSettings):
     busy_timeout_s: float = Field(default=30.0, gt=0, description="SQLite busy timeout")
     poll_interval_s: float = Field(default=0.5, gt=0, description="job queue poll interval")
 
-    # Re-planning standing missions on new terrain (service/replan.py).
+    # Re-planning standing missions on new terrain (service/replan/).
     terrain_inbox: Path | None = Field(
         default=None,
         description="folder the re-plan job takes new DEM files from (write a file as NAME.part "

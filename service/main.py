@@ -25,12 +25,12 @@ from service.api.gate import GateMiddleware
 from service.api.limits import BodyLimitMiddleware
 from service.api.router import api_router, operation_id
 from service.api.routes import ui
-from service.codec import CODEC_VERSION
 from service.config import Settings, get_settings
-from service.jobs import JobRunner
-from service.replan import replan_loop
+from service.replan.loop import replan_loop
 from service.schemas import Problem
-from service.store import Store
+from service.storage.codec import CODEC_VERSION
+from service.storage.store import Store
+from service.work.runner import JobRunner
 
 log = logging.getLogger(__name__)
 

@@ -29,11 +29,12 @@ from planner.params import (
     SearchParams,
     vehicle_max_slope_deg,
 )
-from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest, Tactic
+from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest
 from planner.rally import MAX_RALLY_POINTS
+from planner.tactics import DEFAULT_TACTIC, TACTICS, Tactic, tactic_help
 from planner.visibility import Observer
 from service.route_missions import FenceOptions
-from service.store import PlanRecord, PlanResult, TileRecord
+from service.storage.store import PlanRecord, PlanResult, TileRecord
 
 _FEATURES = FeatureParams()  # defaults the wire models repeat by reference, not by hand
 _SEARCH = SearchParams()
@@ -379,7 +380,7 @@ class PlanCreate(_Wire):
         description="lonlat: WGS84 (lon, lat) degrees; tile: (x, y) in the tile's source CRS; "
         "local: the tile's local ENU metres",
     )
-    tactic: Literal["covert", "surveil"] = "covert"
+    tactic: Tactic = Field(default=DEFAULT_TACTIC, description=tactic_help())
     method: Literal["auto", "potential", "global"] = "auto"
     profile: ProfileName = Field(default="ardupilot-rover", description="vehicle profile")
     mesh: MeshParamsIn = Field(default_factory=MeshParamsIn)
@@ -648,6 +649,51 @@ class UploadPublic(BaseModel):
     summary: str = Field(description="the same in one line for an operator")
 
 
+# -- tactics -----------------------------------------------------------------------------
+
+
+class TacticPublic(BaseModel):
+    """A tactic the planner offers (declared once, in ``planner.tactics``)."""
+
+    name: Tactic = Field(description="its name in a plan request")
+    label: str = Field(description="its name for people")
+    summary: str = Field(description="what a route of this tactic does")
+    avoids: Literal["ridges", "valleys"] = Field(description="the lines that repel the route")
+    seeks: Literal["ridges", "valleys"] = Field(description="the lines the route is pulled to")
+    hides: bool = Field(
+        description="the route pays for being seen (observers' sight, the visibility index)"
+    )
+    path_colour: str = Field(
+        pattern="^#[0-9a-f]{6}$", description="the route's colour in pictures, #rrggbb"
+    )
+    default: bool = Field(description="the tactic of a request that names none")
+
+
+class TacticList(BaseModel):
+    """Every tactic, in the order they are offered."""
+
+    items: list[TacticPublic]
+
+
+def tactics_public() -> TacticList:
+    """Render :data:`planner.tactics.TACTICS`."""
+    return TacticList(
+        items=[
+            TacticPublic(
+                name=spec.tactic,
+                label=spec.label,
+                summary=spec.summary,
+                avoids=spec.avoids,
+                seeks=spec.seeks,
+                hides=spec.hides,
+                path_colour=spec.path_colour,
+                default=spec.tactic is DEFAULT_TACTIC,
+            )
+            for spec in TACTICS.values()
+        ]
+    )
+
+
 # -- health ------------------------------------------------------------------------------
 
 
@@ -699,7 +745,7 @@ _STAGES = ("mesh", "features", "fields", "sight", "visibility", "viewsheds", "pa
 
 
 def progress_public(progress: dict[str, Any]) -> ProgressPublic:
-    """Render the progress document a worker stores (see ``jobs.ProgressTracker``)."""
+    """Render the progress document a worker stores (``work.worker.ProgressTracker``)."""
     stages = progress.get("stages", {})
     return ProgressPublic(
         stage=progress.get("stage"),
@@ -1036,7 +1082,7 @@ def finite_or_none(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else value
 
 
-# -- standing missions (service/standing.py, service/replan.py) ----------------------------
+# -- standing missions (service/replan/) ------------------------------------------------
 
 LonLat = Annotated[
     tuple[float, float],
@@ -1061,7 +1107,7 @@ class StandingCreate(_Wire):
     )
     start: LonLat
     goal: LonLat
-    tactic: Literal["covert", "surveil"] = "covert"
+    tactic: Tactic = Field(default=DEFAULT_TACTIC, description=tactic_help())
     method: Literal["auto", "potential", "global"] = "auto"
     profile: ProfileName = Field(default="ardupilot-rover", description="vehicle profile")
     mesh: MeshParamsIn = Field(default_factory=MeshParamsIn)

@@ -74,3 +74,41 @@ def test_planner_never_opens_files():
                         name == "open" and owner in {"rasterio", "io", "os", "gzip", "builtins"}
                     )
                 assert not bad, f"{path.relative_to(ROOT)}:{node.lineno} calls {name}()"
+
+
+def dotted_imports_of(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+HTTP_FREE_WINGS = ("work", "storage", "replan", "render")
+
+
+@pytest.mark.parametrize("wing", HTTP_FREE_WINGS)
+def test_service_wings_below_the_api_speak_no_http(wing):
+    """Ingest, workers, storage, re-planning and pictures raise domain errors, not HTTP ones."""
+    files = sorted((ROOT / "service" / wing).rglob("*.py"))
+    assert files, f"service/{wing} is empty"
+    for path in files:
+        bad = {
+            name
+            for name in dotted_imports_of(path)
+            if name.split(".")[0] in {"fastapi", "starlette", "uvicorn"}
+            or name.startswith("service.api")
+            or name.startswith("service.cli")
+        }
+        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_no_module_imports_a_route_but_the_router():
+    for path in sorted((ROOT / "service").rglob("*.py")):
+        routes = {n for n in dotted_imports_of(path) if n.startswith("service.api.routes")}
+        if path.parent.name == "routes" or path.name in {"router.py", "main.py"}:
+            continue
+        assert not routes, f"{path.relative_to(ROOT)} imports a route: {sorted(routes)}"

@@ -9,8 +9,8 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.api.errors import ApiError
 from service.config import Settings, is_loopback
-from service.jobs import JobRunner
-from service.store import Store
+from service.storage.store import Store
+from service.work.runner import JobRunner
 
 _bearer = HTTPBearer(auto_error=False, description="an operator token (RIDGEVALLEY_TOKENS)")
 

@@ -31,8 +31,8 @@ from mavlink import (
     MissionTimeoutError,
 )
 from planner import InvalidInputError, NoPathError, PlannerError, PlanningTimeout
-from service.jobs import WorkerLostError
-from service.store import StoreError, TileInUseError
+from service.storage.store import StoreError, TileInUseError
+from service.work.runner import RunnerClosedError, ServiceBusyError, WorkerLostError
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +83,8 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (MissionError, 502),  # the vehicle refused, broke the protocol or read back differently
     (TileInUseError, 409),
     (WorkerLostError, 503),
+    (ServiceBusyError, 503),
+    (RunnerClosedError, 503),
     (TimeoutError, 504),
     (StoreError, 500),
 )
@@ -118,13 +120,17 @@ def problem(
 def problem_response(exc: Exception, instance: str | None = None) -> JSONResponse:
     """Render any exception as problem details (500 without internals for unknown ones)."""
     status = next((s for kind, s in _STATUS if isinstance(exc, kind)), 500)
-    if status >= 500 and not isinstance(exc, TimeoutError | WorkerLostError):
+    expected = TimeoutError | WorkerLostError | ServiceBusyError | RunnerClosedError
+    if status >= 500 and not isinstance(exc, expected):
         log.error("internal error on %s", instance, exc_info=exc)
         return problem(status, "internal", "internal error", instance=instance)
     code = getattr(exc, "code", None)
     if not isinstance(code, str):
         code = "timeout" if isinstance(exc, TimeoutError) else "internal"
-    return problem(status, code, str(exc) or code, instance=instance)
+    headers = None
+    if isinstance(exc, ServiceBusyError):
+        headers = {"Retry-After": str(exc.retry_after_s)}
+    return problem(status, code, str(exc) or code, instance=instance, headers=headers)
 
 
 def _field(loc: tuple[Any, ...] | list[Any]) -> str:
@@ -176,7 +182,15 @@ def install_error_handlers(app: FastAPI) -> None:
     """Register the handlers that turn every exception into problem details."""
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(StarletteHTTPException, _http)
-    for kind in (PlannerError, MissionError, StoreError, WorkerLostError, TimeoutError):
+    for kind in (
+        PlannerError,
+        MissionError,
+        StoreError,
+        WorkerLostError,
+        ServiceBusyError,
+        RunnerClosedError,
+        TimeoutError,
+    ):
         app.add_exception_handler(kind, _domain)
     app.add_exception_handler(Exception, _domain)
 

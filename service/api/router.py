@@ -6,7 +6,16 @@ from fastapi import APIRouter, Depends
 from fastapi.routing import APIRoute
 
 from service.api.deps import current_operator
-from service.api.routes import health, missions, plans, preview, standing, tiles, vehicles
+from service.api.routes import (
+    health,
+    missions,
+    plans,
+    preview,
+    standing,
+    tactics,
+    tiles,
+    vehicles,
+)
 
 
 def operation_id(route: APIRoute) -> str:
@@ -19,6 +28,6 @@ api_router = APIRouter()
 api_router.include_router(health.router)
 # Everything but health needs an operator token (unless in open development mode).
 _authenticated = APIRouter(dependencies=[Depends(current_operator)])
-for module in (tiles, plans, missions, vehicles, preview, standing):
+for module in (tiles, plans, missions, vehicles, preview, standing, tactics):
     _authenticated.include_router(module.router)
 api_router.include_router(_authenticated)

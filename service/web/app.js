@@ -34,6 +34,7 @@
     pathWorld: null,     // Path2D
     view: { scale: 1, ox: 0, oy: 0 },
     loadToken: 0,
+    tactics: {},         // TacticPublic by name, from /ui/config.json
   };
 
   // -- API ----------------------------------------------------------------------------
@@ -146,7 +147,8 @@
       ctx.strokeStyle = COLOURS.casing;
       ctx.lineWidth = 6.5 * px;
       ctx.stroke(state.pathWorld);
-      ctx.strokeStyle = COLOURS.path;
+      const tactic = state.plan && state.tactics[state.plan.request.tactic];
+      ctx.strokeStyle = (tactic && tactic.path_colour) || COLOURS.path;
       ctx.lineWidth = 3.8 * px;
       ctx.stroke(state.pathWorld);
     }
@@ -421,7 +423,8 @@
       tile_id: state.tile.id,
       start: state.start,
       goal: state.goal,
-      tactic: document.querySelector("input[name=tactic]:checked").value,
+      // no buttons (the configuration did not load): left out, the service's default applies
+      tactic: document.querySelector("input[name=tactic]:checked")?.value,
       profile: $("profile").value,
       observers: state.observers.map((o, i) => ({
         lon: o.lonlat[0], lat: o.lonlat[1], eye_m: o.eye_m, range_m: o.range_m,
@@ -547,13 +550,14 @@
     zoomTo(result.path.geometry.coordinates);
     draw();
     const r = result.report;
-    const covert = plan.request.tactic === "covert";
-    const avoided = covert ? "ridges" : "valleys";
-    const sought = covert ? "valleys" : "ridges";
+    const tactic = state.tactics[plan.request.tactic] ||
+      { label: plan.request.tactic, avoids: "lines avoided", seeks: "lines sought" };
+    const avoided = tactic.avoids;
+    const sought = tactic.seeks;
     const m = (v) => (v == null ? "n/a" : `${Math.round(v).toLocaleString()} m`);
     const table = $("report");
     table.innerHTML = "";
-    row(table, "tactic", covert ? "covert (valleys)" : "surveil (ridges)");
+    row(table, "tactic", `${tactic.label} (${tactic.seeks})`);
     const why = result.fallback_reason || "";
     row(table, "method", result.method + (why.startsWith("observers given") ? " (observers given)" : why ? " (descent trapped)" : ""));
     row(table, "length", `${(r.length_m / 1000).toFixed(2)} km`);
@@ -688,6 +692,33 @@
 
   // -- start --------------------------------------------------------------------------
 
+  // The tactic controls come from the planner's own list (planner/tactics.py), so a new
+  // tactic appears here without touching the page.
+  function buildTactics(tactics) {
+    const box = $("tactics");
+    box.innerHTML = "";
+    state.tactics = {};
+    for (const t of tactics) {
+      state.tactics[t.name] = t;
+      const label = document.createElement("label");
+      label.className = "radio";
+      label.title = t.summary;
+      const input = document.createElement("input");
+      input.type = "radio";
+      input.name = "tactic";
+      input.value = t.name;
+      input.checked = t.default;
+      const hint = document.createElement("span");
+      hint.className = "muted";
+      hint.textContent = ` (${t.seeks})`;
+      label.append(input, ` ${t.label}`, hint);
+      box.appendChild(label);
+    }
+    if (!box.querySelector("input:checked") && box.querySelector("input")) {
+      box.querySelector("input").checked = true;
+    }
+  }
+
   async function start() {
     resize();
     try {
@@ -704,6 +735,7 @@
         select.appendChild(o);
       }
       select.value = "ardupilot-rover";
+      buildTactics(config.tactics || []);
     } catch (e) {
       say("Could not read the page configuration: " + e.message, "error");
     }

@@ -19,7 +19,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from service.files import DemoDEM
+from service.cli.files import DemoDEM
 from tests.service.conftest import local_lonlat
 from tests.service.test_cli_serve import Server
 

@@ -21,7 +21,8 @@ from planner.features import extract_features
 from planner.mesh import block_mean
 from planner.params import SearchParams
 from planner.pipeline import plan_path, prepare_terrain
-from planner.pipeline_types import Method, PlanRequest, Tactic
+from planner.pipeline_types import Method, PlanRequest
+from planner.tactics import Tactic
 from planner.types import Terrain
 from tests.benchmarks.terrains import shipped_terrains
 

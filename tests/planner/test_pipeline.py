@@ -17,7 +17,8 @@ from planner.errors import (
 )
 from planner.params import ExposureParams, MeshParams, SearchParams
 from planner.pipeline import plan_path, prepare_terrain
-from planner.pipeline_types import Method, PlanRequest, Tactic
+from planner.pipeline_types import Method, PlanRequest
+from planner.tactics import Tactic
 from planner.types import Terrain
 from tests.planner.planning_terrains import (
     GAP,

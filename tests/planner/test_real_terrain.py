@@ -19,7 +19,8 @@ from planner import read_terrain
 from planner.errors import NoPathError
 from planner.params import SearchParams
 from planner.pipeline import plan_path, prepare_terrain
-from planner.pipeline_types import Method, PlanRequest, Tactic
+from planner.pipeline_types import Method, PlanRequest
+from planner.tactics import Tactic
 from planner.types import Terrain
 
 pytestmark = pytest.mark.slow

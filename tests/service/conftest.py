@@ -64,7 +64,7 @@ def crest_tif() -> bytes:
 
 @pytest.fixture(scope="session")
 def demo_bytes() -> bytes:
-    from service.files import DemoDEM
+    from service.cli.files import DemoDEM
 
     return DemoDEM.path().read_bytes()
 

@@ -1,4 +1,4 @@
-"""service.cache: keys, integrity checks, and that bad entries are recomputed, never served."""
+"""service.storage.cache: keys, integrity checks; bad entries are recomputed, never served."""
 
 from __future__ import annotations
 
@@ -13,9 +13,15 @@ from planner.exposure import VisibilityField
 from planner.params import FeatureParams, MeshParams
 from planner.pipeline import ObstacleFields, prepare_terrain
 from planner.types import Mesh
-from service.cache import StageCache, StageKeys, cache_key, load_viewsheds, prepare_model_cached
-from service.codec import encode
-from service.store import Store
+from service.storage.cache import (
+    StageCache,
+    StageKeys,
+    cache_key,
+    load_viewsheds,
+    prepare_model_cached,
+)
+from service.storage.codec import encode
+from service.storage.store import Store
 from tests.service.conftest import crest_and_valley_tif
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.cli import join_negative_values
+from service.cli.main import join_negative_values
 
 
 def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -133,7 +133,7 @@ def _check_flown_profile_against_the_raw_dem(out, report):
     from scipy.interpolate import RegularGridInterpolator
 
     from mavlink.geometry import to_local_m
-    from service.files import DemoDEM
+    from service.cli.files import DemoDEM
 
     with np.load(DemoDEM.path()) as dem:  # cell centres; row 0 is the north edge
         z, dx, dy = dem["elevation"], float(dem["dx"]), float(dem["dy"])

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.cli_features import FeaturesCliError, register
+from service.cli.features import FeaturesCliError, register
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,7 +69,7 @@ def test_a_stricter_strength_keeps_fewer_lines(
 
 def test_missing_file_raises_an_error_with_a_code(tmp_path: Path) -> None:
     args = _parser().parse_args(["features", str(tmp_path / "nope.tif"), "-o", "x.geojson"])
-    from service.files import FileInputError
+    from service.cli.files import FileInputError
 
     with pytest.raises(FileInputError, match="no such file") as info:
         args.handler(args)

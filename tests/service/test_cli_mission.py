@@ -13,7 +13,7 @@ from mavlink.errors import MissionError
 from mavlink.mission import PROFILES
 from mavlink.plan_file import read_plan
 from mavlink.qgc_wpl import read_qgc_wpl
-from service.cli_mission import CliError, register
+from service.cli.mission import CliError, register
 from tests.mavlink.sim_autopilot import SimAutopilot, SimConfig
 
 
@@ -168,7 +168,7 @@ def fenced_plan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndar
     """
     from pyproj import Transformer
 
-    from service.cli import main
+    from service.cli.main import main
     from tests.service.conftest import crest_and_valley_tif
 
     root = tmp_path_factory.mktemp("fence")

@@ -1,4 +1,4 @@
-"""The real service: ``python -m service.cli_serve`` (uvicorn on 127.0.0.1, SQLite in tmp_path).
+"""The real service: ``python -m service.cli.serve`` (uvicorn on 127.0.0.1, SQLite in tmp_path).
 
 Everything goes over HTTP with httpx, like a ground-control station would: upload a real
 shared DEM, plan covert and surveil, download every mission format, upload to the
@@ -25,7 +25,7 @@ import httpx
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from service.cli_serve import banner
+from service.cli.serve import banner
 from service.config import Settings
 from tests.mavlink.sim_autopilot import SimAutopilot, SimConfig
 from tests.service.conftest import TOKEN, local_lonlat
@@ -55,7 +55,7 @@ class Server:
         env = {**os.environ, "RIDGEVALLEY_POLL_INTERVAL_S": "0.1", **self.env}
         self._log_fp = self.log.open("w")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "service.cli_serve", "--host", "127.0.0.1",
+            [sys.executable, "-m", "service.cli.serve", "--host", "127.0.0.1",
              "--port", str(self.port), "--db", str(self.db), "--workers", str(self.workers),
              "--log-level", "warning"],
             cwd=ROOT, env=env, stdout=self._log_fp, stderr=subprocess.STDOUT, text=True,
@@ -147,7 +147,7 @@ def test_banner_says_open_mode_and_url() -> None:
 
 def test_serve_refuses_open_mode_off_loopback(tmp_path: Path) -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "service.cli_serve", "--host", "0.0.0.0", "--db",
+        [sys.executable, "-m", "service.cli.serve", "--host", "0.0.0.0", "--db",
          str(tmp_path / "x.db")],
         capture_output=True, text=True, timeout=60, cwd=ROOT, check=False,
         env={k: v for k, v in os.environ.items() if not k.startswith("RIDGEVALLEY_")},
@@ -259,7 +259,7 @@ def test_restart_mid_plan_requeues_and_finishes(
 
 
 def _alive(pid: int) -> bool:
-    from service.jobs import process_alive
+    from service.work.worker import process_alive
 
     return process_alive(pid)
 

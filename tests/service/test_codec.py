@@ -1,4 +1,4 @@
-"""service.codec: planner dataclasses through bytes and back, without pickle."""
+"""service.storage.codec: planner dataclasses through bytes and back, without pickle."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from hypothesis.extra import numpy as hnp
 from planner import build_mesh, read_terrain
 from planner.pipeline import ObstacleFields
 from planner.types import FeatureLines, Mesh
-from service.codec import CodecError, decode, encode
+from service.storage.codec import CodecError, decode, encode
 from tests.service.conftest import crest_and_valley_tif
 
 

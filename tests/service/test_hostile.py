@@ -8,13 +8,16 @@ spending memory on it.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
 from tests.service.conftest import TOKEN, local_lonlat, make_settings, upload, wait_for
@@ -260,7 +263,7 @@ def test_open_mode_serves_on_ipv6_loopback(tmp_path: Path) -> None:
         pytest.skip("this machine has no IPv6 loopback")
     log = (tmp_path / "serve.log").open("w")
     process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli_serve", "--host", "[::1]", "--port", str(port),
+        [sys.executable, "-m", "service.cli.serve", "--host", "[::1]", "--port", str(port),
          "--db", str(tmp_path / "db.sqlite3"), "--workers", "1", "--log-level", "warning"],
         stdout=log, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
@@ -279,3 +282,68 @@ def test_open_mode_serves_on_ipv6_loopback(tmp_path: Path) -> None:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait(10)
         log.close()
+
+
+def grid_obj(n: int, seed: int) -> bytes:
+    """An OBJ of an n x n vertex grid (10 m spacing, 2 (n-1)^2 faces), rough heights."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:n, 0:n] * 10.0
+    z = 200.0 + 50.0 * np.sin(x / 700.0) + rng.normal(0.0, 1.0, x.shape)
+    vertices = np.column_stack([x.ravel() + 380_000.0, y.ravel() + 3_800_000.0, z.ravel()])
+    i = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel() + 1  # 1-based
+    faces = np.concatenate(
+        [np.column_stack([i, i + 1, i + n]), np.column_stack([i + 1, i + n + 1, i + n])]
+    )
+    out = io.BytesIO()
+    np.savetxt(out, vertices, fmt="v %.2f %.2f %.2f")
+    np.savetxt(out, faces, fmt="f %d %d %d")
+    return out.getvalue()
+
+
+def test_parallel_large_uploads_decode_off_the_api_process(
+    tmp_path: Path, servers: list[Server]
+) -> None:
+    """Three parallel ~40 MB OBJ uploads: the API keeps answering and stays small."""
+    env = {"RIDGEVALLEY_TOKENS": json.dumps({"ops": TOKEN})}
+    server = Server(tmp_path / "db.sqlite3", env=env, workers=1).start()
+    servers.append(server)
+    assert server.process is not None
+    bodies = [grid_obj(700, seed) for seed in range(3)]
+    size_mib = sum(len(b) for b in bodies) / 2**20
+    before = rss_mib(server.process.pid)
+    results: list[httpx.Response] = []
+
+    def send(body: bytes) -> None:
+        with httpx.Client(base_url=server.url, headers=AUTH, timeout=170) as client:
+            results.append(
+                client.post("/v1/tiles", params={"name": "grid.obj", "crs": "EPSG:32611"},
+                            content=body)
+            )  # fmt: skip
+
+    threads = [threading.Thread(target=send, args=(body,)) for body in bodies]
+    for thread in threads:
+        thread.start()
+    latencies: list[float] = []
+    with httpx.Client(base_url=server.url, timeout=30) as probe:
+        while any(thread.is_alive() for thread in threads):
+            started = time.monotonic()
+            assert probe.get("/v1/health").status_code == 200
+            latencies.append(time.monotonic() - started)
+            time.sleep(0.05)
+    for thread in threads:
+        thread.join()
+    assert [r.status_code for r in results] == [201, 201, 201], [r.text for r in results]
+    assert all(r.json()["size"]["vertices"] == 700 * 700 for r in results)
+    grown = rss_mib(server.process.pid, "VmHWM") - before
+    latencies.sort()
+    p95 = latencies[int(0.95 * (len(latencies) - 1))]
+    print(  # noqa: T201  (the figures, for the issue's closing note: pytest -s)
+        f"\n{size_mib:.0f} MiB of OBJ in 3 parallel uploads: API peak +{grown:.0f} MiB, "
+        f"/v1/health median {1000 * latencies[len(latencies) // 2]:.0f} ms, "
+        f"p95 {1000 * p95:.0f} ms, max {1000 * latencies[-1]:.0f} ms ({len(latencies)} probes)"
+    )
+    assert len(latencies) >= 10  # the uploads took long enough to measure anything
+    assert p95 < 0.1, f"/v1/health p95 {1000 * p95:.0f} ms while decoding"
+    assert latencies[-1] < 1.0, f"/v1/health took {latencies[-1]:.1f} s once: the loop blocked"
+    # the bodies themselves pass through the API process; their decoding does not
+    assert grown < 4 * size_mib + 150, f"the API process peaked {grown:.0f} MiB higher"

@@ -1,18 +1,22 @@
-"""service.jobs pieces that need no worker pool: limits, progress, liveness."""
+"""service.work: limits, progress, liveness, and the decode worker's bounds."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from service.jobs import ProgressTracker, RemotePlannerError, memory_limit, process_alive
-from service.store import Store
+from service.storage.store import Store
+from service.work.runner import JobRunner, ServiceBusyError
+from service.work.worker import ProgressTracker, RemotePlannerError, memory_limit, process_alive
+from tests.service.conftest import make_settings
 
 
 def test_memory_limit_applies_to_the_block_only() -> None:
@@ -67,7 +71,7 @@ def test_the_api_meshes_a_large_raster_as_the_cli_does() -> None:
 
     from planner.params import MeshParams
     from service import schemas
-    from service.store import TileRecord
+    from service.storage.store import TileRecord
 
     def tile(rows: int, cols: int) -> TileRecord:
         return cast(TileRecord, SimpleNamespace(metadata={"size": {"rows": rows, "cols": cols}}))
@@ -82,3 +86,28 @@ def test_the_api_meshes_a_large_raster_as_the_cli_does() -> None:
     assert schemas.mesh_params(tin, tile(400, 400)).simplify_m == 2.0
     vertices = cast(TileRecord, SimpleNamespace(metadata={"size": {"vertices": 9, "faces": 8}}))
     assert schemas.mesh_params(create, vertices).simplify_m is None  # a TIN stays as it is
+
+
+def test_the_decode_worker_is_bounded_in_time_and_in_waiting(tmp_path: Path) -> None:
+    """A decode over its time is killed; one that cannot get the worker is told to retry."""
+    settings = make_settings(tmp_path, workers=1)
+
+    async def scenario() -> tuple[Any, Any, Any]:
+        store = Store(settings.database_path)
+        store.migrate()
+        async with JobRunner(settings, store) as jobs:
+            slow = asyncio.create_task(jobs.decode(time.sleep, 5.0, timeout_s=1.0))
+            await asyncio.sleep(0.1)  # the slow one has the worker
+            waiting = await asyncio.gather(
+                jobs.decode(time.sleep, 0.0, timeout_s=0.3), return_exceptions=True
+            )
+            overran = await asyncio.gather(slow, return_exceptions=True)
+            after = await jobs.decode(len, b"abc", timeout_s=30.0)  # a fresh worker
+        store.close()
+        return waiting[0], overran[0], after
+
+    waiting, overran, after = asyncio.run(scenario())
+    assert isinstance(waiting, ServiceBusyError) and waiting.code == "busy"
+    assert waiting.retry_after_s >= 1
+    assert isinstance(overran, TimeoutError)
+    assert after == 3

@@ -22,21 +22,21 @@ from starlette.testclient import TestClient
 from planner import Mesh, Terrain, read_terrain
 from planner.mesh import build_mesh
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
-from planner.pipeline_types import PlannedPath, PlanRequest, Tactic
+from planner.pipeline_types import PlannedPath, PlanRequest
+from planner.tactics import Tactic, tactic_spec
 from service.api.deps import current_operator
 from service.api.routes import preview as preview_routes
 from service.api.routes import ui as ui_routes
+from service.cli.files import write_preview
 from service.config import Settings
 from service.main import create_app
-from service.preview import (
+from service.render.preview import (
     FLIGHT_COLOUR,
-    PATH_COLOUR,
     FlightProfile,
     elevation_grid,
     preview_figure,
     render_preview,
     terrain_image,
-    write_preview,
 )
 from tests.service.conftest import LOCAL, crest_and_valley_tif, make_settings, upload, wait_for
 
@@ -62,7 +62,8 @@ def rgba_of(fig: Any) -> np.ndarray:
 
 
 def is_path_colour(rgb: np.ndarray) -> np.ndarray:
-    want = np.array([int(PATH_COLOUR[i : i + 2], 16) for i in (1, 3, 5)])
+    colour = tactic_spec(Tactic.COVERT).path_colour
+    want = np.array([int(colour[i : i + 2], 16) for i in (1, 3, 5)])
     return np.all(np.abs(rgb - want) <= 40, axis=-1)
 
 

@@ -7,6 +7,7 @@ steep ridge raised across the old path, which a ground vehicle cannot climb.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -27,8 +28,8 @@ from starlette.testclient import TestClient
 
 from service.config import Settings
 from service.main import create_app
-from service.standing import REPLAN_LOCK, StandingStore
-from service.store import Store
+from service.replan.standing import REPLAN_LOCK, StandingStore
+from service.storage.store import Store
 from tests.service.conftest import LOCAL, make_settings, upload
 
 REPO = Path(__file__).resolve().parents[2]
@@ -47,7 +48,7 @@ class Grid:
 
     @classmethod
     def demo(cls, rows: slice = slice(None), cols: slice = slice(None)) -> Grid:
-        from service.files import DemoDEM
+        from service.cli.files import DemoDEM
 
         with np.load(DemoDEM.path()) as d:
             step = float(d["dx"])
@@ -352,7 +353,7 @@ def _standing_mission_and_new_ridge(tmp_path: Path) -> Settings:
     inbox.mkdir()
     settings = make_settings(tmp_path, terrain_inbox=inbox)
     demo = Grid.demo()
-    from service.files import DemoDEM
+    from service.cli.files import DemoDEM
 
     with TestClient(create_app(settings), base_url=LOCAL) as client:
         upload(client, demo.npz(), name="jacksboro.npz")
@@ -517,3 +518,53 @@ def test_a_run_that_times_out_is_incomplete_and_frees_the_lock(
     assert runs == [("incomplete",)]
     with Store.open(settings.database_path) as store:  # the next run can take the lock
         assert StandingStore(store).acquire_lock(REPLAN_LOCK, "next", lease_s=60)
+
+
+def _inbox_with_files(tmp_path: Path, names: list[str]) -> tuple[StandingStore, Path]:
+    store = Store(tmp_path / "db.sqlite3")
+    store.migrate()
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    for i, name in enumerate(names):
+        (inbox / name).write_bytes(CROP.npz(shift_lon_deg=0.001 * i))
+    return StandingStore(store), inbox
+
+
+def test_a_busy_or_stopping_service_defers_inbox_files_instead_of_quarantining(
+    tmp_path: Path,
+) -> None:
+    """Only the file's own failure quarantines it: busy, stopping or cancelled leave it."""
+    from service.replan.loop import scan_inbox
+    from service.work.runner import RunnerClosedError, ServiceBusyError
+
+    standing, inbox = _inbox_with_files(tmp_path, ["a.npz", "b.npz", "c.npz"])
+    refusals = iter(
+        [ServiceBusyError("busy", retry_after_s=1), RunnerClosedError("stopping"),
+         TimeoutError("the job took longer than its 60 s")]
+    )  # fmt: skip
+
+    def describe(data: bytes, options: dict[str, str | None]) -> dict[str, Any]:
+        raise next(refusals)
+
+    report = scan_inbox(standing, inbox, max_cells=10**7, describe=describe)
+    assert report["deferred"] == ["a.npz", "b.npz"]
+    assert (inbox / "a.npz").is_file() and (inbox / "b.npz").is_file()
+    # a file that takes too long to decode is the file's problem: quarantined, named so
+    assert [(q["name"], q["code"]) for q in report["quarantined"]] == [("c.npz", "timeout")]
+    assert "60 s" in report["quarantined"][0]["detail"]
+    assert standing.inbox_file(hashlib.sha256((inbox / "a.npz").read_bytes()).hexdigest()) is None
+
+    # the next run, with a decoder that works, ingests what was deferred
+    again = scan_inbox(standing, inbox, max_cells=10**7)
+    assert sorted(f["name"] for f in again["ingested"]) == ["a.npz", "b.npz"]
+
+
+def test_a_stopped_scan_ends_before_the_next_file(tmp_path: Path) -> None:
+    from service.replan.loop import scan_inbox
+
+    standing, inbox = _inbox_with_files(tmp_path, ["a.npz", "b.npz"])
+    stop = threading.Event()
+    stop.set()
+    report = scan_inbox(standing, inbox, max_cells=10**7, stop=stop)
+    assert report["deferred"] == ["a.npz", "b.npz"] and not report["quarantined"]
+    assert (inbox / "a.npz").is_file()

@@ -1,4 +1,4 @@
-"""service.store: migrations, the plan queue and its leases, concurrency without "locked"."""
+"""service.storage.store: migrations, the plan queue, its leases, concurrency without "locked"."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from service.store import (
+from service.storage.store import (
     CacheRow,
     PlanResult,
     SchemaTooNewError,
@@ -72,7 +72,7 @@ def test_upgrade_from_the_first_migration_keeps_data(tmp_path: Path) -> None:
 
 
 def test_a_failing_migration_rolls_back_whole(tmp_path: Path) -> None:
-    from service.store import Migration
+    from service.storage.store import Migration
 
     broken = [*load_migrations(), Migration(99, "0099_x.sql", "CREATE TABLE ok (a);\nNOT SQL;")]
     with Store.open(tmp_path / "t.sqlite3") as s:

@@ -16,8 +16,8 @@ from mavlink.plan_file import write_plan
 from mavlink.qgc_wpl import write_qgc_wpl
 from service.api.deps import StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.codec import item_from_dict, mission_from_dict
-from service.store import PlanResult, Store
+from service.storage.codec import item_from_dict, mission_from_dict
+from service.storage.store import PlanResult, Store
 
 router = APIRouter(prefix="/plans", tags=["missions"])
 

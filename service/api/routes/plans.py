@@ -13,9 +13,9 @@ from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
 from service.api.routes.missions import done_result
 from service.config import Settings
-from service.jobs import RETRYABLE_CODES
 from service.schemas import PlanCreate, PlanList, PlanPublic, normalise_plan, plan_public
-from service.store import Store, TileRecord
+from service.storage.store import Store, TileRecord
+from service.work.runner import RETRYABLE_CODES
 
 router = APIRouter(prefix="/plans", tags=["plans"])
 

@@ -27,6 +27,19 @@ from service.api.routes.missions import (
     rally_of,
     render,
 )
+from service.replan.standing import (
+    EndpointOffTileError,
+    NoTerrainError,
+    Revision,
+    RunRecord,
+    StandingMission,
+    StandingStore,
+    check_on_tile,
+    newest_terrain_for,
+    plan_create,
+    queue_revision,
+    settle,
+)
 from service.schemas import (
     Bounds,
     ChangeReportPublic,
@@ -47,20 +60,7 @@ from service.schemas import (
     UploadPublic,
     normalise_plan,
 )
-from service.standing import (
-    EndpointOffTileError,
-    NoTerrainError,
-    Revision,
-    RunRecord,
-    StandingMission,
-    StandingStore,
-    check_on_tile,
-    newest_terrain_for,
-    plan_create,
-    queue_revision,
-    settle,
-)
-from service.store import Store
+from service.storage.store import Store
 
 router = APIRouter(tags=["standing"])
 

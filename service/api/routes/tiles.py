@@ -2,23 +2,18 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
-import time
-from pathlib import PurePath
 from typing import Annotated, Any
 
 import anyio.to_thread
 from fastapi import APIRouter, Query, Request, Response
 from starlette.datastructures import UploadFile
 
-from planner import read_terrain
-from planner.terrain import describe
 from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.jobs import FeatureSpec, WorkerLimits, run_features
 from service.schemas import TileList, TilePublic, tile_public
-from service.store import Store, TileRecord
+from service.work.decode import UploadSpec, describe_upload
+from service.work.tiles import store_tile, tile_identity, upload_options
+from service.work.worker import FeatureSpec, WorkerLimits, run_features
 
 router = APIRouter(prefix="/tiles", tags=["tiles"])
 
@@ -48,60 +43,6 @@ _UPLOAD_BODY: dict[str, Any] = {
 }
 
 
-def ingest_tile(
-    store: Store,
-    data: bytes,
-    *,
-    name: str | None,
-    crs: str | None,
-    prj: str | None,
-    vertical_datum: str | None,
-    max_cells: int,
-    operator: str | None,
-) -> tuple[TileRecord, bool]:
-    """Decode and describe a terrain file, then store it unless the same tile exists.
-
-    The id hashes the bytes and every option that changes how they are read (the CRS,
-    the ``.prj``, the datum, the file suffix; an SRTM tile's whole name, which places
-    it), so the same file uploaded twice is one tile.
-    """
-    content_sha256 = hashlib.sha256(data).hexdigest()
-    suffix = PurePath(name).suffix.lower() if name else ""
-    read_key = {
-        "name": name if suffix == ".hgt" else suffix,
-        "crs": crs,
-        "prj": prj,
-        "vertical_datum": vertical_datum,
-    }
-    tile_id = hashlib.sha256(
-        json.dumps([content_sha256, read_key], sort_keys=True).encode()
-    ).hexdigest()[:32]
-    existing = store.get_tile(tile_id)
-    if existing is not None:
-        return existing, False
-    terrain = read_terrain(
-        data, name=name, crs=crs, prj=prj, vertical_datum=vertical_datum, max_cells=max_cells
-    )
-    if terrain.georef is None:
-        raise ApiError(422, "missing_crs", "the terrain has no georeference; give crs")
-    metadata = describe(terrain)
-    metadata["frame"] = {
-        "lon0_deg": terrain.georef.frame.lon0_deg,
-        "lat0_deg": terrain.georef.frame.lat0_deg,
-    }
-    record = TileRecord(
-        id=tile_id,
-        content_sha256=content_sha256,
-        name=name or f"tile-{tile_id[:8]}",
-        read_options={"name": name, "crs": crs, "prj": prj, "vertical_datum": vertical_datum},
-        metadata=metadata,
-        size_bytes=len(data),
-        created_at=time.time(),
-        created_by=operator,
-    )
-    return store.put_tile(record, data)
-
-
 async def _form_value(value: Any) -> str | None:
     if value is None:
         return None
@@ -115,7 +56,7 @@ async def _form_value(value: Any) -> str | None:
     status_code=201,
     responses={
         200: {"description": "The same tile was uploaded before", "model": TilePublic},
-        **problem_responses(413),
+        **problem_responses(413, 503, 504),
     },
     openapi_extra=_UPLOAD_BODY,
 )
@@ -124,6 +65,7 @@ async def upload(
     response: Response,
     store: StoreDep,
     settings: SettingsDep,
+    jobs: JobsDep,
     operator: OperatorDep,
     name: Annotated[
         str | None, Query(max_length=255, description="file name; its suffix picks the format")
@@ -149,18 +91,24 @@ async def upload(
         data = await request.body()
     if not data:
         raise ApiError(422, "corrupt_file", "the request body is empty: send the terrain file")
-    tile, created = await anyio.to_thread.run_sync(
-        lambda: ingest_tile(
-            store,
-            data,
-            name=name,
-            crs=crs,
-            prj=prj,
-            vertical_datum=vertical_datum,
+    options = upload_options(name=name, crs=crs, prj=prj, vertical_datum=vertical_datum)
+    tile_id, _ = await anyio.to_thread.run_sync(tile_identity, data, options)  # hashing MBs
+    existing = await anyio.to_thread.run_sync(store.get_tile, tile_id)
+    if existing is not None:
+        tile, created = existing, False
+    else:
+        # Decoding can take seconds and gigabytes: the decode worker does it under the
+        # memory limit, so the API process keeps answering (``/v1/health`` included).
+        spec = UploadSpec(
+            data=data,
+            options=options,
             max_cells=settings.max_dem_cells,
-            operator=operator,
+            memory_limit_bytes=settings.plan_memory_mb * 2**20,
         )
-    )
+        metadata = await jobs.decode(describe_upload, spec, timeout_s=settings.decode_timeout_s)
+        tile, created = await anyio.to_thread.run_sync(
+            lambda: store_tile(store, data, options, metadata, operator=operator)
+        )
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"/v1/tiles/{tile.id}"
     return tile_public(tile)

@@ -15,6 +15,7 @@ from fastapi.responses import FileResponse, JSONResponse
 
 from mavlink import PROFILES
 from service.api.errors import NotFoundError
+from service.schemas import tactics_public
 
 router = APIRouter(include_in_schema=False)
 
@@ -64,9 +65,6 @@ def config(request: Request) -> JSONResponse:
                 {"name": name, "description": profile.description}
                 for name, profile in PROFILES.items()
             ],
-            "tactics": [
-                {"name": "covert", "description": "keep to the valleys, off the ridges"},
-                {"name": "surveil", "description": "keep to the ridges (surveillance)"},
-            ],
+            "tactics": tactics_public().model_dump(mode="json")["items"],
         }
     )

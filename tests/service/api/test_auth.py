@@ -36,7 +36,7 @@ def test_the_operator_is_recorded(tmp_path, client_for, crest_tif) -> None:
         headers={"Authorization": "Bearer " + "n" * 20},
     )  # fmt: skip
     assert response.status_code == 201
-    from service.store import Store
+    from service.storage.store import Store
 
     store = Store(tmp_path / "ridgevalley.sqlite3")
     assert store.get_tile(response.json()["id"]).created_by == "night"

@@ -10,7 +10,7 @@ from starlette.testclient import TestClient
 
 from mavlink.plan_file import read_plan
 from mavlink.qgc_wpl import read_qgc_wpl
-from service.codec import mission_from_dict
+from service.storage.codec import mission_from_dict
 from tests.service.conftest import local_lonlat, upload, wait_for
 
 pytestmark = pytest.mark.timeout(240)
@@ -92,7 +92,7 @@ def test_stored_mission_round_trips(shared_client: TestClient, demo_bytes: bytes
         [-84.3, -84.29, -84.28], [36.5, 36.51, 36.5], [400.0, 420.0, 410.0],
         profile="px4-multicopter", options=MissionOptions(vertical_datum="EGM96 geoid"),
     )  # fmt: skip
-    from service.codec import mission_to_dict
+    from service.storage.codec import mission_to_dict
 
     again = mission_from_dict(mission_to_dict(mission))
     assert same(again.items, mission.items)

@@ -109,8 +109,8 @@ def test_upload_to_the_simulated_autopilot(
     assert report["home_position_from_vehicle"] is True  # ArduPilot keeps its own home
     assert report["items"] == plan["result"]["mission"]["items"] == len(sim.mission)
 
-    from service.codec import mission_from_dict
-    from service.store import Store
+    from service.storage.codec import mission_from_dict
+    from service.storage.store import Store
 
     # What the vehicle holds is what the service stored (at wire precision).
     store = Store(client.app.state.settings.database_path)

@@ -23,7 +23,6 @@ import io
 import math
 import textwrap
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,16 +39,15 @@ from scipy.ndimage import gaussian_filter, map_coordinates
 
 from mavlink import Command, Frame
 from planner.pipeline import TerrainModel
-from planner.pipeline_types import PlannedPath, PlanRequest, Tactic
+from planner.pipeline_types import PlannedPath, PlanRequest
+from planner.tactics import tactic_spec
 from planner.types import FloatArray, Mesh, Terrain, fill_nodata
 from planner.visibility import RouteExposure
-from service.files import atomic_write
 
-# Colours: ridges red and valleys blue as in the paper's figures; the path yellow with a
-# black casing, the one colour that reads on every part of the elevation ramp and on white.
+# Colours: ridges red and valleys blue as in the paper's figures; the path in its tactic's
+# colour (planner.tactics) with a black casing, so it reads on the ramp and on white.
 RIDGE_COLOUR = "#d7191c"
 VALLEY_COLOUR = "#1f5fd6"
-PATH_COLOUR = "#ffd60a"
 PATH_CASING = "#111111"
 START_COLOUR = "#00c853"
 GOAL_COLOUR = "#ffffff"
@@ -89,11 +87,6 @@ ELEVATION_CMAP = LinearSegmentedColormap.from_list(
 
 MAP_MAX_PX = 900
 """Longest side of the rendered hillshade, pixels: big tiles are downsampled to this."""
-
-TACTIC_TEXT = {
-    Tactic.COVERT: "covert: keep to the valleys, off the ridges",
-    Tactic.SURVEIL: "surveillance: keep to the ridges",
-}
 
 
 @dataclass(frozen=True)
@@ -303,8 +296,8 @@ def _exposed_km(exposure: RouteExposure | None) -> list[tuple[float, float]]:
 def _figures_text(path: PlannedPath, request: PlanRequest) -> str:
     """Return the report's key figures as a small fixed-width table."""
     r = path.report
-    covert = request.tactic is Tactic.COVERT
-    avoided, sought = ("ridges", "valleys") if covert else ("valleys", "ridges")
+    spec = tactic_spec(request.tactic)
+    avoided, sought = spec.avoids, spec.seeks
 
     def dist(v: float | None) -> str:
         return f"{v:,.0f} m" if v is not None and np.isfinite(v) else f"no {avoided}"
@@ -411,6 +404,7 @@ def preview_figure(
     Figure
         On its own Agg canvas (no pyplot state).
     """
+    path_colour = tactic_spec(request.tactic).path_colour
     mesh = model.mesh
     grid = elevation_grid(mesh)
     rgba = shade(grid)
@@ -467,7 +461,7 @@ def preview_figure(
     xy_km = path.xyz_m[:, :2] / 1000
     ax.plot(
         *xy_km.T,
-        color=PATH_COLOUR,
+        color=path_colour,
         lw=3.0,
         solid_capstyle="round",
         zorder=5,
@@ -534,7 +528,8 @@ def preview_figure(
     ) + (_fallback_note(path.fallback_reason) if path.fallback_reason else "")
     head = title or "Planned route"
     fig.suptitle(
-        f"{head}\n{TACTIC_TEXT[request.tactic]}  ·  {path.report.length_m / 1000:.2f} km  ·  "
+        f"{head}\n{request.tactic.value}: {tactic_spec(request.tactic).summary}  ·  "
+        f"{path.report.length_m / 1000:.2f} km  ·  "
         f"{method}",
         x=0.055,
         ha="left",
@@ -549,7 +544,7 @@ def preview_figure(
         Line2D(
             [],
             [],
-            color=PATH_COLOUR,
+            color=path_colour,
             lw=3.0,
             path_effects=_cased(3.0),
             label=f"path ({request.tactic.value})",
@@ -580,7 +575,7 @@ def preview_figure(
             Line2D(
                 [],
                 [],
-                color=PATH_COLOUR,
+                color=path_colour,
                 lw=3.0,
                 path_effects=[Stroke(linewidth=9.0, foreground=EXPOSED_COLOUR), Normal()],
                 label=f"path seen by {who}",
@@ -649,7 +644,7 @@ def preview_figure(
 
     # -- profile -------------------------------------------------------------------------
     d_km, z_m = _profile(path.xyz_m)
-    prof.fill_between(d_km, z_m, float(np.min(z_m)) - 1e6, color=PATH_COLOUR, alpha=0.18, lw=0)
+    prof.fill_between(d_km, z_m, float(np.min(z_m)) - 1e6, color=path_colour, alpha=0.18, lw=0)
     if straight is not None and len(straight) > 1:
         prof.plot(
             *_profile(straight),
@@ -666,7 +661,7 @@ def preview_figure(
             ls=(0, (1.2, 1.6)),
             label="shortest path",
         )
-    prof.plot(d_km, z_m, color=PATH_COLOUR, lw=2.4, path_effects=_cased(2.4), label="path")
+    prof.plot(d_km, z_m, color=path_colour, lw=2.4, path_effects=_cased(2.4), label="path")
     if flight is not None:
         prof.plot(d_km, z_m + flight.clearance_m, color=CLEARANCE_COLOUR, lw=1.0, ls=(0, (2, 2)),
                   label=f"terrain + {flight.clearance_m:g} m")  # fmt: skip
@@ -859,25 +854,6 @@ def flight_profile(
         flown[lo : lo + 2048] = alt_a[leg] + tt * (alt_b[leg] - alt_a[leg])
     asked = first.profile.default_clearance_m if clearance_m is None else clearance_m
     return FlightProfile(altitude_m=flown, clearance_m=float(asked))
-
-
-def write_preview(
-    out: Path,
-    model: TerrainModel,
-    path: PlannedPath,
-    request: PlanRequest,
-    *,
-    title: str | None = None,
-    flight: FlightProfile | None = None,
-    rally_xy_m: np.ndarray | None = None,
-) -> Path:
-    """Render the preview of a plan and write it to `out` atomically; return `out`."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    picture = render_preview(
-        model, path, request, title=title, flight=flight, rally_xy_m=rally_xy_m
-    )
-    atomic_write(out, picture)
-    return out
 
 
 # =========================================================================================

@@ -2,7 +2,7 @@
 
 Settings come from the environment (``RIDGEVALLEY_*``), an optional TOML file
 (``--config``) and these options, the options winning. Also runnable on its own as
-``python -m service.cli_serve``.
+``python -m service.cli.serve``.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def register(subparsers: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``serve`` on its own (``python -m service.cli_serve``)."""
+    """Run ``serve`` on its own (``python -m service.cli.serve``)."""
     parser = argparse.ArgumentParser(
         prog="ridgevalley serve",
         epilog=settings_help(),

@@ -10,7 +10,7 @@ loop :func:`replan_loop`):
    (recorded with its error code, moved to ``quarantine/`` beside an ``.error.txt``)
    and the others go on;
 4. registers every tile not yet known as a terrain version (API uploads included);
-5. for each standing mission, lets geography decide (``service.standing.decide``)
+5. for each standing mission, lets geography decide (``service.replan.standing.decide``)
    whether newer terrain supersedes its current tile, and queues the new revision;
 6. waits for the plans, on the service's pool (``serve``) or on a pool of its own
    (``--once``) that claims only plans of pending revisions, and settles each revision
@@ -18,17 +18,19 @@ loop :func:`replan_loop`):
 7. posts the settled revisions to the operator's webhook, if one is configured.
 
 Every step can be repeated: running twice changes nothing the second time, and a run
-killed anywhere is completed by the next one (see ``service.standing``).
+killed anywhere is completed by the next one (see ``service.replan.standing``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import hashlib
 import json
 import logging
 import secrets
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -39,8 +41,7 @@ from typing import Any, ClassVar
 
 from planner import PlannerError
 from service.config import Settings
-from service.jobs import JobRunner
-from service.standing import (
+from service.replan.standing import (
     REPLAN_LOCK,
     InboxFile,
     Revision,
@@ -49,7 +50,10 @@ from service.standing import (
     queue_revision,
     settle,
 )
-from service.store import PlanRecord, Store
+from service.storage.store import PlanRecord, Store
+from service.work.decode import UploadSpec, describe_upload
+from service.work.runner import JobRunner, RunnerClosedError, ServiceBusyError
+from service.work.tiles import Describe, ingest_tile
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +81,7 @@ class WebhookError(Exception):
 class ReplanQueueStore(Store):
     """A store whose job queue is only the plans of pending standing revisions.
 
-    ``replan --once`` runs its own :class:`~service.jobs.JobRunner` on this store, so
+    ``replan --once`` runs its own :class:`~service.work.runner.JobRunner` on this store, so
     that it never claims (or, when it stops, re-queues) plans of the running service:
     its recovery re-queues only the plans it claimed itself and orphans of dead workers.
     """
@@ -162,27 +166,50 @@ def _sidecar_options(path: Path) -> dict[str, str | None]:
 
 def _error_code(exc: Exception) -> str:
     code = getattr(exc, "code", None)
-    return code if isinstance(code, str) else "internal"
+    if isinstance(code, str):
+        return code
+    return "timeout" if isinstance(exc, TimeoutError) else "internal"
 
 
 def _error_detail(exc: Exception) -> str:
-    detail = getattr(exc, "detail", None)  # ApiError keeps its message there
+    detail = getattr(exc, "detail", None)  # an HTTP error keeps its message there
     return str(detail if isinstance(detail, str) else exc) or type(exc).__name__
 
 
-def scan_inbox(standing: StandingStore, inbox: Path, *, max_cells: int) -> dict[str, Any]:
+_NOT_THE_FILE = (
+    ServiceBusyError,
+    RunnerClosedError,
+    asyncio.CancelledError,
+    concurrent.futures.CancelledError,
+)
+"""Failures that say nothing about the file (the service was busy or stopping): a file
+that meets one stays in the inbox for the next run instead of being quarantined."""
+
+
+def scan_inbox(
+    standing: StandingStore,
+    inbox: Path,
+    *,
+    max_cells: int,
+    describe: Describe | None = None,
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
     """Ingest the inbox's new terrain files; quarantine those that fail to load.
 
     A file is known by its bytes (sha256): one seen before is only moved out of the
     way again. Each file is handled on its own, so no failure stops the others.
+    `describe` decodes a file (see :func:`service.work.tiles.ingest_tile`). A file the
+    service could not decode because it was busy or stopping stays for the next run
+    (listed in ``deferred``); once `stop` is set, the scan ends before the next file.
     """
-    from service.api.routes.tiles import ingest_tile  # the API's own ingest, not a copy
-
     out: dict[str, Any] = {"ingested": [], "quarantined": [], "known": 0}
     if not inbox.is_dir():
         out["error"] = f"inbox {inbox} is not a folder"
         return out
     for path in sorted(p for p in inbox.iterdir() if p.is_file() and not _ignored(p)):
+        if stop is not None and stop.is_set():
+            out.setdefault("deferred", []).append(path.name)
+            continue
         try:
             data = path.read_bytes()
         except OSError as exc:  # vanished or unreadable: try again next run
@@ -207,7 +234,11 @@ def scan_inbox(standing: StandingStore, inbox: Path, *, max_cells: int) -> dict[
                 vertical_datum=options["vertical_datum"],
                 max_cells=max_cells,
                 operator="inbox",
+                describe=describe,
             )
+        except _NOT_THE_FILE:
+            out.setdefault("deferred", []).append(path.name)
+            continue
         except Exception as exc:  # any failure to load quarantines this file only
             entry = InboxFile(
                 sha256=sha,
@@ -310,13 +341,22 @@ def _notify(
 
 
 def _prepare(
-    standing: StandingStore, settings: Settings, run_id: str, report: dict[str, Any]
+    standing: StandingStore,
+    settings: Settings,
+    run_id: str,
+    report: dict[str, Any],
+    describe: Describe | None = None,
+    stop: threading.Event | None = None,
 ) -> None:
     """Run steps 2-5 of a run (blocking; runs in a thread)."""
     report["recovered_plans"] = standing.recover_orphans()
     if settings.terrain_inbox is not None:
         report["inbox"] = scan_inbox(
-            standing, settings.terrain_inbox, max_cells=settings.max_dem_cells
+            standing,
+            settings.terrain_inbox,
+            max_cells=settings.max_dem_cells,
+            describe=describe,
+            stop=stop,
         )
     registered = []
     for tile in standing.unregistered_tiles():
@@ -400,6 +440,28 @@ async def _wait(
         await asyncio.sleep(settings.poll_interval_s)
 
 
+def _decode_worker(jobs: JobRunner, settings: Settings) -> Describe:
+    """Return a blocking `describe` that runs in the service's decode worker.
+
+    Called from ``_prepare``'s thread, it hands the job to the event loop and waits, so
+    an inbox file inside ``serve`` is decoded where uploads are: off the API process.
+    """
+    loop = asyncio.get_running_loop()
+
+    def describe(data: bytes, options: dict[str, str | None]) -> dict[str, Any]:
+        spec = UploadSpec(
+            data=data,
+            options=options,
+            max_cells=settings.max_dem_cells,
+            memory_limit_bytes=settings.plan_memory_mb * 2**20,
+        )
+        job = jobs.decode(describe_upload, spec, timeout_s=settings.decode_timeout_s)
+        result: dict[str, Any] = asyncio.run_coroutine_threadsafe(job, loop).result()
+        return result
+
+    return describe
+
+
 async def run_once(
     settings: Settings, store: Store, *, jobs: JobRunner | None = None
 ) -> dict[str, Any]:
@@ -439,7 +501,12 @@ async def run_once(
     heartbeat = asyncio.create_task(_heartbeat(standing, holder, lease_s, lost))
     status = "failed"
     try:
-        await asyncio.to_thread(_prepare, standing, settings, run.id, report)
+        describe = None if jobs is None else _decode_worker(jobs, settings)
+        stop = threading.Event()  # a cancelled run's thread goes on: tell it to stop
+        try:
+            await asyncio.to_thread(_prepare, standing, settings, run.id, report, describe, stop)
+        finally:
+            stop.set()
         if lost.is_set():
             raise LockLost("another runner took the re-plan lock")
         complete = True

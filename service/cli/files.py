@@ -1,4 +1,7 @@
-"""Terrain and mesh files on disk: the filesystem side of `planner.read_terrain`."""
+"""Files on disk for the CLI: terrain in, meshes and pictures out, every write atomic.
+
+Reading is the filesystem side of `planner.read_terrain`.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +14,10 @@ from typing import ClassVar
 import numpy as np
 
 from planner import Mesh, Terrain, read_terrain
+from planner.pipeline import TerrainModel
+from planner.pipeline_types import PlannedPath, PlanRequest
 from planner.terrain import DEFAULT_MAX_CELLS
+from service.render.preview import FlightProfile, render_preview
 
 
 class FileInputError(Exception):
@@ -164,3 +170,22 @@ def atomic_write(path: Path, data: bytes) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_preview(
+    out: Path,
+    model: TerrainModel,
+    path: PlannedPath,
+    request: PlanRequest,
+    *,
+    title: str | None = None,
+    flight: FlightProfile | None = None,
+    rally_xy_m: np.ndarray | None = None,
+) -> Path:
+    """Render the preview of a plan and write it to `out` atomically; return `out`."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    picture = render_preview(
+        model, path, request, title=title, flight=flight, rally_xy_m=rally_xy_m
+    )
+    atomic_write(out, picture)
+    return out

@@ -5,7 +5,7 @@ when ``replan_interval_s`` is set. Settings come from the environment, ``--confi
 and these options, like ``serve``. Exit status: 0 when the run finished (or another
 runner held the lock, so there was nothing to do), 4 when plans were still pending at
 ``replan_timeout_s`` (the next run settles them), 1 when the run failed, 2 for bad
-settings. Also runnable as ``python -m service.cli_replan``.
+settings. Also runnable as ``python -m service.cli.replan``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from service.config import Settings, SettingsError, load_settings, settings_help
-from service.store import Store
+from service.storage.store import Store
 
 EXIT = {"done": 0, "locked": 0, "incomplete": 4, "failed": 1, "interrupted": 1}
 
@@ -80,7 +80,7 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
 
 def cmd_replan(args: argparse.Namespace) -> int:
     """Run the re-plan job once and print what it did."""
-    from service.replan import run_once
+    from service.replan.loop import run_once
 
     if not args.once:
         raise SettingsError(
@@ -123,7 +123,7 @@ def register(subparsers: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``replan`` on its own (``python -m service.cli_replan``)."""
+    """Run ``replan`` on its own (``python -m service.cli.replan``)."""
     import logging
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

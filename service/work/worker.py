@@ -1,77 +1,51 @@
-"""Durable plan jobs: SQLite is the queue, worker processes do the planning.
+"""Worker-process entry points: plan, feature-line and preview jobs, run in a pool process.
 
-API process (:class:`JobRunner`)
-    A dispatcher task claims queued plans from the database (``BEGIN IMMEDIATE``, so two
-    claimers never take the same plan) and submits each to a free *slot*. A slot is a
-    ``concurrent.futures.ProcessPoolExecutor`` with one worker process: with one process
-    per executor, a worker that dies (``kill -9``, the kernel's OOM killer) breaks only
-    its own executor, so the runner knows exactly which plan it was running. That plan
-    is queued again, or failed with ``worker_lost`` after ``max_attempts`` tries, and the
-    slot gets a fresh executor. The event loop only awaits futures
-    (``asyncio.wrap_future``); it never plans.
+:func:`run_plan` (module-level so it pickles) opens its own
+:class:`~service.storage.store.Store` on the same file (WAL), records its pid, builds
+``should_stop`` from the plan's deadline, applies the per-plan memory limit
+(``RLIMIT_AS``), runs the cached stages and ``plan_path``, builds the mission, and writes
+the result or the planner's error code itself, under its lease. A plan that overruns its
+time is stopped cooperatively (``PlanningTimeout``); the runner
+(:mod:`service.work.runner`) kills it if it does not stop within ``hard_kill_grace_s``.
 
-Worker process (:func:`run_plan`, module-level so it pickles)
-    Opens its own :class:`~service.store.Store` on the same file (WAL), records its pid,
-    builds ``should_stop`` from the plan's deadline, applies the per-plan memory limit
-    (``RLIMIT_AS``), runs the cached stages and ``plan_path``, builds the mission, and
-    writes the result or the planner's error code itself, under its lease. A plan that
-    overruns its time is stopped cooperatively (``PlanningTimeout``) and, if it does not
-    stop within ``hard_kill_grace_s``, its process is killed.
-
-Durability: a plan's state lives only in SQLite. A restarted service queues again every
-plan left ``running`` (:meth:`Store.recover_interrupted`); an orphaned worker of the old
-process loses its lease and can no longer write. Identical requests share one plan row
-(``Store.create_plan``), so the same request twice plans once.
+A worker keeps a few terrain models (``worker_models``) between jobs, so the next plan on
+the same tile skips the mesh, the features and the fields.
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import functools
 import gc
 import json
 import logging
-import multiprocessing
 import os
 import resource
-import secrets
 import signal
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from mavlink import MissionError
-from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout, Terrain, read_terrain
+from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout
 from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
-from planner.pipeline_types import Tactic
+from planner.tactics import tactic_spec
 from service import schemas
-from service.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
-from service.codec import item_to_dict, mission_to_dict
 from service.config import Settings
 from service.route_missions import vehicle_products
-from service.store import PlanRecord, PlanResult, Store, TileRecord
+from service.storage.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
+from service.storage.codec import item_to_dict, mission_to_dict
+from service.storage.store import PlanRecord, PlanResult, Store, TileRecord
+from service.work.tiles import TileGoneError, decode_tile
 
 log = logging.getLogger(__name__)
-
-T = TypeVar("T")
-
-RETRYABLE_CODES = ("worker_lost", "internal", "cancelled")
-"""Failure codes that say nothing about the request: posting it again plans again."""
-
-
-# =========================================================================================
-# Worker side
-# =========================================================================================
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -225,30 +199,6 @@ class ProgressTracker:
                 entry["state"] = "failed"
 
 
-def _load_terrain(store: Store, tile: TileRecord, max_cells: int) -> Callable[[], Terrain | Mesh]:
-    def load() -> Terrain | Mesh:
-        data = store.tile_data(tile.id)
-        if data is None:
-            raise TileGoneError(f"tile {tile.id} was deleted")
-        options = tile.read_options
-        return read_terrain(
-            data,
-            name=options.get("name"),
-            crs=options.get("crs"),
-            prj=options.get("prj"),
-            vertical_datum=options.get("vertical_datum"),
-            max_cells=max_cells,
-        )
-
-    return load
-
-
-class TileGoneError(PlannerError):
-    """The plan's tile no longer exists."""
-
-    code = "tile_not_found"
-
-
 def _model(
     store: Store,
     tile: TileRecord,
@@ -272,7 +222,7 @@ def _model(
     model = prepare_model_cached(
         StageCache(store),
         tile_id=tile.id,
-        load_terrain=_load_terrain(store, tile, max_cells),
+        load_terrain=functools.partial(decode_tile, store, tile, max_cells=max_cells),
         mesh_params=mesh_params,
         feature_params=feature_params,
         progress=progress,
@@ -354,7 +304,7 @@ def _plan(
     )
     if tracker.lost:
         raise LeaseLost
-    if request.observers and request.tactic is Tactic.COVERT and request.exposure.weight > 0:
+    if request.observers and tactic_spec(request.tactic).hides and request.exposure.weight > 0:
         tracker("viewsheds", "running", 0.0)
         load_viewsheds(
             StageCache(store),
@@ -464,7 +414,9 @@ def _features(spec: FeatureSpec) -> str:
         else:
             cache = StageCache(store)
             # decoded at most once, though both stages below may need it
-            load = functools.cache(_load_terrain(store, tile, spec.max_dem_cells))
+            load = functools.cache(
+                functools.partial(decode_tile, store, tile, max_cells=spec.max_dem_cells)
+            )
             from planner import build_mesh
             from planner.features import extract_features
             from planner.types import FeatureLines
@@ -486,251 +438,3 @@ def _features(spec: FeatureSpec) -> str:
             raise TileGoneError("the tile has no georeference")
         document = features_geojson(features, georef.frame.to_lonlat)
     return json.dumps(document, allow_nan=False, separators=(",", ":"))
-
-
-# =========================================================================================
-# API-process side
-# =========================================================================================
-
-
-def _context() -> multiprocessing.context.BaseContext:
-    # forkserver, not fork: the API process runs threads (uvicorn, anyio), and forking a
-    # threaded process can copy held locks into the child. The preload makes the fork
-    # server import the planner once, so a new worker starts in milliseconds.
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["service.jobs"])
-    return ctx
-
-
-class Slot:
-    """One worker process, as a one-process ``ProcessPoolExecutor``."""
-
-    def __init__(self, index: int) -> None:
-        self.index = index
-        self.executor = self._new()
-        self.plan_id: str | None = None
-
-    @staticmethod
-    def _new() -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            max_workers=1,
-            mp_context=_context(),
-            initializer=_worker_init,
-            initargs=(os.getpid(),),
-        )
-
-    def pids(self) -> list[int]:
-        """Process ids of the slot's worker (empty before its first task)."""
-        # `_processes` is private but stable since 3.2; it is the only way to the pid.
-        processes = getattr(self.executor, "_processes", None) or {}
-        return [int(pid) for pid in processes]
-
-    def kill(self) -> None:
-        """Kill the worker process (its future then fails with BrokenProcessPool)."""
-        for pid in self.pids():
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-
-    def reset(self) -> None:
-        """Replace a broken executor by a fresh one."""
-        self.executor.shutdown(wait=False, cancel_futures=True)
-        self.executor = self._new()
-
-    def shutdown(self) -> None:
-        """Stop the worker now, whatever it is doing."""
-        self.kill()
-        self.executor.shutdown(wait=False, cancel_futures=True)
-
-
-class JobRunner:
-    """Runs queued plans from the database on a pool of worker processes.
-
-    Use as an async context manager inside the app's lifespan::
-
-        async with JobRunner(settings, store) as jobs:
-            ...
-    """
-
-    def __init__(self, settings: Settings, store: Store) -> None:
-        self.settings = settings
-        self.store = store
-        self._slots: list[Slot] = []
-        self._free: asyncio.Queue[Slot] = asyncio.Queue()
-        self._wake = asyncio.Event()
-        self._tasks: set[asyncio.Task[None]] = set()
-        self._dispatcher: asyncio.Task[None] | None = None
-        self._running: dict[str, str] = {}  # plan id -> lease
-        self._loop: asyncio.AbstractEventLoop | None = None
-
-    async def __aenter__(self) -> JobRunner:
-        self._loop = asyncio.get_running_loop()
-        requeued = await asyncio.to_thread(self.store.recover_interrupted)
-        if requeued:
-            log.warning("re-queued %d plan(s) interrupted by the last shutdown", len(requeued))
-        for index in range(self.settings.workers):
-            slot = Slot(index)
-            self._slots.append(slot)
-            self._free.put_nowait(slot)
-        self._dispatcher = asyncio.create_task(self._dispatch(), name="ridgevalley-dispatcher")
-        return self
-
-    async def __aexit__(self, *exc_info: object) -> None:
-        if self._dispatcher is not None:
-            self._dispatcher.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._dispatcher
-        # Cancel the attempts first, so that killing their workers is not taken for a crash.
-        tasks = list(self._tasks)
-        for task in tasks:
-            task.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        for slot in self._slots:
-            slot.shutdown()
-        # The plans we were running go back to the queue for the next start.
-        await asyncio.to_thread(self.store.recover_interrupted)
-
-    # -- public ------------------------------------------------------------------------
-
-    def notify(self) -> None:
-        """Wake the dispatcher: a plan was queued (callable from any thread)."""
-        if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._wake.set)
-
-    @property
-    def workers(self) -> int:
-        """Number of worker slots."""
-        return len(self._slots)
-
-    @property
-    def busy(self) -> int:
-        """Slots running something now."""
-        return len(self._slots) - self._free.qsize()
-
-    async def call(self, fn: Callable[[T], Any], spec: T, *, timeout_s: float) -> Any:
-        """Run ``fn(spec)`` in a worker process (waiting for a free slot) and return its result.
-
-        Raises
-        ------
-        TimeoutError
-            If it takes longer than `timeout_s` (the worker is then killed).
-        """
-        slot = await self._free.get()
-        killed = False
-        try:
-            future = _submit(slot, fn, spec)
-            try:
-                return await asyncio.wait_for(asyncio.wrap_future(future), timeout_s)
-            except TimeoutError:
-                slot.kill()
-                killed = True
-                raise
-            except BrokenProcessPool as exc:
-                raise WorkerLostError("the worker process died") from exc
-        finally:
-            if killed or _broken(slot):
-                slot.reset()
-            self._free.put_nowait(slot)
-
-    # -- dispatching -------------------------------------------------------------------
-
-    async def _dispatch(self) -> None:
-        while True:
-            slot = await self._free.get()
-            lease = secrets.token_hex(16)
-            try:
-                plan = await asyncio.to_thread(self.store.claim_next, lease)
-            except Exception:
-                log.exception("claiming a plan failed")
-                plan = None
-            if plan is None:
-                self._free.put_nowait(slot)
-                self._wake.clear()
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), self.settings.poll_interval_s)
-                continue
-            task = asyncio.create_task(self._run(slot, plan, lease))
-            self._tasks.add(task)
-            task.add_done_callback(self._tasks.discard)
-
-    def _spec(self, plan: PlanRecord, lease: str) -> JobSpec:
-        return JobSpec(plan_id=plan.id, lease=lease, **WorkerLimits.of(self.settings))
-
-    def cancel(self, plan_id: str) -> bool:
-        """Kill the worker computing `plan_id` (after the store cancelled it); True if one was.
-
-        Its slot gets a fresh worker at once; the killed attempt's lease is already gone, so
-        nothing it did is stored.
-        """
-        for slot in self._slots:
-            if slot.plan_id == plan_id:
-                slot.kill()
-                return True
-        return False
-
-    async def _run(self, slot: Slot, plan: PlanRecord, lease: str) -> None:
-        s = self.settings
-        slot.plan_id = plan.id
-        self._running[plan.id] = lease
-        killed = False
-        try:
-            future: Future[str] = _submit(slot, run_plan, self._spec(plan, lease))
-            try:
-                status = await asyncio.wait_for(
-                    asyncio.wrap_future(future), s.plan_timeout_s + s.hard_kill_grace_s
-                )
-                log.info("plan %s: %s", plan.id, status)
-            except TimeoutError:
-                # The worker ignored its deadline (stuck in one long call): fail, then kill.
-                await asyncio.to_thread(
-                    self.store.finish_failed,
-                    plan.id,
-                    lease,
-                    "timeout",
-                    f"the plan overran its time limit of {s.plan_timeout_s:g} s and was stopped",
-                )
-                slot.kill()
-                killed = True
-            except BrokenProcessPool:
-                status_after = await asyncio.to_thread(
-                    self.store.worker_lost,
-                    plan.id,
-                    lease,
-                    max_attempts=s.max_attempts,
-                    code="worker_lost",
-                    detail=(
-                        f"the worker process died {s.max_attempts} time(s) while planning "
-                        "(killed, or out of memory); giving up"
-                    ),
-                )
-                log.warning("plan %s: worker process died; plan is now %s", plan.id, status_after)
-                self.notify()
-            except Exception:
-                log.exception("plan %s: unexpected failure in the runner", plan.id)
-                await asyncio.to_thread(
-                    self.store.finish_failed, plan.id, lease, "internal", "the job runner failed"
-                )
-        finally:
-            self._running.pop(plan.id, None)
-            slot.plan_id = None
-            if killed or _broken(slot):
-                slot.reset()
-            self._free.put_nowait(slot)
-
-
-class WorkerLostError(Exception):
-    """A worker process died while computing a synchronous request."""
-
-    code = "worker_lost"
-
-
-def _broken(slot: Slot) -> bool:
-    return bool(getattr(slot.executor, "_broken", False))
-
-
-def _submit(slot: Slot, fn: Callable[[T], Any], spec: T) -> Future[Any]:
-    """Submit to the slot, replacing its executor first if its worker has died meanwhile."""
-    try:
-        return slot.executor.submit(fn, spec)
-    except (BrokenProcessPool, RuntimeError):
-        slot.reset()
-        return slot.executor.submit(fn, spec)

@@ -18,10 +18,16 @@ from mavlink import get_profile
 from planner import MeshParams, build_mesh, describe
 from planner.params import SearchParams, vehicle_max_slope_deg
 from planner.pipeline import prepare_terrain
-from planner.pipeline_types import Method, PlanRequest, Tactic
+from planner.pipeline_types import Method, PlanRequest
+from planner.tactics import DEFAULT_TACTIC, Tactic, tactic_help
 from planner.terrain import DEFAULT_MAX_CELLS
-from service import cli_features, cli_mission, cli_plan, cli_replan, cli_serve
-from service.cli_plan import (
+from service.cli import features as cli_features
+from service.cli import mission as cli_mission
+from service.cli import plan as cli_plan
+from service.cli import replan as cli_replan
+from service.cli import serve as cli_serve
+from service.cli.files import DemoDEM, load_terrain, write_mesh
+from service.cli.plan import (
     add_exposure_options,
     exposure_params,
     parse_observer,
@@ -29,8 +35,7 @@ from service.cli_plan import (
     read_observers,
     run_plan,
 )
-from service.files import DemoDEM, load_terrain, write_mesh
-from service.progress import TerminalProgress
+from service.cli.progress import TerminalProgress
 
 # A value that argparse would mistake for an option: "-84.3,36.6", "-12", "-1e3", and
 # malformed ones like "-84.3,abc" (no option name starts with a digit), which then get
@@ -191,7 +196,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="plan on the embedded real DEM (no download)")
     demo.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
-    demo.add_argument("--tactic", choices=[t.value for t in Tactic], default="covert")
+    demo.add_argument(
+        "--tactic",
+        choices=[t.value for t in Tactic],
+        default=DEFAULT_TACTIC.value,
+        help=tactic_help(),
+    )
     demo.add_argument("--method", choices=[m.value for m in Method], default="auto")
     demo.add_argument("--zeta", type=float, default=0.65)
     demo.add_argument("--eta", type=float, default=None)

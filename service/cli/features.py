@@ -2,7 +2,8 @@
 
 Argument parsing and files only; the work is :func:`planner.features.extract_features`.
 The handler returns an exit code; failures raise exceptions with a stable ``.code``
-(:class:`planner.PlannerError`, :class:`service.files.FileInputError`, :class:`FeaturesCliError`).
+(:class:`planner.PlannerError`, :class:`service.cli.files.FileInputError`,
+:class:`FeaturesCliError`).
 Progress goes to stderr.
 """
 
@@ -15,8 +16,8 @@ from typing import Any, ClassVar
 
 from planner.features import extract_features, features_geojson
 from planner.params import FeatureParams
-from service.files import atomic_write, load_terrain
-from service.progress import TerminalProgress
+from service.cli.files import atomic_write, load_terrain
+from service.cli.progress import TerminalProgress
 
 
 class FeaturesCliError(Exception):

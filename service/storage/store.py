@@ -671,6 +671,21 @@ class Store:
             )
             return "queued"
 
+    def requeue_running(self, plan_id: str, lease: str) -> bool:
+        """Queue a running plan again if `lease` is still its lease, not charging the attempt.
+
+        For a claimer that gives a plan back unrun (a re-plan run stopped early, an orphan
+        whose worker died with its runner). Returns False if the lease was no longer current.
+        """
+        with self.write() as conn:
+            cur = conn.execute(
+                "UPDATE plans SET status = 'queued', lease = NULL, worker_pid = NULL,"
+                " attempts = MAX(attempts - 1, 0), updated_at = ?"
+                " WHERE id = ? AND lease = ? AND status = 'running'",
+                (time.time(), plan_id, lease),
+            )
+            return cur.rowcount == 1
+
     def recover_interrupted(self) -> list[str]:
         """Queue again every plan left running by a previous service process.
 

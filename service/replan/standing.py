@@ -43,8 +43,9 @@ import numpy as np
 from planner import LocalFrame
 from planner.compare import path_deviation
 from service import schemas
-from service.jobs import RETRYABLE_CODES, process_alive
-from service.store import PlanResult, Store, StoreError, TileRecord
+from service.storage.store import PlanResult, Store, StoreError, TileRecord
+from service.work.runner import RETRYABLE_CODES
+from service.work.worker import process_alive
 
 RevisionStatus = Literal["pending", "done", "failed"]
 
@@ -338,7 +339,7 @@ def change_report(
 class StandingStore:
     """Standing missions, revisions, terrain versions, the inbox, locks and runs.
 
-    A thin layer over :class:`service.store.Store` (same file, same connections and
+    A thin layer over :class:`service.storage.store.Store` (same file, same connections and
     transactions); kept in its own module so that the plan repository stays as it is.
     """
 
@@ -668,14 +669,7 @@ class StandingStore:
 
     def requeue(self, plan_id: str, lease: str) -> bool:
         """Queue a running plan again if `lease` is still its lease (not charged)."""
-        with self.store.write() as conn:
-            cur = conn.execute(
-                "UPDATE plans SET status = 'queued', lease = NULL, worker_pid = NULL,"
-                " attempts = MAX(attempts - 1, 0), updated_at = ?"
-                " WHERE id = ? AND lease = ? AND status = 'running'",
-                (time.time(), plan_id, lease),
-            )
-            return cur.rowcount == 1
+        return self.store.requeue_running(plan_id, lease)
 
     # -- locks -------------------------------------------------------------------------
 

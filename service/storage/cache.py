@@ -34,8 +34,8 @@ from planner.pipeline import TerrainModel, check_stop, never, obstacle_fields
 from planner.pipeline_types import ObstacleFields
 from planner.types import FeatureLines
 from planner.visibility import Observer, SightGrid, SightOptions, Viewshed
-from service.codec import CODEC_VERSION, CodecError, decode, encode
-from service.store import CacheRow, Store
+from service.storage.codec import CODEC_VERSION, CodecError, decode, encode
+from service.storage.store import CacheRow, Store
 
 log = logging.getLogger(__name__)
 

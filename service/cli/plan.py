@@ -27,9 +27,11 @@ from planner.params import (
     vehicle_max_slope_deg,
 )
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
-from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest, Tactic
+from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest
+from planner.tactics import DEFAULT_TACTIC, Tactic, tactic_help
 from planner.visibility import Observer, RouteExposure
-from service.cli_mission import (
+from service.cli.files import atomic_write, load_terrain, read_bytes, write_preview
+from service.cli.mission import (
     add_fence_options,
     add_mission_options,
     fence_options,
@@ -38,9 +40,8 @@ from service.cli_mission import (
     write_mission_files,
     write_rally_file,
 )
-from service.files import atomic_write, load_terrain, read_bytes
-from service.preview import flight_profile, write_preview
-from service.progress import TerminalProgress
+from service.cli.progress import TerminalProgress
+from service.render.preview import flight_profile
 from service.route_missions import FenceOptions, VehicleProducts, vehicle_products
 
 
@@ -471,8 +472,8 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tactic",
         choices=[t.value for t in Tactic],
-        default="covert",
-        help="covert: keep to valleys; surveil: keep to ridges (default covert)",
+        default=DEFAULT_TACTIC.value,
+        help=f"{tactic_help()} (default {DEFAULT_TACTIC.value})",
     )
     parser.add_argument(
         "--method",

@@ -1,0 +1,1 @@
+"""The ``ridgevalley`` command line: plan, mission, upload, features, serve, replan."""

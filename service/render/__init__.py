@@ -1,0 +1,1 @@
+"""Pictures: the plan preview, its elevation profile and the tile hillshade."""

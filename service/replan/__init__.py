@@ -1,0 +1,1 @@
+"""Standing missions: their store, the re-plan policy and the loop that runs it."""

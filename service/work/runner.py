@@ -1,0 +1,367 @@
+"""Durable plan jobs: SQLite is the queue, worker processes do the planning.
+
+:class:`JobRunner` runs in the API process. A dispatcher task claims queued plans from the
+database (``BEGIN IMMEDIATE``, so two claimers never take the same plan) and submits each
+to a free *slot*. A slot is a ``concurrent.futures.ProcessPoolExecutor`` with one worker
+process: with one process per executor, a worker that dies (``kill -9``, the kernel's OOM
+killer) breaks only its own executor, so the runner knows exactly which plan it was
+running. That plan is queued again, or failed with ``worker_lost`` after ``max_attempts``
+tries, and the slot gets a fresh executor. The event loop only awaits futures
+(``asyncio.wrap_future``); it never plans. What a worker does is in
+:mod:`service.work.worker`.
+
+Durability: a plan's state lives only in SQLite. A restarted service queues again every
+plan left ``running`` (:meth:`Store.recover_interrupted`); an orphaned worker of the old
+process loses its lease and can no longer write. Identical requests share one plan row
+(``Store.create_plan``), so the same request twice plans once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import multiprocessing
+import os
+import secrets
+import signal
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, TypeVar
+
+from service.config import Settings
+from service.storage.store import PlanRecord, Store
+from service.work.worker import JobSpec, WorkerLimits, _worker_init, run_plan
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+RETRYABLE_CODES = ("worker_lost", "internal", "cancelled")
+"""Failure codes that say nothing about the request: posting it again plans again."""
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    # forkserver, not fork: the API process runs threads (uvicorn, anyio), and forking a
+    # threaded process can copy held locks into the child. The preload makes the fork
+    # server import the planner once, so a new worker starts in milliseconds.
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(
+        ["service.work.worker", "service.work.decode", "service.work.preview"]
+    )
+    return ctx
+
+
+class Slot:
+    """One worker process, as a one-process ``ProcessPoolExecutor``."""
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+        self.executor = self._new()
+        self.plan_id: str | None = None
+        self.cancelled = False  # its plan was cancelled, maybe before its worker existed
+        self.closed = False
+
+    @staticmethod
+    def _new() -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=_context(),
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
+        )
+
+    def pids(self) -> list[int]:
+        """Process ids of the slot's worker (empty before its first task)."""
+        # `_processes` is private but stable since 3.2; it is the only way to the pid.
+        processes = getattr(self.executor, "_processes", None) or {}
+        return [int(pid) for pid in tuple(processes)]  # a copy: a submit thread may add one
+
+    def kill(self) -> None:
+        """Kill the worker process (its future then fails with BrokenProcessPool)."""
+        for pid in self.pids():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+    def reset(self) -> None:
+        """Replace a broken executor by a fresh one (not once the slot is shut down)."""
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        if not self.closed:
+            self.executor = self._new()
+
+    def shutdown(self) -> None:
+        """Stop the worker now, whatever it is doing; the slot takes no more work."""
+        self.closed = True
+        self.kill()
+        self.executor.shutdown(wait=False, cancel_futures=True)
+
+
+class JobRunner:
+    """Runs queued plans from the database on a pool of worker processes.
+
+    Use as an async context manager inside the app's lifespan::
+
+        async with JobRunner(settings, store) as jobs:
+            ...
+    """
+
+    def __init__(self, settings: Settings, store: Store) -> None:
+        self.settings = settings
+        self.store = store
+        self._slots: list[Slot] = []
+        self._free: asyncio.Queue[Slot] = asyncio.Queue()
+        self._wake = asyncio.Event()
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._dispatcher: asyncio.Task[None] | None = None
+        self._running: dict[str, str] = {}  # plan id -> lease
+        self._loop: asyncio.AbstractEventLoop | None = None
+        # Decoding has its own worker, so an upload never waits behind a plan and a plan
+        # never behind an upload; the event loop only waits for it.
+        self._decoders: list[Slot] = []
+        self._decode_free: asyncio.Queue[Slot] = asyncio.Queue()
+
+    async def __aenter__(self) -> JobRunner:
+        self._loop = asyncio.get_running_loop()
+        requeued = await asyncio.to_thread(self.store.recover_interrupted)
+        if requeued:
+            log.warning("re-queued %d plan(s) interrupted by the last shutdown", len(requeued))
+        for index in range(self.settings.workers):
+            slot = Slot(index)
+            self._slots.append(slot)
+            self._free.put_nowait(slot)
+        for index in range(self.settings.decode_workers):
+            decoder = Slot(-1 - index)
+            self._decoders.append(decoder)
+            self._decode_free.put_nowait(decoder)
+        self._dispatcher = asyncio.create_task(self._dispatch(), name="ridgevalley-dispatcher")
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        if self._dispatcher is not None:
+            self._dispatcher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._dispatcher
+        # Cancel the attempts first, so that killing their workers is not taken for a crash.
+        tasks = list(self._tasks)
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        for slot in self._slots:
+            slot.shutdown()
+        for decoder in self._decoders:
+            decoder.shutdown()
+        # The plans we were running go back to the queue for the next start.
+        await asyncio.to_thread(self.store.recover_interrupted)
+
+    # -- public ------------------------------------------------------------------------
+
+    def notify(self) -> None:
+        """Wake the dispatcher: a plan was queued (callable from any thread)."""
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._wake.set)
+
+    @property
+    def workers(self) -> int:
+        """Number of worker slots."""
+        return len(self._slots)
+
+    @property
+    def busy(self) -> int:
+        """Slots running something now."""
+        return len(self._slots) - self._free.qsize()
+
+    async def call(self, fn: Callable[[T], Any], spec: T, *, timeout_s: float) -> Any:
+        """Run ``fn(spec)`` in a worker process (waiting for a free slot) and return its result.
+
+        Raises
+        ------
+        TimeoutError
+            If it takes longer than `timeout_s` (the worker is then killed).
+        """
+        return await self._run_on(self._free, await self._free.get(), fn, spec, timeout_s)
+
+    async def decode(self, fn: Callable[[T], Any], spec: T, *, timeout_s: float) -> Any:
+        """Run ``fn(spec)`` in a decode worker (``decode_workers`` of them) and return its result.
+
+        Raises
+        ------
+        ServiceBusyError
+            Every decode worker stayed busy for `timeout_s` (other uploads ahead).
+        RunnerClosedError
+            The runner is shutting down.
+        TimeoutError
+            If the job takes longer than `timeout_s` (the worker is then killed).
+        WorkerLostError
+            The decode worker died (its memory limit, the OOM killer).
+        """
+        if not self._decoders or self._decoders[0].closed:
+            raise RunnerClosedError("the service is shutting down")
+        try:
+            slot = await asyncio.wait_for(self._decode_free.get(), timeout_s)
+        except TimeoutError:
+            raise ServiceBusyError(
+                f"the decode worker stayed busy for {timeout_s:g} s; try again later",
+                retry_after_s=max(1, round(timeout_s / 4)),
+            ) from None
+        return await self._run_on(self._decode_free, slot, fn, spec, timeout_s)
+
+    async def _run_on(
+        self,
+        free: asyncio.Queue[Slot],
+        slot: Slot,
+        fn: Callable[[T], Any],
+        spec: T,
+        timeout_s: float,
+    ) -> Any:
+        """Run ``fn(spec)`` on `slot` (taken from `free`), then give the slot back."""
+        killed = False
+        try:
+            future = await asyncio.to_thread(_submit, slot, fn, spec)
+            try:
+                return await asyncio.wait_for(asyncio.wrap_future(future), timeout_s)
+            except TimeoutError:
+                slot.kill()
+                killed = True
+                raise TimeoutError(f"the job took longer than its {timeout_s:g} s") from None
+            except BrokenProcessPool as exc:
+                raise WorkerLostError("the worker process died") from exc
+        finally:
+            if killed or _broken(slot):
+                slot.reset()
+            free.put_nowait(slot)
+
+    # -- dispatching -------------------------------------------------------------------
+
+    async def _dispatch(self) -> None:
+        while True:
+            slot = await self._free.get()
+            lease = secrets.token_hex(16)
+            try:
+                plan = await asyncio.to_thread(self.store.claim_next, lease)
+            except Exception:
+                log.exception("claiming a plan failed")
+                plan = None
+            if plan is None:
+                self._free.put_nowait(slot)
+                self._wake.clear()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), self.settings.poll_interval_s)
+                continue
+            task = asyncio.create_task(self._run(slot, plan, lease))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+
+    def _spec(self, plan: PlanRecord, lease: str) -> JobSpec:
+        return JobSpec(plan_id=plan.id, lease=lease, **WorkerLimits.of(self.settings))
+
+    def cancel(self, plan_id: str) -> bool:
+        """Kill the worker computing `plan_id` (after the store cancelled it); True if one was.
+
+        Its slot gets a fresh worker at once; the killed attempt's lease is already gone, so
+        nothing it did is stored.
+        """
+        for slot in self._slots:
+            if slot.plan_id == plan_id:
+                slot.cancelled = True
+                slot.kill()
+                return True
+        return False
+
+    async def _run(self, slot: Slot, plan: PlanRecord, lease: str) -> None:
+        s = self.settings
+        slot.plan_id = plan.id
+        self._running[plan.id] = lease
+        killed = False
+        try:
+            future: Future[str] = await asyncio.to_thread(
+                _submit, slot, run_plan, self._spec(plan, lease)
+            )
+            if slot.cancelled:  # cancelled while its worker was starting: no pid to kill then
+                slot.kill()
+            try:
+                status = await asyncio.wait_for(
+                    asyncio.wrap_future(future), s.plan_timeout_s + s.hard_kill_grace_s
+                )
+                log.info("plan %s: %s", plan.id, status)
+            except TimeoutError:
+                # The worker ignored its deadline (stuck in one long call): fail, then kill.
+                await asyncio.to_thread(
+                    self.store.finish_failed,
+                    plan.id,
+                    lease,
+                    "timeout",
+                    f"the plan overran its time limit of {s.plan_timeout_s:g} s and was stopped",
+                )
+                slot.kill()
+                killed = True
+            except BrokenProcessPool:
+                status_after = await asyncio.to_thread(
+                    self.store.worker_lost,
+                    plan.id,
+                    lease,
+                    max_attempts=s.max_attempts,
+                    code="worker_lost",
+                    detail=(
+                        f"the worker process died {s.max_attempts} time(s) while planning "
+                        "(killed, or out of memory); giving up"
+                    ),
+                )
+                log.warning("plan %s: worker process died; plan is now %s", plan.id, status_after)
+                self.notify()
+            except Exception:
+                log.exception("plan %s: unexpected failure in the runner", plan.id)
+                await asyncio.to_thread(
+                    self.store.finish_failed, plan.id, lease, "internal", "the job runner failed"
+                )
+        finally:
+            self._running.pop(plan.id, None)
+            slot.plan_id = None
+            slot.cancelled = False
+            if killed or _broken(slot):
+                slot.reset()
+            self._free.put_nowait(slot)
+
+
+class RunnerClosedError(Exception):
+    """The runner is shutting down: the job was not run (try again after the restart)."""
+
+    code = "shutting_down"
+
+
+class ServiceBusyError(Exception):
+    """Every worker that could take the request stayed busy for its bounded wait."""
+
+    code = "busy"
+
+    def __init__(self, detail: str, *, retry_after_s: int) -> None:
+        super().__init__(detail)
+        self.retry_after_s = retry_after_s
+
+
+class WorkerLostError(Exception):
+    """A worker process died while computing a synchronous request."""
+
+    code = "worker_lost"
+
+
+def _broken(slot: Slot) -> bool:
+    return bool(getattr(slot.executor, "_broken", False))
+
+
+def _submit(slot: Slot, fn: Callable[[T], Any], spec: T) -> Future[Any]:
+    """Submit to the slot, replacing its executor first if its worker has died meanwhile.
+
+    Called in a thread, never on the event loop: the first submit to an executor starts
+    its worker process (and the fork server, which imports the planner: over a second),
+    and the spec is pickled on the way, megabytes for an upload.
+    """
+    if slot.closed:
+        raise RunnerClosedError("the service is shutting down")
+    try:
+        return slot.executor.submit(fn, spec)
+    except (BrokenProcessPool, RuntimeError):
+        if slot.closed:
+            raise RunnerClosedError("the service is shutting down") from None
+        slot.reset()
+        return slot.executor.submit(fn, spec)
