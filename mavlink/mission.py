@@ -45,6 +45,7 @@ from mavlink.geometry import (
     segment_distance_m,
     to_local_m,
 )
+from mavlink.turns import TurnRadiusError, fillet_corners, largest_turn_radius_m, turn_radius_m
 
 FloatArray: TypeAlias = NDArray[np.float64]
 IndexArray: TypeAlias = NDArray[np.int64]
@@ -264,6 +265,9 @@ class VehicleProfile:
     fence_polygons, fence_circles : bool
         Whether the autopilot takes polygon (``NAV_FENCE_POLYGON_VERTEX_*``) and circle
         (``NAV_FENCE_CIRCLE_*``) fence items; both do (ArduPilot 4.0+, PX4 1.9+).
+    max_bank_deg : float
+        Bank limit of a fixed wing's turns, degrees (ArduPlane ``ROLL_LIMIT_DEG`` 45,
+        PX4 ``FW_R_LIM`` 50); 0 where the vehicle turns on the spot.
     """
 
     name: str
@@ -294,6 +298,19 @@ class VehicleProfile:
     fence_max_vertices: int = 255
     fence_polygons: bool = True
     fence_circles: bool = True
+    max_bank_deg: float = 0.0
+
+    @property
+    def turn_radius_m(self) -> float:
+        """Radius of a level turn at the cruise speed and bank limit, metres (0: none).
+
+        ``v^2 / (g tan(bank))`` in still air: 22.9 m for ArduPlane's 15 m/s and 45 degrees,
+        19.2 m for PX4's 15 m/s and 50. Wind widens the turn over the ground; give a
+        larger radius (``MissionOptions.turn_radius_m``) to keep a margin for it.
+        """
+        if self.vehicle_class != "plane" or not self.max_bank_deg > 0:
+            return 0.0
+        return turn_radius_m(self.cruise_speed_m_s, self.max_bank_deg)
 
     @property
     def is_aircraft(self) -> bool:
@@ -350,7 +367,7 @@ PROFILES: dict[str, VehicleProfile] = {
             cruise_speed_m_s=15.0, hover_speed_m_s=15.0, speed_type=0, takeoff_pitch_deg=15.0,
             default_clearance_m=80.0, ardupilot_storage=True,
             max_climb_deg=18.4, max_descent_deg=18.4,  # 5 / 5 m/s at 15 m/s
-            fence_max_items=84, fence_storage_bytes=672,
+            fence_max_items=84, fence_storage_bytes=672, max_bank_deg=45.0,
             description="ArduPlane: takeoff (15 deg pitch), clearance AGL, RTL",
         ),
         VehicleProfile(
@@ -383,6 +400,7 @@ PROFILES: dict[str, VehicleProfile] = {
             cruise_speed_m_s=15.0, hover_speed_m_s=15.0, speed_type=0, takeoff_pitch_deg=15.0,
             default_clearance_m=80.0, ardupilot_storage=False,
             max_climb_deg=18.4, max_descent_deg=18.4,  # 5 / 5 m/s at 15 m/s
+            max_bank_deg=50.0,
             description="PX4 fixed-wing: takeoff (15 deg pitch), clearance AGL, RTL",
         ),
     )
@@ -512,6 +530,10 @@ class MissionOptions:
     max_climb_deg, max_descent_deg : float or None
         Steepest climb and descent of an aircraft between waypoints, degrees; None = the
         profile's. Not enforced in the terrain frame (the autopilot follows the terrain).
+    turn_radius_m : float or None
+        A fixed wing's turn radius, metres; None = the profile's
+        (:attr:`VehicleProfile.turn_radius_m`), 0 = no turn check. Corners are filleted
+        so every turn is flyable at it (:func:`mavlink.turns.fillet_corners`).
     """
 
     vertical_datum: str
@@ -527,6 +549,7 @@ class MissionOptions:
     max_tolerance_m: float = 25.0
     max_climb_deg: float | None = None
     max_descent_deg: float | None = None
+    turn_radius_m: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -563,6 +586,14 @@ class Mission:
     end_altitudes_m : tuple of float or None
         Altitude of the first and last waypoint in `vertical_datum`, metres (aircraft);
         consecutive parts of a split route meet at one altitude.
+    turn_radius_m : float or None
+        The turn radius the waypoints were placed for (fixed wings), metres.
+    tightest_turn_radius_m : float or None
+        The largest radius at which every turn of the flown waypoints fits
+        (:func:`mavlink.turns.largest_turn_radius_m`; aircraft), metres; at least
+        `turn_radius_m`. ``inf`` for a straight route.
+    turns_filleted : int
+        Corners replaced by a polygon flyable at `turn_radius_m`.
     """
 
     items: tuple[MissionItem, ...]
@@ -583,6 +614,9 @@ class Mission:
     steepest_climb_deg: float | None = None
     steepest_descent_deg: float | None = None
     end_altitudes_m: tuple[float, float] | None = None
+    turn_radius_m: float | None = None
+    tightest_turn_radius_m: float | None = None
+    turns_filleted: int = 0
 
 
 # --- quantisation ------------------------------------------------------------------------
@@ -832,13 +866,20 @@ def build_missions(
     raise CapacityError(needed, capacity, "no split of the route fits the vehicle")
 
 
+def finite_or_none(value: float, digits: int = 1) -> float | None:
+    """Round `value` for a JSON report; None for inf or NaN (JSON has neither)."""
+    return round(value, digits) if math.isfinite(value) else None
+
+
 def missions_summary(missions: Sequence[Mission]) -> dict[str, Any]:
     """Return JSON-ready figures of a route's missions (one, or consecutive parts).
 
     ``vehicle`` (profile name), ``parts``, ``items`` (all parts), ``items_per_part``,
     ``vertical_datum``, ``notes`` and, for an aircraft, ``flight``: the lowest and
     mean height above the terrain (m) and the steepest climb and descent (degrees)
-    over all parts; the mean weights each part by its waypoints.
+    over all parts (the mean weights each part by its waypoints), and ``turns``: the
+    turn radius planned for (fixed wings; None otherwise), the largest radius every
+    turn fits (None for a straight route) and the corners filleted, metres.
 
     Raises
     ------
@@ -856,6 +897,14 @@ def missions_summary(missions: Sequence[Mission]) -> dict[str, Any]:
         "vertical_datum": first.vertical_datum,
         "notes": [note for m in missions for note in m.notes],
     }
+    tightest = [m.tightest_turn_radius_m for m in missions if m.tightest_turn_radius_m is not None]
+    if tightest:  # an aircraft: how tight its turns are
+        radius = first.turn_radius_m
+        summary["turns"] = {
+            "turn_radius_m": None if radius is None else round(radius, 1),
+            "tightest_turn_radius_m": finite_or_none(min(tightest)),
+            "corners_filleted": sum(m.turns_filleted for m in missions),
+        }
     agl = [m.min_agl_m for m in missions if m.min_agl_m is not None]
     if agl:  # an aircraft: the flown profile
         mean = [m.mean_agl_m or 0.0 for m in missions]
@@ -902,6 +951,8 @@ def _fitted(
 
     try:
         return build(options.tolerance_m)
+    except TurnRadiusError as error:
+        return _fitted_turns(build, options, error)
     except CapacityError as error:
         if not options.max_tolerance_m > options.tolerance_m:
             raise
@@ -926,6 +977,32 @@ def _fitted(
         f"{first_error.capacity} items"
     )
     return replace(best, notes=(*best.notes, note))
+
+
+def _fitted_turns(
+    build: Callable[[float], Mission], options: MissionOptions, error: TurnRadiusError
+) -> Mission:
+    """Simplify more, up to ``max_tolerance_m``, until every turn of a fixed wing fits.
+
+    A coarser simplification has fewer, longer legs, which is what a wide turn needs; the
+    ladder (x1.5 per step) is searched upwards because fitting is not monotone in the
+    tolerance (a coarser route can have sharper corners).
+    """
+    tolerance = options.tolerance_m * 1.5
+    while tolerance <= options.max_tolerance_m * (1 + 1e-9):
+        try:
+            mission = build(tolerance)
+        except TurnRadiusError:
+            tolerance *= 1.5
+            continue
+        note = (
+            f"tolerance raised from {options.tolerance_m:g} m to {tolerance:.1f} m so every "
+            "turn fits the turn radius"
+        )
+        return replace(mission, notes=(*mission.notes, note))
+    raise TurnRadiusError(
+        f"{error} (also at every tolerance up to max_tolerance_m {options.max_tolerance_m:g} m)"
+    ) from None
 
 
 def _build_one(
@@ -983,17 +1060,32 @@ def _build_one(
     xy_m = to_local_m(lon, lat, lon0, lat0)  # (P, 2)
     kept = douglas_peucker(xy_m, options.tolerance_m)
 
+    radius_m = 0.0
+    if vehicle.vehicle_class == "plane":
+        radius_m = vehicle.turn_radius_m if options.turn_radius_m is None else options.turn_radius_m
+        if not (math.isfinite(radius_m) and radius_m >= 0):
+            raise InvalidWaypointError(f"turn_radius_m must be >= 0, got {radius_m}")
+    # Corners a fixed wing cannot turn are replaced by polygons it can (off the path).
+    corner_xy, source = fillet_corners(xy_m[kept], radius_m, options.tolerance_m)
+    on_path = source == np.round(source)
+    path_index = np.interp(source, np.arange(len(kept)), kept.astype(np.float64))
+    filleted = int(len(corner_xy) - int(np.count_nonzero(on_path)))
+    ground_wp = np.interp(path_index, np.arange(len(ground)), ground)
     if terrain_height_m is not None and vehicle.is_aircraft:
-        under = np.asarray(terrain_height_m(lon[kept], lat[kept]), dtype=np.float64)
-        if under.shape != kept.shape or not np.all(np.isfinite(under)):
+        t_lon, t_lat = from_local_m(corner_xy, lon0, lat0)
+        exact = path_index[on_path].astype(np.int64)
+        t_lon[on_path], t_lat[on_path] = lon[exact], lat[exact]
+        under = np.asarray(terrain_height_m(t_lon, t_lat), dtype=np.float64)
+        if under.shape != path_index.shape or not np.all(np.isfinite(under)):
             raise InvalidWaypointError("terrain_height_m returned a bad array for the waypoints")
-        ground_kept = np.maximum(ground[kept], under)
-    else:
-        ground_kept = ground[kept]
+        ground_wp = np.where(on_path, np.maximum(ground_wp, under), under)
     waypoints = [
-        _Waypoint(xy_m=xy_m[i], ground_m=float(g), target_m=float(g) + clearance_m, path_index=i)
-        for i, g in zip(kept, ground_kept, strict=True)
-    ]
+        _Waypoint(
+            xy_m=xy_m[int(i)] if exact else corner_xy[j], ground_m=float(g),
+            target_m=float(g) + clearance_m, path_index=float(i), on_path=bool(exact),
+        )
+        for j, (i, g, exact) in enumerate(zip(path_index, ground_wp, on_path, strict=True))
+    ]  # fmt: skip
     added = raised = 0
     flight: _FlightProfile | None = None
     if vehicle.is_aircraft and frame is not Frame.GLOBAL_TERRAIN_ALT:
@@ -1033,6 +1125,10 @@ def _build_one(
         round(options.hold_s) if vehicle.ardupilot_storage else np.float32(options.hold_s)
     )
     accept_m = vehicle.acceptance_radius_m if vehicle.per_item_acceptance_radius else 0.0
+    if radius_m > 0 and accept_m > 0:
+        # Reaching a waypoint this far out, a fixed wing starts the next turn no earlier
+        # than its radius needs: the fillets' vertices are about 2 R tan(step / 2) apart.
+        accept_m = min(accept_m, radius_m)
     if vehicle.ardupilot_storage:
         accept_m = float(min(255, round(accept_m)))
     yaw = vehicle.yaw_param_deg
@@ -1107,6 +1203,13 @@ def _build_one(
         )
     check_emittable(items)
     flown = np.array([w.xy_m for w in waypoints])
+    tightest_m = largest_turn_radius_m(flown) if vehicle.is_aircraft else None
+    if radius_m > 0 and tightest_m is not None and tightest_m < radius_m * (1 - 1e-6):
+        # only clearance points taken off the path (no terrain callback) can do this
+        raise TurnRadiusError(
+            f"a turn of the mission needs a radius of at most {tightest_m:.0f} m, but the "
+            f"aircraft turns at {radius_m:.0f} m: give the terrain heights, or simplify more"
+        )
     written_ends: tuple[float, float] | None = None
     if vehicle.is_aircraft:  # the ends as written, in the input datum (junctions of parts)
         base = home_ground_m if frame is Frame.GLOBAL_RELATIVE_ALT else offset_m
@@ -1133,6 +1236,9 @@ def _build_one(
         steepest_climb_deg=None if flight is None else flight.steepest_climb_deg,
         steepest_descent_deg=None if flight is None else flight.steepest_descent_deg,
         end_altitudes_m=written_ends,
+        turn_radius_m=radius_m if radius_m > 0 else None,
+        tightest_turn_radius_m=tightest_m,
+        turns_filleted=filleted,
     )  # fmt: skip
 
 

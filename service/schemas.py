@@ -270,6 +270,13 @@ class MissionOptionsIn(_Wire):
     max_descent_deg: float | None = Field(
         default=None, gt=0, le=90, description="aircraft: steepest descent (default: the profile's)"
     )
+    turn_radius_m: float | None = Field(
+        default=None,
+        ge=0,
+        le=10_000,
+        description="fixed wing: turn radius, metres (default: the profile's, from cruise speed "
+        "and bank limit; 0: no turn check); sharper corners are rounded to it",
+    )
 
 
 class FenceIn(_Wire):
@@ -1074,6 +1081,7 @@ def mission_options(create: PlanCreate, vertical_datum: str) -> MissionOptions:
         geoid_offset_m=options.geoid_offset_m,
         max_climb_deg=options.max_climb_deg,
         max_descent_deg=options.max_descent_deg,
+        turn_radius_m=options.turn_radius_m,
     )
 
 

@@ -421,6 +421,11 @@ def add_mission_options(parser: argparse.ArgumentParser) -> None:
             "profile's, from its autopilot's default rates at cruise speed)",
         )  # fmt: skip
     parser.add_argument(
+        "--turn-radius-m", type=float, default=None,
+        help="a fixed wing's turn radius, metres (default: the profile's, from its cruise "
+        "speed and bank limit; 0: no turn check); sharper corners are rounded to it",
+    )  # fmt: skip
+    parser.add_argument(
         "--tolerance-m", type=float, default=defaults.tolerance_m,
         help=f"max cross-track deviation from the path (default {defaults.tolerance_m:g} m)",
     )  # fmt: skip
@@ -455,6 +460,7 @@ def mission_options(args: argparse.Namespace, vertical_datum: str) -> MissionOpt
         max_tolerance_m=args.max_tolerance_m,
         max_climb_deg=args.max_climb_deg,
         max_descent_deg=args.max_descent_deg,
+        turn_radius_m=args.turn_radius_m,
         speed_m_s=args.speed_m_s,
         finish=args.finish,
         hold_s=args.hold_s,

@@ -233,8 +233,10 @@ def test_a_route_too_long_for_one_mission_is_split_into_consecutive_ones(
     profile: str, frame: Frame | None
 ) -> None:
     lon, lat, ground = _wiggle(relief_m=250.0)
+    # turn_radius_m=0: the wiggle's 4 m legs at 1 m tolerance are no plane's turns
+    # (tests/mavlink/test_turns.py checks those); this checks the split
     options = MissionOptions(vertical_datum="EGM96 geoid", tolerance_m=1.0, capacity_items=40,
-                             max_tolerance_m=1.0, frame=frame)  # fmt: skip
+                             max_tolerance_m=1.0, frame=frame, turn_radius_m=0.0)  # fmt: skip
     parts = build_missions(lon, lat, ground, profile=profile, options=options)
     assert len(parts) >= 3
     whole = build_mission(lon, lat, ground, profile=profile,
