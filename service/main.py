@@ -18,6 +18,7 @@ from typing import Any
 
 import anyio.to_thread
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 
 from planner import ALGORITHM_VERSION
 from service.api.errors import install_error_handlers
@@ -70,7 +71,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.store, app.state.jobs = store, jobs
                 yield
 
-    app = FastAPI(
+    # fastapi-offline: /docs (Swagger UI) and /redoc from assets in the package, not a CDN,
+    # so the page that may hold an operator's token runs no third-party script, and the
+    # docs work air-gapped.
+    app = FastAPIOffline(
         title="ridgevalley",
         version="1",
         description=DESCRIPTION,

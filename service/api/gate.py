@@ -9,9 +9,11 @@ stored for a request that will be refused:
 - **open development mode** (no tokens): only clients on this machine, only loopback
   ``Host`` values (a DNS-rebinding page cannot drive the API) and no cross-site browser
   writes (``Sec-Fetch-Site: cross-site`` or an ``Origin`` off this machine);
-- **JSON bodies** are capped at ``max_json_bytes`` (1 MiB): a plan request is a few KB,
-  and only tile uploads (raw or multipart bodies) may use the larger ``max_body_bytes``,
-  which :class:`~service.api.limits.BodyLimitMiddleware` enforces.
+- **bodies** are capped at ``max_json_bytes`` (1 MiB) on every route but the tile upload,
+  whatever their declared content type (a plan request is a few KB): only
+  ``POST /v1/tiles`` may use the larger ``max_body_bytes``, which
+  :class:`~service.api.limits.BodyLimitMiddleware` enforces. Capping by route, not by
+  ``Content-Type``, leaves no header a client could choose to lift the cap.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from service.api.limits import serve_limited
 from service.config import Settings, is_loopback
 
 _UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
+_UPLOAD_PATHS = ("/v1/tiles", "/v1/tiles/")  # POST: the one route that takes large bodies
 _PUBLIC = ("/v1/health",)
 
 
@@ -63,15 +66,14 @@ class GateMiddleware:
             response = problem(status, code, detail, instance=path, headers=extra)
             await response(scope, receive, send)
             return
-        content_type = headers.get("content-type", "").split(";")[0].strip().lower()
-        if content_type.endswith("json") or content_type.startswith("application/x-www-form"):
-            await serve_limited(
-                self.app, scope, receive, send, limit=self.settings.max_json_bytes,
-                declared=headers.get("content-length"),
-                what="JSON body", setting="max_json_bytes",
-            )  # fmt: skip
+        if scope.get("method") == "POST" and path in _UPLOAD_PATHS:
+            await self.app(scope, receive, send)  # max_body_bytes (BodyLimitMiddleware)
             return
-        await self.app(scope, receive, send)
+        await serve_limited(
+            self.app, scope, receive, send, limit=self.settings.max_json_bytes,
+            declared=headers.get("content-length"),
+            what="request body", setting="max_json_bytes",
+        )  # fmt: skip
 
     def _refusal(
         self, scope: Scope, path: str, headers: dict[str, str]

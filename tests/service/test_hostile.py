@@ -248,6 +248,26 @@ def test_a_second_content_type_does_not_lift_the_json_cap(
     assert b"body_too_large" in answer
 
 
+def test_only_the_tile_upload_takes_a_large_body_whatever_its_content_type(
+    tmp_path: Path, servers: list[Server]
+) -> None:
+    """The cap follows the route, not the Content-Type a client chooses to send."""
+    server = Server(tmp_path / "db.sqlite3", workers=1).start()
+    servers.append(server)
+    big = b"x" * (2 * 2**20)  # 2 MiB: over max_json_bytes, under max_body_bytes
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        for path in ("/v1/plans", "/v1/standing-missions", "/v1/vehicles/uav/mission"):
+            for content_type in ("text/plain", "application/octet-stream", None):
+                headers = {} if content_type is None else {"content-type": content_type}
+                refused = client.post(path, content=big, headers=headers)
+                assert refused.status_code == 413, (path, content_type, refused.text[:200])
+                assert refused.json()["code"] == "body_too_large"
+                assert "max_json_bytes" in refused.json()["detail"]
+        # the upload route keeps max_body_bytes: the same bytes reach the decoder
+        upload = client.post("/v1/tiles", content=big, params={"name": "junk.tif"})
+        assert upload.status_code == 422, upload.text[:200]
+
+
 def test_open_mode_serves_on_ipv6_loopback(tmp_path: Path) -> None:
     import os
     import signal

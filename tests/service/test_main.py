@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
+
+from starlette.testclient import TestClient
 
 from service.main import openapi_document
 
@@ -41,3 +44,17 @@ def test_dump_openapi_command(tmp_path: Path) -> None:
         check=True, timeout=120, cwd=ROOT,
     )  # fmt: skip
     assert json.loads(out.read_text()) == json.loads(COMMITTED.read_text())
+
+
+def test_api_docs_load_nothing_from_another_origin(client: TestClient) -> None:
+    """/docs and /redoc reference only this server's own assets, and those are served."""
+    for page in ("/docs", "/redoc"):
+        html = client.get(page)
+        assert html.status_code == 200 and "text/html" in html.headers["content-type"]
+        assert not re.search(r"(?:https?:)?//[a-z0-9.-]+\.[a-z]{2,}", html.text), page
+        assets = re.findall(r'(?:src|href)="([^"]+)"', html.text)
+        assert any(a.endswith(".js") for a in assets), page
+        for asset in assets:
+            assert asset.startswith("/"), asset
+            served = client.get(asset)
+            assert served.status_code == 200 and len(served.content) > 1000, asset

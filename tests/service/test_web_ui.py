@@ -238,3 +238,29 @@ def test_plan_a_mission_through_the_page(
     if SCREENSHOT_COPY:
         shutil.copy(shot, SCREENSHOT_COPY)
     assert not errors, errors
+
+
+def test_api_docs_render_with_no_network_but_this_server(
+    live_server: str, browser_page: Any
+) -> None:
+    """Swagger UI draws every operation with all other origins cut off (air-gapped)."""
+    page = browser_page
+    foreign: list[str] = []
+
+    def only_here(route: Any) -> None:
+        if route.request.url.startswith(live_server):
+            route.continue_()
+        else:
+            foreign.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", only_here)
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(live_server + "/docs")
+    page.wait_for_selector(".opblock", timeout=60_000)
+    operations = page.locator(".opblock").count()
+    assert operations >= 20, operations
+    assert "ridgevalley" in page.inner_text(".information-container")
+    assert not foreign, foreign
+    assert not errors, errors
