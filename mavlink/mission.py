@@ -853,8 +853,12 @@ def build_missions(
                     break
                 for k in sorted(stale):
                     missions[k] = part(k)
-        except CapacityError:
+        except (CapacityError, TurnRadiusError) as error:
+            # a turn error: a cut fell just past a corner, leaving a leg too short to turn
+            # onto; other cuts may not
             if parts >= most:
+                if isinstance(error, TurnRadiusError):
+                    raise
                 break
             parts = min(most, max(parts + 1, math.ceil(parts * 1.25)))
             continue
@@ -938,9 +942,12 @@ def _fitted(
 ) -> Mission:  # fmt: skip
     """Build one mission, raising the tolerance (bisection) until it fits the vehicle.
 
-    The search assumes a larger tolerance never needs more items, which holds for the
-    simplification but not always for the clearance waypoints: it finds a tolerance
-    that fits, within 5 % of the smallest one where that assumption holds.
+    Fitting means both: no more items than the vehicle holds, and (fixed wings) legs
+    long enough for every turn (a coarser simplification has fewer, longer legs). The
+    search assumes a larger tolerance never fits worse, which holds for the items of
+    the simplification but not always for clearance waypoints or turns; whatever it
+    returns was built and fits, within 5 % of the smallest tolerance where the
+    assumption holds.
     """
 
     def build(tolerance_m: float) -> Mission:
@@ -951,58 +958,34 @@ def _fitted(
 
     try:
         return build(options.tolerance_m)
-    except TurnRadiusError as error:
-        return _fitted_turns(build, options, error)
-    except CapacityError as error:
+    except (CapacityError, TurnRadiusError) as error:
         if not options.max_tolerance_m > options.tolerance_m:
             raise
         first_error = error
     lo, hi = options.tolerance_m, options.max_tolerance_m
     try:
         best = build(hi)
-    except CapacityError:
+    except CapacityError as error:
         raise CapacityError(
-            first_error.items, first_error.capacity,
+            error.items, error.capacity,
             f"even at {hi:g} m tolerance (max_tolerance_m); build_missions splits it into "
             "consecutive missions",
         ) from None  # fmt: skip
+    except TurnRadiusError as error:
+        raise TurnRadiusError(f"{error} (also at max_tolerance_m {hi:g} m)") from None
     while hi > 1.05 * lo:
         mid = math.sqrt(lo * hi)
         try:
             best, hi = build(mid), mid
-        except CapacityError:
+        except (CapacityError, TurnRadiusError):
             lo = mid
-    note = (
-        f"tolerance raised from {options.tolerance_m:g} m to {hi:.1f} m to fit "
-        f"{first_error.capacity} items"
+    why = (
+        f"to fit {first_error.capacity} items"
+        if isinstance(first_error, CapacityError)
+        else "so every turn fits the turn radius"
     )
+    note = f"tolerance raised from {options.tolerance_m:g} m to {hi:.1f} m {why}"
     return replace(best, notes=(*best.notes, note))
-
-
-def _fitted_turns(
-    build: Callable[[float], Mission], options: MissionOptions, error: TurnRadiusError
-) -> Mission:
-    """Simplify more, up to ``max_tolerance_m``, until every turn of a fixed wing fits.
-
-    A coarser simplification has fewer, longer legs, which is what a wide turn needs; the
-    ladder (x1.5 per step) is searched upwards because fitting is not monotone in the
-    tolerance (a coarser route can have sharper corners).
-    """
-    tolerance = options.tolerance_m * 1.5
-    while tolerance <= options.max_tolerance_m * (1 + 1e-9):
-        try:
-            mission = build(tolerance)
-        except TurnRadiusError:
-            tolerance *= 1.5
-            continue
-        note = (
-            f"tolerance raised from {options.tolerance_m:g} m to {tolerance:.1f} m so every "
-            "turn fits the turn radius"
-        )
-        return replace(mission, notes=(*mission.notes, note))
-    raise TurnRadiusError(
-        f"{error} (also at every tolerance up to max_tolerance_m {options.max_tolerance_m:g} m)"
-    ) from None
 
 
 def _build_one(
@@ -1066,8 +1049,7 @@ def _build_one(
         if not (math.isfinite(radius_m) and radius_m >= 0):
             raise InvalidWaypointError(f"turn_radius_m must be >= 0, got {radius_m}")
     # Corners a fixed wing cannot turn are replaced by polygons it can (off the path).
-    corner_xy, source = fillet_corners(xy_m[kept], radius_m, options.tolerance_m)
-    on_path = source == np.round(source)
+    corner_xy, source, on_path = fillet_corners(xy_m[kept], radius_m, options.tolerance_m)
     path_index = np.interp(source, np.arange(len(kept)), kept.astype(np.float64))
     filleted = int(len(corner_xy) - int(np.count_nonzero(on_path)))
     ground_wp = np.interp(path_index, np.arange(len(ground)), ground)
@@ -1090,8 +1072,9 @@ def _build_one(
     flight: _FlightProfile | None = None
     if vehicle.is_aircraft and frame is not Frame.GLOBAL_TERRAIN_ALT:
         waypoints, added, raised = _keep_legs_clear(
-            waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity
-        )
+            waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity,
+            on_leg=radius_m > 0,
+        )  # fmt: skip
         climb = vehicle.max_climb_deg if options.max_climb_deg is None else options.max_climb_deg
         descent = (
             vehicle.max_descent_deg if options.max_descent_deg is None else options.max_descent_deg
@@ -1101,7 +1084,7 @@ def _build_one(
                 raise InvalidWaypointError(f"{name} must be in (0, 90], got {value}")
         waypoints, flight = _limit_climb(
             waypoints, xy_m, ground, clearance_m, options, terrain_height_m, lon0, lat0, capacity,
-            climb, descent, max(options.tolerance_m, clearance_m / 4), pins,
+            climb, descent, max(options.tolerance_m, clearance_m / 4), pins, on_leg=radius_m > 0,
         )  # fmt: skip
         added = sum(1 for w in waypoints if w.inserted)
 
@@ -1129,6 +1112,8 @@ def _build_one(
         # Reaching a waypoint this far out, a fixed wing starts the next turn no earlier
         # than its radius needs: the fillets' vertices are about 2 R tan(step / 2) apart.
         accept_m = min(accept_m, radius_m)
+        if vehicle.ardupilot_storage:  # an 8-bit integer there, and 0 means WP_RADIUS (90 m)
+            accept_m = float(max(1, math.floor(accept_m)))
     if vehicle.ardupilot_storage:
         accept_m = float(min(255, round(accept_m)))
     yaw = vehicle.yaw_param_deg
@@ -1275,8 +1260,13 @@ def _keep_legs_clear(
     lon0: float,
     lat0: float,
     capacity: int,
+    on_leg: bool = False,
 ) -> tuple[list[_Waypoint], int, int]:
-    """Insert waypoints (or raise short legs) until every leg keeps the clearance."""
+    """Insert waypoints (or raise short legs) until every leg keeps the clearance.
+
+    `on_leg`: inserted points go on the leg, never off it (fixed wings), also where the
+    dense path's own points stand for the terrain (no `terrain_height_m`).
+    """
     spacing_m = options.leg_sample_spacing_m
     slack_m = 0.01  # centimetre store of ArduPilot; below this a deficit is rounding
     added = raised = 0
@@ -1308,10 +1298,12 @@ def _keep_legs_clear(
         interior = 0.0 < fraction[worst] < 1.0
         if terrain_height_m is None and interior:
             index = lo + worst
+            # on the leg for a fixed wing: a path point off it would be a corner to turn
+            at = a.xy_m + float(fraction[worst]) * (b.xy_m - a.xy_m) if on_leg else path_m[index]
             point = _Waypoint(
-                xy_m=path_m[index], ground_m=float(path_ground_m[index]),
+                xy_m=at, ground_m=float(path_ground_m[index]),
                 target_m=float(path_ground_m[index]) + clearance_m, path_index=index,
-                inserted=True,
+                inserted=True, on_path=not on_leg,
             )  # fmt: skip
         elif terrain_height_m is not None and interior and length_m > 2 * spacing_m:
             point = _Waypoint(
@@ -1441,7 +1433,7 @@ def _limit_climb(
     clearance_m: float,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None, lon0: float,
     lat0: float, capacity: int, climb_deg: float, descent_deg: float,
-    vertical_tolerance_m: float, pins: tuple[float, float],
+    vertical_tolerance_m: float, pins: tuple[float, float], on_leg: bool = False,
 ) -> tuple[list[_Waypoint], _FlightProfile]:  # fmt: skip
     """Fly the lowest profile that keeps the clearance and respects the climb limits.
 
@@ -1492,10 +1484,15 @@ def _limit_climb(
                 if excess[worst] <= vertical_tolerance_m:
                     continue
             if 0.0 < fraction[worst] < 1.0:
+                at = (
+                    a.xy_m + float(fraction[worst]) * (b.xy_m - a.xy_m)
+                    if on_leg
+                    else points_m[worst]
+                )
                 waypoints.insert(k + 1, _Waypoint(
-                    xy_m=points_m[worst], ground_m=float(terrain[lo + worst]),
+                    xy_m=at, ground_m=float(terrain[lo + worst]),
                     target_m=float(profile[lo + worst]), path_index=float(index[worst]),
-                    inserted=True, on_path=terrain_height_m is None,
+                    inserted=True, on_path=terrain_height_m is None and not on_leg,
                 ))  # fmt: skip
                 inserted = True
         if len(waypoints) > capacity:

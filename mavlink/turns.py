@@ -76,18 +76,7 @@ def largest_turn_radius_m(xy_m: FloatArray) -> float:
     a leg to keep the clearance, as rounded when written) are left out first, so a turn
     may span them.
     """
-    xy = np.asarray(xy_m, dtype=np.float64)
-    if len(xy) < 3:
-        return math.inf
-    chord = xy[2:] - xy[:-2]
-    rel = xy[1:-1] - xy[:-2]
-    offset = np.abs(chord[:, 0] * rel[:, 1] - chord[:, 1] * rel[:, 0]) / np.maximum(
-        np.hypot(*chord.T), 1e-12
-    )
-    # a point between its neighbours, off their line by no more than the round-off
-    between = np.einsum("ij,ij->i", rel, chord) > 0
-    keep = np.concatenate([[True], ~((offset < ON_LEG_M) & between), [True]])
-    xy = xy[keep]
+    xy = _without_points_on_legs(np.asarray(xy_m, dtype=np.float64))
     if len(xy) < 3:
         return math.inf
     half = np.tan(np.minimum(np.abs(deflections_rad(xy)), math.pi * (1 - 1e-12)) / 2)
@@ -98,9 +87,38 @@ def largest_turn_radius_m(xy_m: FloatArray) -> float:
     return float(np.min(radius))
 
 
+def _without_points_on_legs(xy: FloatArray) -> FloatArray:
+    """Drop the vertices that lie on the leg between their neighbours (within ``ON_LEG_M``).
+
+    In rounds, never two neighbours in one round: a dropped point's neighbours are tested
+    again against their new neighbours, so a finely sampled arc keeps the vertices that
+    make its curve instead of vanishing point by point.
+    """
+    while len(xy) >= 3:
+        chord = xy[2:] - xy[:-2]
+        rel = xy[1:-1] - xy[:-2]
+        chord2 = np.einsum("ij,ij->i", chord, chord)
+        offset = np.abs(chord[:, 0] * rel[:, 1] - chord[:, 1] * rel[:, 0]) / np.sqrt(
+            np.maximum(chord2, 1e-24)
+        )
+        along = np.einsum("ij,ij->i", rel, chord)
+        # strictly between the neighbours (a reversal's tip is not), and near their line
+        idx = np.flatnonzero((offset < ON_LEG_M) & (along > 0) & (along < chord2))
+        if not idx.size:
+            break
+        run = np.cumsum(np.concatenate([[1], np.diff(idx) > 1]))  # runs of neighbours
+        first = np.concatenate([[0], np.flatnonzero(np.diff(run)) + 1])
+        position = np.arange(len(idx)) - np.repeat(first, np.diff(np.append(first, len(idx))))
+        drop = idx[position % 2 == 0] + 1  # every other one of each run, as vertex indices
+        keep = np.ones(len(xy), dtype=bool)
+        keep[drop] = False
+        xy = xy[keep]
+    return xy
+
+
 def fillet_corners(
     xy_m: FloatArray, radius_m: float, tolerance_m: float, *, max_step_deg: float = 45.0
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Replace the polyline's corners by polygons flyable at `radius_m`.
 
     Parameters
@@ -123,6 +141,10 @@ def fillet_corners(
     source : ndarray of shape (N,), float64
         Where each lies as a fractional vertex index of `xy_m` (``k - f`` on the leg
         into corner ``k``, ``k + f`` on the leg out of it), for interpolating along.
+    kept : ndarray of shape (N,), bool
+        True where the vertex is one of `xy_m`'s own (the ends and corners kept); a
+        fillet vertex can have a whole-number `source` (the middle one of an odd count
+        on a corner with equal legs) and is still not the corner.
 
     Raises
     ------
@@ -131,7 +153,7 @@ def fillet_corners(
     """
     xy = np.asarray(xy_m, dtype=np.float64)
     if not radius_m > 0 or len(xy) < 3:
-        return xy.copy(), np.arange(len(xy), dtype=np.float64)
+        return xy.copy(), np.arange(len(xy), dtype=np.float64), np.ones(len(xy), dtype=bool)
     delta = deflections_rad(xy)
     size = np.abs(delta)
     cut_m = radius_m * (1 / np.cos(np.minimum(size, math.pi * 0.999) / 2) - 1)
@@ -158,10 +180,12 @@ def fillet_corners(
         )
     points: list[FloatArray] = [xy[:1]]
     source: list[FloatArray] = [np.zeros(1)]
+    kept: list[NDArray[np.bool_]] = [np.ones(1, dtype=bool)]
     for k in range(1, len(xy) - 1):
         if not smooth[k]:
             points.append(xy[k : k + 1])
             source.append(np.array([float(k)]))
+            kept.append(np.ones(1, dtype=bool))
             continue
         n = int(count[k])
         u_in = (xy[k] - xy[k - 1]) / length[k - 1]
@@ -180,6 +204,8 @@ def fillet_corners(
         before = float(np.hypot(*(xy[k] - fillet[0]))) / length[k - 1]
         after = float(np.hypot(*(fillet[-1] - xy[k]))) / length[k]
         source.append(np.linspace(k - before, k + after, n))
+        kept.append(np.zeros(n, dtype=bool))
     points.append(xy[-1:])
     source.append(np.array([float(len(xy) - 1)]))
-    return np.concatenate(points), np.concatenate(source)
+    kept.append(np.ones(1, dtype=bool))
+    return np.concatenate(points), np.concatenate(source), np.concatenate(kept)

@@ -49,6 +49,13 @@ def test_largest_radius_of_a_zigzag_and_points_on_a_leg() -> None:
     on_leg = np.insert(xy, 2, [[201.0, 1.732]], axis=0)
     assert largest_turn_radius_m(on_leg) == pytest.approx(largest_turn_radius_m(xy), rel=1e-4)
     assert largest_turn_radius_m(xy[[0, 1]]) == math.inf
+    # a reversal is no point on a leg, and a finely sampled arc keeps its curve
+    reversal = np.array([[0.0, 0], [100, 0], [50, 0], [50, 100]])
+    assert largest_turn_radius_m(reversal) == pytest.approx(0.0, abs=1e-6)
+    angles = np.linspace(0.0, math.pi / 2, 200)
+    arc = 23.0 * np.column_stack([np.sin(angles), 1 - np.cos(angles)])
+    route = np.vstack([[[-500.0, 0.0]], arc, [[23.0, 500.0]]])
+    assert largest_turn_radius_m(route) == pytest.approx(23.0, rel=0.02)
 
 
 @pytest.mark.parametrize("turn_deg", [30.0, 90.0, 135.0, 170.0])
@@ -58,7 +65,9 @@ def test_a_fillet_is_flyable_at_its_radius_and_hugs_its_arc(turn_deg: float, lef
     a = math.radians(turn_deg) * (1 if left else -1)
     corner = np.array([600.0, 0.0])
     xy = np.array([[0.0, 0.0], corner, corner + 600.0 * np.array([math.cos(a), math.sin(a)])])
-    new, source = fillet_corners(xy, radius, tolerance)
+    new, source, kept = fillet_corners(xy, radius, tolerance)
+    filleted = len(new) > 3  # else the corner cuts in by less than the tolerance
+    assert kept.tolist() == [True] + [not filleted] * (len(new) - 2) + [True]
     assert largest_turn_radius_m(new) >= radius * (1 - 1e-9)
     assert np.all(np.diff(source) > 0) and source[0] == 0 and source[-1] == 2
     # the arc's centre: R from both legs, on the inside of the turn
@@ -80,10 +89,42 @@ def test_a_fillet_is_flyable_at_its_radius_and_hugs_its_arc(turn_deg: float, lef
     assert end[0] * out[1] - end[1] * out[0] == pytest.approx(0.0, abs=1e-6)
 
 
+def test_a_middle_fillet_vertex_is_never_taken_for_the_corner() -> None:
+    """90 degrees between equal legs at 2 m tolerance: three vertices, the middle one at
+    a whole-number source index; the mission must not write the sharp corner there."""
+    xy = np.array([[0.0, 0.0], [600.0, 0.0], [600.0, 600.0]])
+    new, source, kept = fillet_corners(xy, 40.0, 2.0)
+    assert len(new) % 2 == 1 and 1.0 in source.tolist()
+    assert not kept[1:-1].any()
+    dense = np.vstack([np.linspace(xy[0], xy[1], 200)[:-1], np.linspace(xy[1], xy[2], 200)])
+    lon, lat = from_local_m(dense, 8.0, 47.0)
+    options = MissionOptions(vertical_datum="EGM96 geoid", tolerance_m=2.0, turn_radius_m=40.0)
+    mission = build_mission(lon, lat, np.full(len(lon), 600.0), profile="ardupilot-plane",
+                            options=options)  # fmt: skip
+    written = [(i.lon_deg, i.lat_deg) for i in mission.items if i.command == Command.NAV_WAYPOINT]
+    w = to_local_m(np.array(written)[:, 0], np.array(written)[:, 1], 8.0, 47.0)
+    assert np.min(np.hypot(*(w - xy[1]).T)) > 10.0  # nowhere near the sharp corner
+    assert largest_turn_radius_m(w[1:]) >= 40.0 - 0.05
+
+
+def test_plane_missions_without_terrain_heights_keep_their_turns() -> None:
+    """Clearance points taken from the dense path go on the leg for a fixed wing."""
+    rng = np.random.default_rng(7)
+    t = np.linspace(0.0, 1.0, 600)
+    x, y = 3000.0 * t, 400.0 * np.sin(3 * t) + rng.normal(0.0, 1.0, t.size)
+    lon, lat = from_local_m(np.column_stack([x, y]), 8.0, 47.0)
+    ground = 500.0 + 150.0 * np.sin(9 * t) ** 2  # hills the legs must clear
+    mission = build_mission(lon, lat, ground, profile="ardupilot-plane",
+                            options=MissionOptions(vertical_datum="EGM96 geoid"))  # fmt: skip
+    assert mission.clearance_waypoints_added > 0
+    assert mission.tightest_turn_radius_m is not None
+    assert mission.tightest_turn_radius_m >= PROFILES["ardupilot-plane"].turn_radius_m
+
+
 def test_gentle_corners_stay_and_too_short_legs_are_refused() -> None:
     xy = np.array([[0.0, 0.0], [500.0, 0.0], [1000.0, 20.0]])  # 2.3 degrees: cuts 0.8 cm
-    new, source = fillet_corners(xy, 23.0, 5.0)
-    assert np.array_equal(new, xy) and np.array_equal(source, [0.0, 1.0, 2.0])
+    new, source, kept = fillet_corners(xy, 23.0, 5.0)
+    assert np.array_equal(new, xy) and np.array_equal(source, [0.0, 1.0, 2.0]) and kept.all()
     zigzag = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 30.0], [200.0, 30.0]])
     with pytest.raises(TurnRadiusError, match="30 m long") as info:
         fillet_corners(zigzag, 23.0, 5.0)
@@ -119,7 +160,7 @@ def test_a_planes_mission_turns_within_its_radius(profile: str) -> None:
     assert mission.tightest_turn_radius_m is not None
     assert mission.tightest_turn_radius_m >= radius * (1 - 1e-9)
     # the autopilot's acceptance radius is no wider than the turn
-    assert all(0 < w.param2 <= math.ceil(radius) for w in waypoints)
+    assert all(0 < w.param2 <= radius for w in waypoints)
 
 
 def test_copters_keep_their_corners_and_planes_simplify_more_for_wide_turns() -> None:
@@ -136,7 +177,7 @@ def test_copters_keep_their_corners_and_planes_simplify_more_for_wide_turns() ->
     dense = np.concatenate([*legs, xy[-1:]])
     s_lon, s_lat = from_local_m(dense, 8.0, 47.0)
     flat = np.full(len(dense), 600.0)
-    tight = MissionOptions(vertical_datum="EGM96 geoid", turn_radius_m=60.0, max_tolerance_m=5.0)
+    tight = MissionOptions(vertical_datum="EGM96 geoid", turn_radius_m=60.0, max_tolerance_m=10.0)
     with pytest.raises(TurnRadiusError, match="max_tolerance_m"):
         build_mission(s_lon, s_lat, flat, profile="ardupilot-plane", options=tight)
     wider = build_mission(
