@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# planner/ and mavlink/ as the tests run them in-process (91 % measured 2026-12-18)
+COVERAGE_FLOOR := 90
 
 .PHONY: install run test lint bench clean
 
@@ -18,9 +20,10 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/ridgevalley demo -o out/demo
 
-## test: the whole test suite (benchmarks excluded)
+## test: the whole test suite (benchmarks excluded), with the core's coverage and its floor
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --cov=planner --cov=mavlink --cov-report=term:skip-covered \
+		--cov-fail-under=$(COVERAGE_FLOOR)
 
 ## lint: ruff, formatting, mypy (strict), import layering
 lint: $(STAMP)

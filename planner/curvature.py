@@ -2,7 +2,7 @@
 
 Method: the cubic-order fit of Goldfeather & Interrante, "A novel cubic-order algorithm
 for approximating principal direction vectors" (ACM TOG 23(1), 2004), as restated in
-``spec/algorithm.md`` section 2. At each vertex ``v`` with unit normal ``N`` and tangent
+``docs/algorithm.md`` section 2. At each vertex ``v`` with unit normal ``N`` and tangent
 frame ``(X, Y)`` every neighbour ``p_i`` with normal ``n_i`` gives three equations for
 
     f(x, y) = A/2 x^2 + B x y + C/2 y^2 + D x^3 + E x^2 y + F x y^2 + G y^3:

@@ -2,7 +2,7 @@
 
 A ridge is a line where the maximal curvature ``k_max`` has a maximum along its own
 direction ``T_max`` and dominates: ``e_max = 0``, ``de_max/dT_max < 0``,
-``k_max > |k_min|`` (``spec/algorithm.md`` section 3; crest-positive sign convention of
+``k_max > |k_min|`` (``docs/algorithm.md`` section 3; crest-positive sign convention of
 section 2). A valley is a ridge of the mirrored terrain z -> -z, so both come from the
 one function :func:`ridge_lines`, fed with :meth:`planner.types.Curvature.inverted` for
 valleys.

@@ -1,4 +1,4 @@
-"""Potential fields and path costs of a tactic (``spec/algorithm.md`` sections 5 and 7).
+"""Potential fields and path costs of a tactic (``docs/algorithm.md`` sections 5 and 7).
 
 Both planners read the same two distance fields: ``rho_goal`` (geodesic distance to the
 goal) and ``rho`` (geodesic distance to the obstacle lines: ridges for a covert path,

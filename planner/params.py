@@ -72,7 +72,7 @@ class FeatureParams:
     resolution get the same lines.
 
     A line counts (is *salient*) when its strength, the integral of its curvature along
-    it, reaches ``k_ref * L_min`` (``spec/algorithm.md`` section 3) with
+    it, reaches ``k_ref * L_min`` (``docs/algorithm.md`` section 3) with
     ``k_ref = min_height_m / sigma**2``, the crest curvature of a Gaussian ridge of that
     height and width, and ``L_min = min_length_scales * sigma``.
 
@@ -183,7 +183,7 @@ class Lengths:
 
 @dataclass(frozen=True, kw_only=True)
 class SearchParams:
-    """Potentials, descent and vehicle limits of a plan (``spec/algorithm.md`` 5-7).
+    """Potentials, descent and vehicle limits of a plan (``docs/algorithm.md`` 5-7).
 
     Every length is in metres. Left at None, each derives from the tile's feature scale
     ``sigma`` (:attr:`planner.types.FeatureLines.scale_m`), never from the mesh's edge

@@ -227,7 +227,7 @@ def obstacle_fields(
 
     The distance is measured to the polylines themselves, not only to their nearest
     vertices, so it is accurate to a small fraction of an edge in the band where the
-    repulsion acts (``spec/algorithm.md`` section 4). The lines were found on the
+    repulsion acts (``docs/algorithm.md`` section 4). The lines were found on the
     terrain smoothed at the feature scale: they are first laid onto this mesh (plan
     position kept, height and sampling from the mesh), or a ridge line would float
     tens of metres below the crest it follows.
@@ -334,7 +334,7 @@ def plan_path(
     progress: Progress = _silent,
     should_stop: StopCheck = never,
 ) -> PlannedPath:
-    """Plan one path on a prepared tile (``spec/algorithm.md`` sections 5-7).
+    """Plan one path on a prepared tile (``docs/algorithm.md`` sections 5-7).
 
     ``method="potential"`` is the paper's steepest descent on ``U = U_att + U_rep``;
     ``"global"`` the least-cost path for a cost per metre that grows near the obstacle

@@ -1,4 +1,4 @@
-"""Measured tactical quality of a path (``spec/algorithm.md`` section 7).
+"""Measured tactical quality of a path (``docs/algorithm.md`` section 7).
 
 Every figure is computed the same way for the planned path and for its baselines (the
 straight line and the shortest path between the same endpoints), so the comparison

@@ -1,7 +1,7 @@
 """The terrain's feature scale: how wide the ridges and valleys that matter are, in metres.
 
 Every length the planner uses derives from one number, the feature scale ``sigma``: the
-Gaussian smoothing length at which ridge and valley lines are found (``spec/algorithm.md``
+Gaussian smoothing length at which ridge and valley lines are found (``docs/algorithm.md``
 section 0). A fixed multiple of the raster cell (what the paper's ``rho_e`` amounts to)
 makes the line network depend on the resolution: a 1 m lidar DEM then sees every
 furrow and a 90 m SRTM tile only its largest ridges. Instead ``sigma`` is chosen from

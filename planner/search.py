@@ -1,4 +1,4 @@
-"""Least-cost paths over the surface that cannot be trapped (``spec/algorithm.md`` 7).
+"""Least-cost paths over the surface that cannot be trapped (``docs/algorithm.md`` 7).
 
 The surface becomes a graph whose arcs are short straight chords on the terrain: for a
 raster mesh the 16-neighbour stencil (8 neighbours plus knight moves), whose shortest

@@ -477,7 +477,7 @@ class Mesh:
 class Curvature:
     """Principal curvatures, directions and curvature derivatives at every mesh vertex.
 
-    Sign convention (``spec/algorithm.md`` section 2): with the normal pointing up,
+    Sign convention (``docs/algorithm.md`` section 2): with the normal pointing up,
     curvature is minus the second derivative of height, so a crest (ridge line) has
     positive curvature across it and a valley floor negative.
 

@@ -1,4 +1,4 @@
-"""Potentials and costs per metre against the formulas of spec/algorithm.md sections 5 and 7."""
+"""Potentials and costs per metre against the formulas of docs/algorithm.md sections 5 and 7."""
 
 from __future__ import annotations
 
