@@ -867,13 +867,13 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
 # -- to the domain -----------------------------------------------------------------------
 
 
-def mesh_params(create: PlanCreate, tile: TileRecord) -> MeshParams:
-    """Return the request's :class:`MeshParams` on `tile`.
+def mesh_params(mesh: MeshParamsIn, tile: TileRecord) -> MeshParams:
+    """Return the request's :class:`MeshParams` on `tile` (a plan's or a feature request's).
 
     ``simplify_m`` null takes the planner's default for the tile's size
     (:meth:`MeshParams.for_cells`, as the CLI does); 0 asks for the full grid.
     """
-    values = create.mesh.model_dump()
+    values = mesh.model_dump()
     if values["simplify_m"] is None:
         size = tile.metadata.get("size", {})
         cells = int(size.get("rows", 0)) * int(size.get("cols", 0))
@@ -881,9 +881,9 @@ def mesh_params(create: PlanCreate, tile: TileRecord) -> MeshParams:
     return MeshParams(smooth_m=values["smooth_m"], simplify_m=values["simplify_m"] or None)
 
 
-def feature_params(create: PlanCreate) -> FeatureParams:
+def feature_params(features: FeatureParamsIn) -> FeatureParams:
     """Return the request's :class:`FeatureParams` (null feature scale: chosen from the terrain)."""
-    return FeatureParams(**create.features.model_dump())
+    return FeatureParams(**features.model_dump())
 
 
 def _frame(tile: TileRecord) -> LocalFrame:

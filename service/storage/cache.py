@@ -227,6 +227,92 @@ def _no_progress(stage: str, state: str, fraction: float) -> None:
     """Ignore progress reports."""
 
 
+class _TileStages:
+    """The cached stages of one tile: decoded at most once, each stage reported."""
+
+    def __init__(
+        self,
+        cache: StageCache,
+        tile_id: str,
+        load_terrain: Callable[[], Terrain | Mesh],
+        progress: StageProgress | None,
+    ) -> None:
+        self.cache, self.tile_id, self._load = cache, tile_id, load_terrain
+        self.report = progress or _no_progress
+        self._decoded: list[Terrain | Mesh] = []
+
+    def terrain(self) -> Terrain | Mesh:
+        """Decode the tile once, and only if a stage needs it."""
+        if not self._decoded:
+            self._decoded.append(self._load())
+        return self._decoded[0]
+
+    def stage(
+        self,
+        name: Stage,
+        key: str,
+        expected: type[T],
+        compute: Callable[[], T],
+        validate: Callable[[T], None] | None,
+    ) -> T:
+        """One stage: from the cache, or computed and stored; reported either way."""
+        self.report(name, "running", 0.0)
+        value, outcome = self.cache.get_or_compute(
+            name, key, self.tile_id, expected, compute, validate
+        )
+        self.report(name, "cached" if outcome == "hit" else "done", 1.0)
+        return value
+
+    def lines(
+        self,
+        keys: StageKeys,
+        mesh_params: MeshParams,
+        feature_params: FeatureParams,
+        should_stop: Callable[[], bool],
+    ) -> tuple[Mesh, FeatureLines]:
+        """Return the mesh and the ridge/valley lines (the first two stages of a model)."""
+
+        def compute_mesh() -> Mesh:
+            check_stop(should_stop, "mesh")
+            return build_mesh(self.terrain(), mesh_params)
+
+        mesh = self.stage("mesh", keys.mesh, Mesh, compute_mesh, _check_mesh)
+
+        def compute_features() -> FeatureLines:
+            check_stop(should_stop, "features")
+            return extract_features(
+                self.terrain(),
+                feature_params,
+                progress=lambda _s, f: self.report("features", "running", f),
+            )
+
+        features = self.stage(
+            "features", keys.features, FeatureLines, compute_features, _features_fit(mesh)
+        )
+        return mesh, features
+
+
+def prepare_lines_cached(
+    cache: StageCache,
+    *,
+    tile_id: str,
+    load_terrain: Callable[[], Terrain | Mesh],
+    mesh_params: MeshParams,
+    feature_params: FeatureParams,
+    progress: StageProgress | None = None,
+    should_stop: Callable[[], bool] = never,
+) -> tuple[Mesh, FeatureLines]:
+    """Return the tile's mesh and ridge/valley lines from the cache, computing what is missing.
+
+    The first two stages of :func:`prepare_model_cached`, for a request that needs only
+    the lines (``GET /v1/tiles/{id}/features``); the same keys, so each fills the other's
+    cache.
+    """
+    keys = StageKeys.of(tile_id, mesh_params, feature_params)
+    stages = _TileStages(cache, tile_id, load_terrain, progress)
+    return stages.lines(keys, mesh_params, feature_params, should_stop)
+
+
 def prepare_model_cached(
     cache: StageCache,
     *,
@@ -242,44 +328,9 @@ def prepare_model_cached(
     The terrain file is decoded only when the mesh itself is not cached. Each stage is
     reported through `progress` as ``running`` then ``cached`` or ``done``.
     """
-    report = progress or _no_progress
     keys = StageKeys.of(tile_id, mesh_params, feature_params)
-    decoded: list[Terrain | Mesh] = []
-
-    def terrain() -> Terrain | Mesh:
-        """Decode the tile once, and only if a stage needs it."""
-        if not decoded:
-            decoded.append(load_terrain())
-        return decoded[0]
-
-    def compute_mesh() -> Mesh:
-        check_stop(should_stop, "mesh")
-        return build_mesh(terrain(), mesh_params)
-
-    def stage(
-        name: Stage,
-        key: str,
-        expected: type[T],
-        compute: Callable[[], T],
-        validate: Callable[[T], None] | None,
-    ) -> T:
-        """One stage: from the cache, or computed and stored; reported either way."""
-        report(name, "running", 0.0)
-        value, outcome = cache.get_or_compute(name, key, tile_id, expected, compute, validate)
-        report(name, "cached" if outcome == "hit" else "done", 1.0)
-        return value
-
-    mesh = stage("mesh", keys.mesh, Mesh, compute_mesh, _check_mesh)
-
-    def compute_features() -> FeatureLines:
-        check_stop(should_stop, "features")
-        return extract_features(
-            terrain(),
-            feature_params,
-            progress=lambda _s, f: report("features", "running", f),
-        )
-
-    features = stage("features", keys.features, FeatureLines, compute_features, _features_fit(mesh))
+    stages = _TileStages(cache, tile_id, load_terrain, progress)
+    mesh, features = stages.lines(keys, mesh_params, feature_params, should_stop)
     built: dict[str, Any] = {}  # what computing the fields built, kept for the plan
 
     def compute_fields() -> ObstacleFields:
@@ -287,22 +338,22 @@ def prepare_model_cached(
         built["solver"], built["locator"] = GeodesicSolver(mesh), SurfaceLocator(mesh)
         return obstacle_fields(mesh, features, **built, should_stop=should_stop)
 
-    fields = stage("fields", keys.fields, ObstacleFields, compute_fields, _fields_fit(mesh))
+    fields = stages.stage("fields", keys.fields, ObstacleFields, compute_fields, _fields_fit(mesh))
 
     def compute_sight() -> SightGrid:
         check_stop(should_stop, "sight grid")
-        source = terrain()
+        source = stages.terrain()
         if isinstance(source, Terrain):
             return SightGrid.from_terrain(source)
         return SightGrid.from_mesh(mesh)
 
-    sight = stage("sight", keys.sight, SightGrid, compute_sight, _sight_fits(mesh))
+    sight = stages.stage("sight", keys.sight, SightGrid, compute_sight, _sight_fits(mesh))
 
     def compute_visibility() -> VisibilityField:
         check_stop(should_stop, "visibility index")
         return VisibilityField(tile_visibility(sight, mesh))
 
-    visibility = stage(
+    visibility = stages.stage(
         "visibility", keys.visibility, VisibilityField, compute_visibility, _visibility_fits(mesh)
     )
     return TerrainModel(

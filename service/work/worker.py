@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink import MissionError
-from planner import InvalidInputError, Mesh, PlannerError, PlanningTimeout
+from planner import InvalidInputError, PlannerError, PlanningTimeout
 from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
@@ -40,7 +40,13 @@ from planner.tactics import tactic_spec
 from service import schemas
 from service.config import Settings
 from service.route_missions import vehicle_products
-from service.storage.cache import StageCache, StageKeys, load_viewsheds, prepare_model_cached
+from service.storage.cache import (
+    StageCache,
+    StageKeys,
+    load_viewsheds,
+    prepare_lines_cached,
+    prepare_model_cached,
+)
 from service.storage.codec import item_to_dict, mission_to_dict
 from service.storage.store import PlanRecord, PlanResult, Store, TileRecord
 from service.work.tiles import TileGoneError, decode_tile
@@ -210,8 +216,8 @@ def _model(
     should_stop: Callable[[], bool],
 ) -> TerrainModel:
     """Return the tile's prepared model: from this worker's memory, else from the stage cache."""
-    mesh_params = schemas.mesh_params(create, tile)
-    feature_params = schemas.feature_params(create)
+    mesh_params = schemas.mesh_params(create.mesh, tile)
+    feature_params = schemas.feature_params(create.features)
     key = StageKeys.of(tile.id, mesh_params, feature_params).fields
     model = _MODELS.get(key)
     if model is not None:
@@ -396,42 +402,24 @@ def _features(spec: FeatureSpec) -> str:
     tile = store.get_tile(spec.tile_id)
     if tile is None:
         raise TileGoneError(f"tile {spec.tile_id} was deleted")
-    create = schemas.PlanCreate(
-        tile_id=spec.tile_id,
-        start=(0.0, 0.0),
-        goal=(0.0, 0.0),
-        mesh=schemas.MeshParamsIn(**spec.mesh),
-        features=schemas.FeatureParamsIn(**spec.features),
-    )
     deadline = time.monotonic() + spec.timeout_s
     with memory_limit(spec.memory_limit_bytes):
-        mesh_params = schemas.mesh_params(create, tile)
-        feature_params = schemas.feature_params(create)
+        mesh_params = schemas.mesh_params(schemas.MeshParamsIn(**spec.mesh), tile)
+        feature_params = schemas.feature_params(schemas.FeatureParamsIn(**spec.features))
         keys = StageKeys.of(tile.id, mesh_params, feature_params)
         cached = _MODELS.get(keys.fields)
         if cached is not None:
             mesh, features = cached.mesh, cached.features
         else:
-            cache = StageCache(store)
-            # decoded at most once, though both stages below may need it
-            load = functools.cache(
-                functools.partial(decode_tile, store, tile, max_cells=spec.max_dem_cells)
-            )
-            from planner import build_mesh
-            from planner.features import extract_features
-            from planner.types import FeatureLines
-
-            if time.monotonic() > deadline:
-                raise PlanningTimeout("stopped before meshing")
-            mesh, _ = cache.get_or_compute(
-                "mesh", keys.mesh, tile.id, Mesh, lambda: build_mesh(load(), mesh_params)
-            )
-            features, _ = cache.get_or_compute(
-                "features",
-                keys.features,
-                tile.id,
-                FeatureLines,
-                lambda: extract_features(load(), feature_params),
+            mesh, features = prepare_lines_cached(
+                StageCache(store),
+                tile_id=tile.id,
+                load_terrain=functools.partial(
+                    decode_tile, store, tile, max_cells=spec.max_dem_cells
+                ),
+                mesh_params=mesh_params,
+                feature_params=feature_params,
+                should_stop=lambda: time.monotonic() > deadline,
             )
         georef = mesh.georef
         if georef is None:

@@ -77,15 +77,15 @@ def test_the_api_meshes_a_large_raster_as_the_cli_does() -> None:
         return cast(TileRecord, SimpleNamespace(metadata={"size": {"rows": rows, "cols": cols}}))
 
     create = schemas.PlanCreate(tile_id="t", start=(0.0, 0.0), goal=(1.0, 1.0))
-    assert schemas.mesh_params(create, tile(1201, 1201)) == MeshParams.for_cells(1201 * 1201)
-    assert schemas.mesh_params(create, tile(1201, 1201)).simplify_m == 5.0
-    assert schemas.mesh_params(create, tile(400, 400)).simplify_m is None
+    assert schemas.mesh_params(create.mesh, tile(1201, 1201)) == MeshParams.for_cells(1201 * 1201)
+    assert schemas.mesh_params(create.mesh, tile(1201, 1201)).simplify_m == 5.0
+    assert schemas.mesh_params(create.mesh, tile(400, 400)).simplify_m is None
     full = create.model_copy(update={"mesh": schemas.MeshParamsIn(simplify_m=0)})
-    assert schemas.mesh_params(full, tile(1201, 1201)).simplify_m is None
+    assert schemas.mesh_params(full.mesh, tile(1201, 1201)).simplify_m is None
     tin = create.model_copy(update={"mesh": schemas.MeshParamsIn(simplify_m=2.0)})
-    assert schemas.mesh_params(tin, tile(400, 400)).simplify_m == 2.0
+    assert schemas.mesh_params(tin.mesh, tile(400, 400)).simplify_m == 2.0
     vertices = cast(TileRecord, SimpleNamespace(metadata={"size": {"vertices": 9, "faces": 8}}))
-    assert schemas.mesh_params(create, vertices).simplify_m is None  # a TIN stays as it is
+    assert schemas.mesh_params(create.mesh, vertices).simplify_m is None  # a TIN stays as it is
 
 
 def test_the_decode_worker_is_bounded_in_time_and_in_waiting(tmp_path: Path) -> None:
