@@ -52,7 +52,11 @@ def decode_tile(store: Store, tile: TileRecord, *, max_cells: int) -> Terrain | 
     data = store.tile_data(tile.id)
     if data is None:
         raise TileGoneError(f"tile {tile.id} was deleted")
-    options = tile.read_options
+    return read_with(data, tile.read_options, max_cells=max_cells)
+
+
+def read_with(data: bytes, options: dict[str, str | None], *, max_cells: int) -> Terrain | Mesh:
+    """Read terrain bytes with a tile's read options (file name, CRS, ``.prj``, datum)."""
     return read_terrain(
         data,
         name=options.get("name"),
@@ -107,14 +111,7 @@ def describe_bytes(
     PlannerError
         Any reader error (its own code: ``corrupt_file``, ``unsupported_crs``, ...).
     """
-    terrain = read_terrain(
-        data,
-        name=options.get("name"),
-        crs=options.get("crs"),
-        prj=options.get("prj"),
-        vertical_datum=options.get("vertical_datum"),
-        max_cells=max_cells,
-    )
+    terrain = read_with(data, options, max_cells=max_cells)
     if terrain.georef is None:
         raise MissingCRSError("the terrain has no georeference; give crs")
     metadata = describe(terrain)
