@@ -95,9 +95,29 @@ class PointInNoGoError(PointOffTerrainError):
 
 
 class NoPathError(PlannerError):
-    """The goal cannot be reached, e.g. walled in by the slope limit or no-go areas."""
+    """The goal cannot be reached, e.g. walled in by the slope limit or no-go areas.
+
+    Attributes
+    ----------
+    connecting_slope_deg : float or None
+        The slope limit at which the global planner would connect start and goal
+        (degrees, rounded up to 0.1), when the slope limit is what walls them in; None
+        when it is not known or no limit would.
+    """
 
     code = "no_path"
+
+    def __init__(self, message: str, *, connecting_slope_deg: float | None = None) -> None:
+        super().__init__(message)
+        self.connecting_slope_deg = connecting_slope_deg
+
+    def __reduce__(self) -> tuple[object, ...]:
+        # keyword-only state survives pickling (worker processes send errors back)
+        return (_no_path, (str(self), self.connecting_slope_deg))
+
+
+def _no_path(message: str, connecting_slope_deg: float | None) -> NoPathError:
+    return NoPathError(message, connecting_slope_deg=connecting_slope_deg)
 
 
 class PlanningTimeout(PlannerError):

@@ -12,6 +12,7 @@ Termination follows OMPL: every stage takes ``should_stop`` and raises
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -55,6 +56,7 @@ from planner.search import (
     blocked_vertices,
     densify,
     face_slopes_deg,
+    gentlest_slope_deg,
     least_cost_path,
     relax_path,
     segments_meet_polygon,
@@ -596,6 +598,40 @@ def _limit_violation(
     return None
 
 
+def _no_path_hint(
+    error: NoPathError,
+    model: TerrainModel,
+    start: _Endpoint,
+    goal: _Endpoint,
+    params: SearchParams,
+    no_go: tuple[FloatArray, ...],
+) -> NoPathError:
+    """Return `error` saying what slope limit would connect start and goal, if any would.
+
+    The answer is exact for this graph: the steepest chord of the gentlest route
+    (:func:`planner.search.gentlest_slope_deg`), rounded up to 0.1 degree, so planning
+    again with that limit finds a route.
+    """
+    if params.max_slope_deg >= 90:
+        return error
+    usable = arc_allowed(model.mesh, model.graph, max_slope_deg=90.0, polygons=no_go)
+    needed = gentlest_slope_deg(
+        model.graph, model.mesh.n_vertices, usable, start.corners, goal.corners
+    )
+    if needed is None:
+        return NoPathError(
+            f"{error}; no slope limit would help: no-go areas or holes in the terrain "
+            "separate the start from the goal",
+            connecting_slope_deg=None,
+        )
+    limit = math.ceil(needed * 10 - 1e-9) / 10
+    return NoPathError(
+        f"{error}: the gentlest route climbs {needed:.1f} degree ground, so a slope limit "
+        f"of {limit:g} degrees (now {params.max_slope_deg:g}) would connect them",
+        connecting_slope_deg=limit,
+    )
+
+
 def _global_path(
     model: TerrainModel,
     cost: FloatArray,
@@ -609,15 +645,18 @@ def _global_path(
     """Least-cost path for `cost` per metre (V,) on the `allowed` chords, straightened."""
     mesh = model.mesh
     rho_e = mesh.mean_edge_length_m
-    vertices = least_cost_path(
-        mesh,
-        model.graph,
-        model.graph_matrix,
-        allowed,
-        cost,
-        (start.corners, start.corner_distances_m(mesh)),
-        (goal.corners, goal.corner_distances_m(mesh)),
-    )
+    try:
+        vertices = least_cost_path(
+            mesh,
+            model.graph,
+            model.graph_matrix,
+            allowed,
+            cost,
+            (start.corners, start.corner_distances_m(mesh)),
+            (goal.corners, goal.corner_distances_m(mesh)),
+        )
+    except NoPathError as exc:
+        raise _no_path_hint(exc, model, start, goal, params, no_go) from None
     raw = np.vstack([start.xy_m, mesh.vertices[vertices, :2], goal.xy_m])
     dense = densify(raw, 0.5 * rho_e)
     ok_at = None if blocked is None else ~blocked

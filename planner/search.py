@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.path import Path as PolygonPath
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import breadth_first_order, dijkstra, minimum_spanning_tree
 
 from planner.errors import NoPathError
 from planner.locate import SurfaceLocator, face_neighbours
@@ -209,6 +209,59 @@ def arc_allowed(
         for polygon in polygons:
             ok &= ~segments_meet_polygon(p, q, polygon)
     return ok
+
+
+def gentlest_slope_deg(
+    graph: SurfaceGraph,
+    n_vertices: int,
+    usable: BoolArray,
+    sources: IndexArray,
+    targets: IndexArray,
+) -> float | None:
+    """Return the smallest slope limit at which a target can be reached from a source.
+
+    The bottleneck (minimax) path: of all routes over the `usable` chords, the one whose
+    steepest chord is the least steep; a chord is within a limit ``L`` when both its
+    grade and the ground it crosses are (as :func:`arc_allowed` decides), so its weight
+    is ``max(slope_deg, ground_slope_deg)``. The minimax path between two vertices runs
+    along the minimum spanning tree, so one tree (Kruskal, in scipy) answers it.
+
+    Parameters
+    ----------
+    graph : SurfaceGraph
+    n_vertices : int
+    usable : ndarray of shape (A,), bool
+        Chords open whatever the slope (off the no-go areas).
+    sources, targets : ndarray of int64
+        The vertices a route may start from and end at (the endpoints' face corners).
+
+    Returns
+    -------
+    float or None
+        Degrees; None when no limit connects them (no-go areas or holes in the way).
+    """
+    weight = np.maximum(graph.slope_deg, graph.ground_slope_deg)
+    keep = usable & np.isfinite(weight)
+    # scipy's sparse graphs drop zero weights: shift every chord by 1 (the tree is the same)
+    # and hang the ends on two extra nodes by cheaper links, so any corner may be used
+    s_node, t_node = n_vertices, n_vertices + 1
+    tails = np.concatenate([graph.tails[keep], np.full(len(sources), s_node), targets])
+    heads = np.concatenate([graph.heads[keep], sources, np.full(len(targets), t_node)])
+    links = np.full(len(sources) + len(targets), 0.5)
+    values = np.concatenate([weight[keep] + 1.0, links])
+    n = n_vertices + 2
+    tree = minimum_spanning_tree(csr_matrix((values, (tails, heads)), shape=(n, n)))
+    tree = (tree + tree.T).tocsr()
+    _, pred = breadth_first_order(tree, s_node, directed=False, return_predecessors=True)
+    if pred[t_node] < 0:
+        return None
+    path = [t_node]
+    while path[-1] != s_node:
+        path.append(int(pred[path[-1]]))
+    route = np.asarray(path, dtype=np.int64)
+    steps = np.asarray(tree[route[:-1], route[1:]]).ravel()
+    inner = steps[steps >= 1.0]  # the chords, not the two links
+    return float(inner.max() - 1.0) if inner.size else 0.0
 
 
 def segments_meet_polygon(p: FloatArray, q: FloatArray, polygon: FloatArray) -> BoolArray:

@@ -418,3 +418,29 @@ def test_observers_with_no_cost_weight_are_graded_only() -> None:
     path = plan_path(model, request)  # auto may use the descent: nothing to avoid
     assert "observers given" not in (path.fallback_reason or "")
     assert path.report.observer_exposure is not None
+
+
+def test_no_path_says_what_slope_limit_would_connect_and_that_limit_does():
+    """The hint is the gentlest route's steepest chord: at it a route exists, below it none."""
+    wall = wall_model()
+    plug = np.array([[780.0, 300.0], [980.0, 300.0], [980.0, 500.0], [780.0, 500.0]])
+
+    def request(max_slope_deg: float) -> PlanRequest:
+        return PlanRequest(
+            start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=Method.GLOBAL,
+            params=SearchParams(max_slope_deg=max_slope_deg), no_go_xy_m=(plug,),
+        )  # fmt: skip
+
+    with pytest.raises(NoPathError, match="would connect them") as info:
+        plan_path(wall, request(30.0))
+    limit = info.value.connecting_slope_deg
+    assert limit is not None and 50.0 < limit < 90.0  # the gap is plugged: over the wall
+    path = plan_path(wall, request(limit))
+    assert path.report.max_slope_deg <= limit + 1e-6
+    with pytest.raises(NoPathError):
+        plan_path(wall, request(limit - 0.2))
+    # the hint survives the trip back from a worker process
+    import pickle
+
+    again = pickle.loads(pickle.dumps(info.value))
+    assert again.connecting_slope_deg == limit and str(again) == str(info.value)
