@@ -156,7 +156,7 @@ class Settings(BaseSettings):
     max_json_bytes: int = Field(
         default=1024 * 1024,
         gt=0,
-        description="largest JSON request body (a plan is a few KB; uploads: max_body_bytes)",
+        description="largest request body but a tile upload (a plan is a few KB)",
     )
     max_dem_cells: int = Field(
         default=4_000_000, gt=0, description="largest raster (cells) or mesh (vertices) accepted"
