@@ -164,6 +164,7 @@ def _lossy_run(seed: int, items: list[MissionItem]) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.no_cover  # a time bound: coverage's tracing would slow the protocol code it times
 def test_200_items_survive_20_percent_loss_in_99_of_100_runs() -> None:
     items = waypoints(200)
     start = time.monotonic()
@@ -182,6 +183,7 @@ def test_duplication_and_reordering_both_ways() -> None:
     assert diff_items(items, sim.mission, skip_seq0_position=False) == []
 
 
+@pytest.mark.no_cover  # a time bound (coverage tracing slows the code it times)
 def test_total_loss_fails_with_a_typed_timeout_in_bounded_time() -> None:
     settings = TransferSettings(timeout_s=0.05, item_timeout_s=0.05, retries=3,
                                 heartbeat_timeout_s=0.3, gcs_heartbeat_interval_s=0.05)  # fmt: skip

@@ -143,6 +143,7 @@ def test_a_download_whose_items_stop_starts_again() -> None:
     assert wire_equal(items, received)
 
 
+@pytest.mark.no_cover  # a time bound (coverage tracing slows the code it times)
 def test_no_answers_after_connecting_is_a_typed_timeout_in_bounded_time() -> None:
     settings = TransferSettings(timeout_s=0.2, retries=3)
     drop_mission: DropFn = lambda data: mavlink_frame(data)[0] != mav.MAVLINK_MSG_ID_HEARTBEAT  # noqa: E731
