@@ -176,10 +176,13 @@ class JobRunner:
 
         Raises
         ------
+        ServiceBusyError
+            Every worker stayed busy (planning) for `timeout_s`: the wait is bounded too.
         TimeoutError
             If it takes longer than `timeout_s` (the worker is then killed).
         """
-        return await self._run_on(self._free, await self._free.get(), fn, spec, timeout_s)
+        slot = await _take(self._free, timeout_s, "every worker")
+        return await self._run_on(self._free, slot, fn, spec, timeout_s)
 
     async def decode(self, fn: Callable[[T], Any], spec: T, *, timeout_s: float) -> Any:
         """Run ``fn(spec)`` in a decode worker (``decode_workers`` of them) and return its result.
@@ -197,13 +200,7 @@ class JobRunner:
         """
         if not self._decoders or self._decoders[0].closed:
             raise RunnerClosedError("the service is shutting down")
-        try:
-            slot = await asyncio.wait_for(self._decode_free.get(), timeout_s)
-        except TimeoutError:
-            raise ServiceBusyError(
-                f"the decode worker stayed busy for {timeout_s:g} s; try again later",
-                retry_after_s=max(1, round(timeout_s / 4)),
-            ) from None
+        slot = await _take(self._decode_free, timeout_s, "the decode workers")
         return await self._run_on(self._decode_free, slot, fn, spec, timeout_s)
 
     async def _run_on(
@@ -343,6 +340,17 @@ class WorkerLostError(Exception):
     """A worker process died while computing a synchronous request."""
 
     code = "worker_lost"
+
+
+async def _take(free: asyncio.Queue[Slot], timeout_s: float, what: str) -> Slot:
+    """Take a free slot, waiting at most `timeout_s`; else :class:`ServiceBusyError`."""
+    try:
+        return await asyncio.wait_for(free.get(), timeout_s)
+    except TimeoutError:
+        raise ServiceBusyError(
+            f"{what} stayed busy for {timeout_s:g} s; try again later",
+            retry_after_s=max(1, round(timeout_s / 4)),
+        ) from None
 
 
 def _broken(slot: Slot) -> bool:

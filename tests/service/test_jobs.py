@@ -111,3 +111,29 @@ def test_the_decode_worker_is_bounded_in_time_and_in_waiting(tmp_path: Path) -> 
     assert waiting.retry_after_s >= 1
     assert isinstance(overran, TimeoutError)
     assert after == 3
+
+
+def test_a_request_waiting_for_a_busy_worker_waits_a_bounded_time(tmp_path: Path) -> None:
+    """Feature lines and previews share the plan workers: their wait for one is bounded."""
+    settings = make_settings(tmp_path, workers=1)
+
+    async def scenario() -> tuple[Any, float, Any]:
+        store = Store(settings.database_path)
+        store.migrate()
+        async with JobRunner(settings, store) as jobs:
+            busy = asyncio.create_task(jobs.call(time.sleep, 1.5, timeout_s=30.0))
+            await asyncio.sleep(0.3)  # it has the one worker
+            started = time.monotonic()
+            waiting = await asyncio.gather(
+                jobs.call(len, b"ab", timeout_s=0.3), return_exceptions=True
+            )
+            waited = time.monotonic() - started
+            await busy
+            after = await jobs.call(len, b"abc", timeout_s=30.0)  # the slot came back
+        store.close()
+        return waiting[0], waited, after
+
+    waiting, waited, after = asyncio.run(scenario())
+    assert isinstance(waiting, ServiceBusyError) and waiting.code == "busy"
+    assert waited < 1.0
+    assert after == 3

@@ -92,7 +92,7 @@ PictureCacheDep = Annotated[PictureCache, Depends(get_picture_cache)]
 @router.get(
     "/plans/{plan_id}/preview.png",
     response_class=Response,
-    responses={**_PNG_RESPONSE, **problem_responses(404, 409, 504)},
+    responses={**_PNG_RESPONSE, **problem_responses(404, 409, 503, 504)},
 )
 async def plan_preview(
     plan_id: str,

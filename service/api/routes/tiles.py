@@ -151,7 +151,7 @@ def delete(tile_id: str, store: StoreDep) -> Response:
             "(ridge or valley), strength and length_m",
             "content": {GEOJSON: {"schema": {"type": "object"}}},
         },
-        **problem_responses(404, 504),
+        **problem_responses(404, 503, 504),
     },
 )
 async def features(
