@@ -12,7 +12,6 @@ Termination follows OMPL: every stage takes ``should_stop`` and raises
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -61,6 +60,7 @@ from planner.search import (
     relax_path,
     segments_meet_polygon,
     surface_graph,
+    tenth_at_least,
 )
 from planner.tactics import Tactic, tactic_spec
 from planner.types import BoolArray, FeatureLines, FloatArray, IndexArray, Mesh, Terrain
@@ -439,8 +439,9 @@ def plan_path(
         try:
             ones = np.ones(mesh.n_vertices)
             fair = _global_path(
-                model, ones, allowed(), start, goal, params, blocked, request.no_go_xy_m
-            )
+                model, ones, allowed(), start, goal, params, blocked, request.no_go_xy_m,
+                hint=False,  # a baseline's failure is dropped: no hint to compute
+            )  # fmt: skip
             baselines["shortest_within_limits"] = _drape(model, fair)
         except NoPathError:
             pass
@@ -614,19 +615,22 @@ def _no_path_hint(
     """
     if params.max_slope_deg >= 90:
         return error
-    usable = arc_allowed(model.mesh, model.graph, max_slope_deg=90.0, polygons=no_go)
-    needed = gentlest_slope_deg(
-        model.graph, model.mesh.n_vertices, usable, start.corners, goal.corners
-    )
+    try:
+        usable = arc_allowed(model.mesh, model.graph, max_slope_deg=90.0, polygons=no_go)
+        needed = gentlest_slope_deg(
+            model.graph, model.mesh.n_vertices, usable, start.corners, goal.corners
+        )
+    except MemoryError:  # the hint is a courtesy: never let it replace the answer
+        return error
     if needed is None:
         return NoPathError(
             f"{error}; no slope limit would help: no-go areas or holes in the terrain "
             "separate the start from the goal",
             connecting_slope_deg=None,
         )
-    limit = math.ceil(needed * 10 - 1e-9) / 10
+    limit = tenth_at_least(needed)
     return NoPathError(
-        f"{error}: the gentlest route climbs {needed:.1f} degree ground, so a slope limit "
+        f"{error}: the gentlest route climbs {needed:.2f} degree ground, so a slope limit "
         f"of {limit:g} degrees (now {params.max_slope_deg:g}) would connect them",
         connecting_slope_deg=limit,
     )
@@ -641,8 +645,14 @@ def _global_path(
     params: SearchParams,
     blocked: BoolArray | None,
     no_go: tuple[FloatArray, ...],
+    *,
+    hint: bool = True,
 ) -> FloatArray:
-    """Least-cost path for `cost` per metre (V,) on the `allowed` chords, straightened."""
+    """Least-cost path for `cost` per metre (V,) on the `allowed` chords, straightened.
+
+    `hint`: a failure says what slope limit would connect the endpoints (see
+    :func:`_no_path_hint`).
+    """
     mesh = model.mesh
     rho_e = mesh.mean_edge_length_m
     try:
@@ -656,6 +666,8 @@ def _global_path(
             (goal.corners, goal.corner_distances_m(mesh)),
         )
     except NoPathError as exc:
+        if not hint:
+            raise
         raise _no_path_hint(exc, model, start, goal, params, no_go) from None
     raw = np.vstack([start.xy_m, mesh.vertices[vertices, :2], goal.xy_m])
     dense = densify(raw, 0.5 * rho_e)

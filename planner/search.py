@@ -12,6 +12,7 @@ the graph's zigzag into a smooth curve without breaking the limits.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -242,13 +243,18 @@ def gentlest_slope_deg(
     """
     weight = np.maximum(graph.slope_deg, graph.ground_slope_deg)
     keep = usable & np.isfinite(weight)
-    # scipy's sparse graphs drop zero weights: shift every chord by 1 (the tree is the same)
-    # and hang the ends on two extra nodes by cheaper links, so any corner may be used
+    kept_weight = weight[keep]
+    # The tree depends only on the order of the weights: give it ranks 1..A (exact, and
+    # never zero, which scipy's sparse graphs would drop), read the slope back by rank,
+    # and hang the ends on two extra nodes by cheaper links, so any corner may be used.
+    order = np.argsort(kept_weight, kind="stable")
+    rank = np.empty(len(order), dtype=np.float64)
+    rank[order] = np.arange(1, len(order) + 1, dtype=np.float64)
     s_node, t_node = n_vertices, n_vertices + 1
     tails = np.concatenate([graph.tails[keep], np.full(len(sources), s_node), targets])
     heads = np.concatenate([graph.heads[keep], sources, np.full(len(targets), t_node)])
     links = np.full(len(sources) + len(targets), 0.5)
-    values = np.concatenate([weight[keep] + 1.0, links])
+    values = np.concatenate([rank, links])
     n = n_vertices + 2
     tree = minimum_spanning_tree(csr_matrix((values, (tails, heads)), shape=(n, n)))
     tree = (tree + tree.T).tocsr()
@@ -261,7 +267,15 @@ def gentlest_slope_deg(
     route = np.asarray(path, dtype=np.int64)
     steps = np.asarray(tree[route[:-1], route[1:]]).ravel()
     inner = steps[steps >= 1.0]  # the chords, not the two links
-    return float(inner.max() - 1.0) if inner.size else 0.0
+    return float(kept_weight[order[int(inner.max()) - 1]]) if inner.size else 0.0
+
+
+def tenth_at_least(value: float) -> float:
+    """Return the smallest multiple of 0.1 that is not below `value` (as a float)."""
+    limit = math.ceil(value * 10) / 10
+    while limit < value:  # value * 10 rounded down in floating point
+        limit = (round(limit * 10) + 1) / 10
+    return limit
 
 
 def segments_meet_polygon(p: FloatArray, q: FloatArray, polygon: FloatArray) -> BoolArray:

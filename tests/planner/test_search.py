@@ -21,9 +21,11 @@ from planner.search import (
     blocked_vertices,
     densify,
     face_slopes_deg,
+    gentlest_slope_deg,
     least_cost_path,
     relax_path,
     surface_graph,
+    tenth_at_least,
     vertex_slopes_deg,
 )
 from planner.types import BoolArray, FloatArray, IndexArray, Mesh, Terrain
@@ -530,3 +532,43 @@ def test_densify_carries_heights_and_single_points() -> None:
     np.testing.assert_allclose(out[:, 2], [100.0, 105.0, 110.0, 115.0, 120.0])  # linear in z
     one = np.array([[3.0, 4.0]])
     np.testing.assert_array_equal(densify(one, 1.0), one)
+
+
+def _graph(tails: list[int], heads: list[int], slopes: list[float]) -> SurfaceGraph:
+    n = len(tails)
+    return SurfaceGraph(
+        tails=np.array(tails, dtype=np.int64), heads=np.array(heads, dtype=np.int64),
+        length_m=np.ones(n), slope_deg=np.array(slopes), ground_slope_deg=np.zeros(n),
+    )  # fmt: skip
+
+
+def test_gentlest_slope_is_the_minimax_path_to_the_last_digit() -> None:
+    # 0-1-2-3 climbs at most 30.000000000000004; the direct 0-3 chord is 45.00000000000001
+    slopes = [10.0, 30.000000000000004, 5.0, 45.00000000000001]
+    graph = _graph([0, 1, 2, 0], [1, 2, 3, 3], slopes)
+    usable = np.ones(4, dtype=bool)
+    one, three = np.array([0]), np.array([3])
+    needed = gentlest_slope_deg(graph, 4, usable, one, three)
+    assert needed == slopes[1]  # exact: what arc_allowed compares with
+    limit = tenth_at_least(needed)
+    assert limit >= needed and limit == pytest.approx(30.1)
+    # and that limit opens the route, by the rule arc_allowed applies
+    assert all(s <= limit for s in slopes[:3])
+    # the middle chord closed (a no-go area): only the steep chord is left
+    usable[1] = False
+    assert gentlest_slope_deg(graph, 4, usable, one, three) == slopes[3]
+    usable[3] = False
+    assert gentlest_slope_deg(graph, 4, usable, one, three) is None
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [(30.0, 30.0), (30.000000000000004, 30.1), (45.00000000000001, 45.1), (63.5, 63.5),
+     (63.50000000000001, 63.6), (20.00000000005, 20.1), (0.3, 0.3), (0.0, 0.0)],
+)  # fmt: skip
+def test_the_hinted_limit_is_never_below_the_slope_it_must_admit(
+    value: float, expected: float
+) -> None:
+    limit = tenth_at_least(value)
+    assert limit >= value
+    assert limit == pytest.approx(expected)

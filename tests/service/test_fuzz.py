@@ -52,11 +52,8 @@ codes: dict[tuple[str, int, str], int] = {}
 )
 def test_fuzzed_uploads_and_plans_get_no_5xx_and_problem_json(case, live: str) -> None:  # type: ignore[no-untyped-def]
     response = case.call(base_url=live, headers=AUTH, timeout=60)
-    statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
-    if response.status_code >= 400:
-        code = (case.operation.path, response.status_code, response.json().get("code"))
-        codes[code] = codes.get(code, 0) + 1
     assert response.status_code < 500, (case.as_curl_command(), response.text[:500])
+    statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
     if response.status_code >= 400:
         kind = response.headers.get("content-type") or [""]  # schemathesis: header -> values
         kind = kind[0] if isinstance(kind, list) else kind
@@ -64,6 +61,8 @@ def test_fuzzed_uploads_and_plans_get_no_5xx_and_problem_json(case, live: str) -
         body = response.json()
         assert body["status"] == response.status_code
         assert isinstance(body["code"], str) and body["code"]
+        key = (case.operation.path, response.status_code, body["code"])
+        codes[key] = codes.get(key, 0) + 1
 
 
 def test_the_fuzz_got_past_validation() -> None:

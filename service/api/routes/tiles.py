@@ -6,11 +6,13 @@ from typing import Annotated, Any
 
 import anyio.to_thread
 from fastapi import APIRouter, Query, Request, Response
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.schemas import TileList, TilePublic, tile_public
+from service.schemas import FeatureParamsIn, MeshParamsIn, TileList, TilePublic, tile_public
 from service.work.decode import UploadSpec, describe_upload
 from service.work.tiles import store_tile, tile_identity, upload_options
 from service.work.worker import FeatureSpec, WorkerLimits, run_features
@@ -172,16 +174,23 @@ async def features(
     """Return the tile's ridge and valley lines (computed in a worker, cached)."""
     if store.get_tile(tile_id) is None:
         raise NotFoundError("tile", tile_id)
+    try:  # the plan request's own models and bounds, checked here rather than in the worker
+        mesh = MeshParamsIn(smooth_m=smooth_m, simplify_m=simplify_m)
+        lines = FeatureParamsIn(
+            min_height_m=min_height_m,
+            feature_scale_m=feature_scale_m,
+            min_length_scales=min_length_scales,
+            rings=rings,
+        )
+    except ValidationError as exc:
+        raise RequestValidationError(
+            [{**e, "loc": ("query", *e["loc"])} for e in exc.errors()]
+        ) from None
     spec = FeatureSpec(
         tile_id=tile_id,
         **WorkerLimits.of(settings),
-        mesh={"smooth_m": smooth_m, "simplify_m": simplify_m},
-        features={
-            "min_height_m": min_height_m,
-            "feature_scale_m": feature_scale_m,
-            "min_length_scales": min_length_scales,
-            "rings": rings,
-        },
+        mesh=mesh.model_dump(),
+        features=lines.model_dump(),
     )
     text = await jobs.call(run_features, spec, timeout_s=settings.plan_timeout_s)
     return Response(content=text, media_type=GEOJSON)

@@ -111,6 +111,19 @@ def test_garbage_is_a_problem_not_a_crash(client: TestClient) -> None:
     assert client.get("/v1/health").json()["status"] == "ok"
 
 
+def test_feature_options_out_of_the_plan_requests_bounds_are_422(
+    client: TestClient, crest_tif: bytes
+) -> None:
+    """The same bounds as a plan's mesh and features, refused before any worker runs."""
+    tile = upload(client, crest_tif, name="crest.tif")
+    for params in ({"simplify_m": 0.05}, {"feature_scale_m": 0.5}):
+        response = client.get(f"/v1/tiles/{tile['id']}/features", params=params)
+        assert response.status_code == 422, (params, response.text)
+        body = response.json()
+        assert body["code"] == "invalid_request"
+        assert body["errors"][0]["field"].startswith("query."), body
+
+
 def test_features_geojson_of_the_oracle_tile(client: TestClient, crest_tif: bytes) -> None:
     tile = upload(client, crest_tif, name="crest.tif")
     response = client.get(f"/v1/tiles/{tile['id']}/features", params={"min_height_m": 2})
