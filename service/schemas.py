@@ -31,7 +31,7 @@ from planner.params import (
 )
 from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest
 from planner.rally import MAX_RALLY_POINTS
-from planner.tactics import DEFAULT_TACTIC, TACTICS, Tactic, tactic_help
+from planner.tactics import DEFAULT_TACTIC, TACTICS, LineKind, Tactic, tactic_help
 from planner.visibility import Observer
 from service.route_missions import FenceOptions
 from service.storage.store import PlanRecord, PlanResult, TileRecord
@@ -665,8 +665,8 @@ class TacticPublic(BaseModel):
     name: Tactic = Field(description="its name in a plan request")
     label: str = Field(description="its name for people")
     summary: str = Field(description="what a route of this tactic does")
-    avoids: Literal["ridges", "valleys"] = Field(description="the lines that repel the route")
-    seeks: Literal["ridges", "valleys"] = Field(description="the lines the route is pulled to")
+    avoids: LineKind = Field(description="the lines that repel the route")
+    seeks: LineKind = Field(description="the lines the route is pulled to")
     hides: bool = Field(
         description="the route pays for being seen (observers' sight, the visibility index)"
     )

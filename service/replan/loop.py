@@ -54,6 +54,7 @@ from service.storage.store import PlanRecord, Store
 from service.work.decode import UploadSpec, describe_upload
 from service.work.runner import JobRunner, RunnerClosedError, ServiceBusyError
 from service.work.tiles import Describe, ingest_tile
+from service.work.worker import WorkerLimits
 
 log = logging.getLogger(__name__)
 
@@ -449,12 +450,7 @@ def _decode_worker(jobs: JobRunner, settings: Settings) -> Describe:
     loop = asyncio.get_running_loop()
 
     def describe(data: bytes, options: dict[str, str | None]) -> dict[str, Any]:
-        spec = UploadSpec(
-            data=data,
-            options=options,
-            max_cells=settings.max_dem_cells,
-            memory_limit_bytes=settings.plan_memory_mb * 2**20,
-        )
+        spec = UploadSpec(data=data, options=options, **WorkerLimits.of(settings))
         job = jobs.decode(describe_upload, spec, timeout_s=settings.decode_timeout_s)
         result: dict[str, Any] = asyncio.run_coroutine_threadsafe(job, loop).result()
         return result

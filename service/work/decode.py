@@ -11,20 +11,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from planner import PlannerError, PlanningTimeout
+from planner import MissingCRSError, PlannerError
 from service.render.preview import TerrainImage, terrain_image
 from service.work.tiles import TileGoneError, decode_tile, describe_bytes
 from service.work.worker import RemotePlannerError, WorkerLimits, _store, memory_limit
 
 
 @dataclass(frozen=True, kw_only=True)
-class UploadSpec:
+class UploadSpec(WorkerLimits):
     """A new file to describe (picklable: the bytes travel to the decode worker)."""
 
     data: bytes
     options: dict[str, str | None]
-    max_cells: int
-    memory_limit_bytes: int
 
 
 def describe_upload(spec: UploadSpec) -> dict[str, Any]:
@@ -38,7 +36,7 @@ def describe_upload(spec: UploadSpec) -> dict[str, Any]:
     """
     try:
         with memory_limit(spec.memory_limit_bytes):
-            return describe_bytes(spec.data, spec.options, max_cells=spec.max_cells)
+            return describe_bytes(spec.data, spec.options, max_cells=spec.max_dem_cells)
     except MemoryError:
         limit_mb = spec.memory_limit_bytes // 2**20
         raise RemotePlannerError(
@@ -74,14 +72,10 @@ def render_hillshade(spec: HillshadeSpec) -> TerrainImage:
             try:
                 return terrain_image(terrain)
             except ValueError as exc:  # no georeference: nowhere to put it on a map
-                raise RemotePlannerError("missing_crs", str(exc)) from None
+                raise MissingCRSError(str(exc)) from None
     except MemoryError:
         raise RemotePlannerError(
             "terrain_too_large", "decoding the tile needs more than the memory limit"
         ) from None
-    except PlanningTimeout as exc:
-        raise TimeoutError(str(exc)) from None
     except PlannerError as exc:
-        if isinstance(exc, RemotePlannerError):
-            raise
         raise RemotePlannerError(exc.code, str(exc)) from None

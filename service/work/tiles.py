@@ -129,9 +129,14 @@ def store_tile(
     metadata: dict[str, Any],
     *,
     operator: str | None,
+    identity: tuple[str, str] | None = None,
 ) -> tuple[TileRecord, bool]:
-    """Store a described file as a tile unless the same tile exists (True: stored now)."""
-    tile_id, content_sha256 = tile_identity(data, options)
+    """Store a described file as a tile unless the same tile exists (True: stored now).
+
+    `identity` is :func:`tile_identity` of the same bytes and options when the caller has
+    it already (hashing a 64 MiB upload twice costs a tenth of a second).
+    """
+    tile_id, content_sha256 = identity or tile_identity(data, options)
     record = TileRecord(
         id=tile_id,
         content_sha256=content_sha256,
@@ -168,11 +173,12 @@ def ingest_tile(
         The tile's record and True if it was stored now (False: it existed).
     """
     options = upload_options(name=name, crs=crs, prj=prj, vertical_datum=vertical_datum)
-    existing = store.get_tile(tile_identity(data, options)[0])
+    identity = tile_identity(data, options)
+    existing = store.get_tile(identity[0])
     if existing is not None:
         return existing, False
     if describe is None:
         metadata = describe_bytes(data, options, max_cells=max_cells)
     else:
         metadata = describe(data, options)
-    return store_tile(store, data, options, metadata, operator=operator)
+    return store_tile(store, data, options, metadata, operator=operator, identity=identity)

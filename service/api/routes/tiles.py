@@ -94,22 +94,17 @@ async def upload(
     if not data:
         raise ApiError(422, "corrupt_file", "the request body is empty: send the terrain file")
     options = upload_options(name=name, crs=crs, prj=prj, vertical_datum=vertical_datum)
-    tile_id, _ = await anyio.to_thread.run_sync(tile_identity, data, options)  # hashing MBs
-    existing = await anyio.to_thread.run_sync(store.get_tile, tile_id)
+    identity = await anyio.to_thread.run_sync(tile_identity, data, options)  # hashing MBs
+    existing = await anyio.to_thread.run_sync(store.get_tile, identity[0])
     if existing is not None:
         tile, created = existing, False
     else:
         # Decoding can take seconds and gigabytes: the decode worker does it under the
         # memory limit, so the API process keeps answering (``/v1/health`` included).
-        spec = UploadSpec(
-            data=data,
-            options=options,
-            max_cells=settings.max_dem_cells,
-            memory_limit_bytes=settings.plan_memory_mb * 2**20,
-        )
+        spec = UploadSpec(data=data, options=options, **WorkerLimits.of(settings))
         metadata = await jobs.decode(describe_upload, spec, timeout_s=settings.decode_timeout_s)
         tile, created = await anyio.to_thread.run_sync(
-            lambda: store_tile(store, data, options, metadata, operator=operator)
+            lambda: store_tile(store, data, options, metadata, operator=operator, identity=identity)
         )
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"/v1/tiles/{tile.id}"
