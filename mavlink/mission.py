@@ -1051,7 +1051,8 @@ def _build_one(
     # Corners a fixed wing cannot turn are replaced by polygons it can (off the path).
     corner_xy, source, on_path = fillet_corners(xy_m[kept], radius_m, options.tolerance_m)
     path_index = np.interp(source, np.arange(len(kept)), kept.astype(np.float64))
-    filleted = int(len(corner_xy) - int(np.count_nonzero(on_path)))
+    # corners rounded: runs of fillet vertices (each corner's polygon is one run)
+    filleted = int(np.count_nonzero(on_path[:-1] & ~on_path[1:]))
     ground_wp = np.interp(path_index, np.arange(len(ground)), ground)
     if terrain_height_m is not None and vehicle.is_aircraft:
         t_lon, t_lat = from_local_m(corner_xy, lon0, lat0)

@@ -154,7 +154,7 @@ def test_a_planes_mission_turns_within_its_radius(profile: str) -> None:
         np.array([w.lon_deg for w in waypoints]), np.array([w.lat_deg for w in waypoints]),
         8.0, 47.0,
     )  # fmt: skip
-    assert mission.turns_filleted >= 2 and mission.turn_radius_m == pytest.approx(radius)
+    assert mission.turns_filleted == 1 and mission.turn_radius_m == pytest.approx(radius)
     # what was written (degE7 positions) is flyable at the radius, to the centimetre
     assert largest_turn_radius_m(xy) >= radius - 0.05
     assert mission.tightest_turn_radius_m is not None
