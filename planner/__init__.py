@@ -37,7 +37,7 @@ from planner.tactics import TACTICS, Tactic, TacticSpec, tactic_spec
 from planner.terrain import describe, read_terrain
 from planner.types import Curvature, FeatureLines, GeoReference, Mesh, Terrain
 
-ALGORITHM_VERSION = "4"
+ALGORITHM_VERSION = "5"
 """Bump whenever meshing or feature extraction changes its output (cache keys use it)."""
 
 __all__ = [

@@ -103,7 +103,10 @@ def plan_geojson(
                 "role": "path",
                 "tactic": request.tactic.value,
                 "vertical_datum": path.vertical_datum,
-                **{k: summary[k] for k in ("method", "fallback_reason", "report", "baselines")},
+                **{
+                    k: summary[k]
+                    for k in ("method", "descent", "fallback_reason", "report", "baselines")
+                },
             },
         },
         _point("start", coords[0]),

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import InvalidInputError, PlanningTimeout
-from planner.types import FloatArray, IndexArray, Mesh
+from planner.types import BoolArray, FloatArray, IndexArray, Mesh
 
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
@@ -154,6 +154,7 @@ class GeodesicSolver:
         until_reached: Any = None,
         beyond_m: float = 0.0,
         front: Literal["point", "plane"] = "point",
+        blocked: Any = None,
         should_stop: Callable[[], bool] = _never,
     ) -> FloatArray:
         """Return the geodesic distance from the nearest source to every vertex.
@@ -181,6 +182,11 @@ class GeodesicSolver:
             exact on a plane for isolated sources) or "plane" (Kimmel-Sethian plane
             wave; exact on a plane next to straight line sources, used by
             :meth:`distance_to_polylines_m`).
+        blocked : array_like of shape (V,), bool, optional
+            Vertices the wave may not enter (they stay ``np.inf``, and no face update
+            passes through them): the distance is measured on the surface with those
+            vertices cut out, around walls rather than across them. A source is never
+            blocked.
         should_stop : callable () -> bool, optional
             Polled every few milliseconds; when it returns True the query raises.
 
@@ -223,7 +229,16 @@ class GeodesicSolver:
             raise InvalidInputError(f"beyond_m must be >= 0 metres, got {beyond_m}")
         if front not in ("point", "plane"):
             raise InvalidInputError(f"front must be 'point' or 'plane', got {front!r}")
-        return self._march(src, init, limit, targets, beyond_m, should_stop, front == "plane")
+        cut = None
+        if blocked is not None:
+            cut = np.asarray(blocked, dtype=bool).reshape(-1)
+            if cut.shape != (n,):
+                raise InvalidInputError(
+                    f"blocked must hold one flag per vertex ({n}), got {cut.shape}"
+                )
+            cut = cut.copy()
+            cut[src] = False
+        return self._march(src, init, limit, targets, beyond_m, should_stop, front == "plane", cut)
 
     def distance_to_points_m(self, faces: Any, barycentric: Any, **query: Any) -> FloatArray:
         """Return the geodesic distance from surface points given inside faces.
@@ -324,12 +339,15 @@ class GeodesicSolver:
         beyond_m: float,
         should_stop: Callable[[], bool],
         planar: bool,
+        blocked: BoolArray | None = None,
     ) -> FloatArray:
         n = self._mesh.n_vertices
         tentative = np.full(n, np.inf)
         final = np.full(n, np.inf)  # only accepted vertices: the values updates read
         np.minimum.at(tentative, src, init)
         state = np.zeros(n, dtype=np.int8)  # 0 far, 1 band, 2 accepted
+        if blocked is not None:
+            state[blocked] = 2  # "accepted" at infinity: never updated, never read as finite
         band = np.unique(src)
         state[band] = 1
         indptr, target_of, partner_of = self._indptr, self._target, self._partner

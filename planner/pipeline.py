@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import cached_property, partial
 from typing import Literal
 
 import numpy as np
@@ -39,9 +39,31 @@ from planner.features import extract_features
 from planner.geodesic import GeodesicSolver
 from planner.locate import SurfaceLocator
 from planner.mesh import build_mesh
-from planner.objectives import cost_per_metre, total_potential
+from planner.navigation import (
+    PASS_HALF_GAP_SCALES,
+    WALL_KEEP_OFF,
+    endpoint_openings,
+    fill_unreached,
+    goal_fade,
+    longest_edge_m,
+    open_passes,
+)
+from planner.objectives import (
+    attractive_potential,
+    cost_per_metre,
+    repulsive_potential,
+    total_potential,
+)
 from planner.params import FeatureParams, Lengths, MeshParams, SearchParams
-from planner.pipeline_types import Method, ObstacleFields, PathReport, PlannedPath, PlanRequest
+from planner.pipeline_types import (
+    DESCENTS,
+    Descent,
+    Method,
+    ObstacleFields,
+    PathReport,
+    PlannedPath,
+    PlanRequest,
+)
 from planner.report import (
     height_above_surroundings_m,
     local_relief_m,
@@ -197,6 +219,11 @@ class TerrainModel:
         return GraphMatrix.of(self.graph, self.mesh.n_vertices)
 
     @cached_property
+    def longest_edge_m(self) -> FloatArray:
+        """(V,) metres: the longest edge at each vertex (see :mod:`planner.navigation`)."""
+        return longest_edge_m(self.mesh)
+
+    @cached_property
     def face_slope_deg(self) -> FloatArray:
         """(F,) degrees: slope of each face of the source terrain (what slope limits bound)."""
         return face_slopes_deg(self.mesh)
@@ -232,21 +259,40 @@ def obstacle_fields(
     repulsion acts (``docs/algorithm.md`` section 4). The lines were found on the
     terrain smoothed at the feature scale: they are first laid onto this mesh (plan
     position kept, height and sampling from the mesh), or a ridge line would float
-    tens of metres below the crest it follows.
+    tens of metres below the crest it follows. The same distances to the lines with
+    their passes opened (:mod:`planner.navigation`) are what the descent repels from.
     """
     solver = solver or GeodesicSolver(mesh)
-    out = []
-    for kind in ("ridge", "valley"):
+    locator = locator or SurfaceLocator(mesh)
+    check_stop(should_stop, "relief")
+    above, below = height_above_surroundings_m(mesh, features.scale_m)
+    full: list[FloatArray] = []
+    opened: list[FloatArray | None] = []
+    for kind, relief in (("ridge", above), ("valley", below)):
         check_stop(should_stop, f"{kind} distance field")
         lines = _drape_lines(mesh, locator, features.of_kind(kind).polylines)
         if not lines:
-            out.append(np.full(mesh.n_vertices, np.inf))
+            full.append(np.full(mesh.n_vertices, np.inf))
+            opened.append(None)
             continue
-        out.append(solver.distance_to_polylines_m(lines, should_stop=should_stop))
-    check_stop(should_stop, "relief")
-    above, below = height_above_surroundings_m(mesh, features.scale_m)
+        full.append(solver.distance_to_polylines_m(lines, should_stop=should_stop))
+        along = [locator.interpolate(relief, line[:, :2]) for line in lines]
+        pieces, passes = open_passes(
+            lines, along, half_gap_m=PASS_HALF_GAP_SCALES * features.scale_m
+        )
+        if not passes:
+            opened.append(None)
+        elif not pieces:
+            opened.append(np.full(mesh.n_vertices, np.inf))
+        else:
+            opened.append(solver.distance_to_polylines_m(pieces, should_stop=should_stop))
     return ObstacleFields(
-        ridge_distance_m=out[0], valley_distance_m=out[1], height_above_m=above, depth_below_m=below
+        ridge_distance_m=full[0],
+        valley_distance_m=full[1],
+        height_above_m=above,
+        depth_below_m=below,
+        ridge_open_m=opened[0],
+        valley_open_m=opened[1],
     )
 
 
@@ -378,7 +424,6 @@ def plan_path(
             )  # a strip narrower than a cell may hold the point but no corner
             if inside or blocked[end.corners].any():
                 raise PointInNoGoError(name, *end.xy_m)
-    obstacle = model.fields.obstacle_m(tactic)
     check_stop(should_stop, "goal distance field")
     progress("goal distance field", 0.0)
     straight_m = float(np.hypot(goal.xy_m[0] - start.xy_m[0], goal.xy_m[1] - start.xy_m[1]))
@@ -390,6 +435,8 @@ def plan_path(
         should_stop=should_stop,
     )
     fallback: str | None = None
+    descent: Descent | None = None
+    descent_note: str | None = None
     xy: FloatArray | None = None
     allowed_arcs: list[BoolArray] = []
 
@@ -407,25 +454,56 @@ def plan_path(
         return allowed_arcs[0]
 
     used = Method.POTENTIAL
+    problems: list[str] = []  # why each descent tried failed, in order
     if avoid_observers:
         # U = U_att + U_rep has no term for sight lines; the global cost has
         fallback = "observers given: the global planner weighs their sight lines"
     elif request.method in (Method.AUTO, Method.POTENTIAL):
         progress("potential descent", 0.0)
-        result = _descend(model, rho_goal, obstacle, start, goal, params, lengths, should_stop)
-        problem = result[1] or _limit_violation(model, result[0], params, request.no_go_xy_m)
-        if problem is None:
-            xy = result[0]
+        for variant in DESCENTS:
+            result = _descend(
+                model, request, variant, rho_goal, start, goal, lengths, blocked, should_stop
+            )
+            problem = result[1] or _limit_violation(model, result[0], params, request.no_go_xy_m)
+            if problem is None:
+                xy, descent = result[0], variant
+                break
+            problems.append(problem)
+        if xy is not None:
+            descent_note = (
+                f"the paper's potentials as they are failed: {problems[0]}" if problems else None
+            )
         elif request.method is Method.POTENTIAL:
-            raise NoPathError(f"the potential descent failed: {problem}")
+            raise NoPathError(f"the potential descent failed: {problems[-1]}")
         else:
-            fallback = problem
-    if xy is None:
-        used = Method.GLOBAL
+            fallback, descent_note = problems[-1], f"the paper's plain descent: {problems[0]}"
+    if xy is None or request.method is Method.AUTO:
         progress("global least-cost path", 0.0)
         check_stop(should_stop, "global least-cost path")
         cost = _tactical_cost(model, request, lengths)
-        xy = _global_path(model, cost, allowed(), start, goal, params, blocked, request.no_go_xy_m)
+        least = partial(
+            _global_path, model, cost, allowed(), start, goal, params, blocked, request.no_go_xy_m
+        )
+        if xy is None:
+            used, xy = Method.GLOBAL, least()
+        else:
+            try:
+                best = least()
+            except NoPathError:
+                best = xy  # the chords find no way where the descent's faces did: keep it
+            # auto keeps the descent only where it buys about what the least-cost path
+            # does: the paper's potential knows no valley to seek, no visibility
+            ratio = _route_cost(model, cost, xy) / _route_cost(model, cost, best)
+            if ratio > 1.0 + AUTO_COST_SLACK:
+                fallback = (
+                    f"the {descent} descent reached the goal, but its route costs "
+                    f"{100 * (ratio - 1):.0f} % more under the tactic's cost than the "
+                    "least-cost path"
+                )
+                used, xy, descent = Method.GLOBAL, best, None
+            else:
+                kept = f"its route costs {100 * (ratio - 1):+.1f} % against the least-cost path"
+                descent_note = f"{descent_note}; {kept}" if descent_note else kept
     progress("report", 0.0)
     check_stop(should_stop, "report")
     baselines = {
@@ -481,6 +559,8 @@ def plan_path(
         vertical_datum=georef.vertical_datum if georef else "unknown",
         method=used,
         fallback_reason=fallback,
+        descent=descent,
+        descent_note=descent_note,
         report=report,
         baselines={
             name: _report(model, b, tactic, lengths, **exposures(b))
@@ -510,17 +590,85 @@ def _endpoints(model: TerrainModel, request: PlanRequest) -> tuple[_Endpoint, _E
 
 def _descend(
     model: TerrainModel,
+    request: PlanRequest,
+    variant: Descent,
     rho_goal: FloatArray,
+    start: _Endpoint,
+    goal: _Endpoint,
+    lengths: Lengths,
+    blocked: BoolArray | None,
+    should_stop: StopCheck,
+) -> tuple[FloatArray, str | None]:
+    """Run the paper's descent; returns the path and None, or the partial walk and why it failed.
+
+    ``"paper"``: ``U = U_att(rho_goal) + U_rep(rho)`` as the paper has it, tried first
+    (where it reaches, its path is the paper's). ``"navigation"``: ``U_att(rho_nav) +
+    fade * U_rep(rho_open)`` (:mod:`planner.navigation`): the same two potentials, the
+    repulsion acting from the lines with their passes opened, the attraction measured
+    around the walls, the repulsion fading at the goal.
+    """
+    if variant == "paper":
+        potential = total_potential(
+            rho_goal, model.fields.obstacle_m(request.tactic), lengths, request.params
+        )
+        return _walk(
+            model, potential, start, goal, lengths, request.params.max_steps_factor, should_stop
+        )
+    mesh, params = model.mesh, request.params
+    obstacle = model.fields.open_obstacle_m(request.tactic)
+    walls = _walls(model, obstacle, start, goal, params, lengths, blocked)
+    straight_m = float(np.hypot(*np.subtract(goal.xy_m, start.xy_m)))
+    nav = model.solver.distance_to_points_m(
+        [goal.face],
+        [goal.barycentric],
+        blocked=walls,
+        until_reached=start.corners,
+        beyond_m=straight_m + 2.0 * lengths.transition_m + 20.0 * mesh.mean_edge_length_m,
+        should_stop=should_stop,
+    )
+    if not np.isfinite(nav[start.corners]).any():
+        return np.asarray([start.xy_m], dtype=np.float64), (
+            "no pass leads from the start to the goal: the avoided lines (with terrain "
+            "steeper than the vehicle's limit and the no-go areas) wall it off"
+        )
+    nav = fill_unreached(mesh.vertices[:, :2], nav)
+    potential = attractive_potential(nav, lengths.transition_m, params.zeta) + goal_fade(
+        nav, lengths.keep_off_m
+    ) * repulsive_potential(obstacle, lengths.keep_off_m, params.repulsion, clamp=params.clamp)
+    return _walk(model, potential, start, goal, lengths, params.max_steps_factor, should_stop)
+
+
+def _walls(
+    model: TerrainModel,
     obstacle: FloatArray,
     start: _Endpoint,
     goal: _Endpoint,
     params: SearchParams,
     lengths: Lengths,
-    should_stop: StopCheck,
-) -> tuple[FloatArray, str | None]:
-    """Run the paper's descent; returns the path and None, or the partial walk and why it failed."""
-    potential = total_potential(rho_goal, obstacle, lengths, params)
-    return _walk(model, potential, start, goal, lengths, params.max_steps_factor, should_stop)
+    blocked: BoolArray | None,
+) -> BoolArray:
+    """(V,) bool: the vertices the descent's goal distance goes around.
+
+    The band within ``WALL_KEEP_OFF * rho_o`` of the (opened) avoided lines, at least
+    half an edge wide so no face update leaks across; each endpoint's way out of it
+    (:func:`planner.navigation.endpoint_openings`); the corners of faces steeper than
+    the vehicle's limit; the no-go vertices. The endpoints' own corners stay open.
+    """
+    mesh = model.mesh
+    xy = mesh.vertices[:, :2]
+    core = 0.5 * model.longest_edge_m
+    walls = obstacle <= np.maximum(WALL_KEEP_OFF * lengths.keep_off_m, core)
+    if walls.any():
+        ends = [(end.xy_m, float(obstacle[end.corners].min())) for end in (start, goal)]
+        walls &= ~endpoint_openings(xy, obstacle, ends, 2.0 * lengths.keep_off_m, core)
+    if params.max_slope_deg < 90:
+        steep = (model.face_slope_deg > params.max_slope_deg).astype(np.float64)
+        walls |= np.asarray(mesh.vertex_faces @ steep).ravel() > 0
+    if blocked is not None:
+        walls |= blocked
+    walls[start.corners] = False
+    walls[goal.corners] = False
+    return walls
 
 
 def _walk(
@@ -678,6 +826,21 @@ def _global_path(
         # on admissible ground by construction, driven straight vertex to vertex.
         return raw
     return relaxed
+
+
+AUTO_COST_SLACK = 0.05
+"""How much more (a share) the descent's route may cost than the least-cost path's for
+``auto`` to keep it."""
+
+
+def _route_cost(model: TerrainModel, cost: FloatArray, xy: FloatArray) -> float:
+    """Return the integral of `cost` per metre (V,) along the plan path `xy` (N, 2)."""
+    dense = densify(np.asarray(xy, dtype=np.float64), 0.5 * model.mesh.mean_edge_length_m)
+    per_metre = model.locator.interpolate(cost, dense)
+    z = model.locator.interpolate(model.mesh.vertices[:, 2], dense)
+    step = np.hypot(np.hypot(*np.diff(dense, axis=0).T), np.diff(z))
+    mid = 0.5 * (per_metre[1:] + per_metre[:-1])
+    return float(np.nansum(np.nan_to_num(mid, nan=1.0) * step))
 
 
 def _tactical_cost(model: TerrainModel, request: PlanRequest, lengths: Lengths) -> FloatArray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
 
@@ -23,6 +23,12 @@ class Method(StrEnum):
     GLOBAL = "global"  # least-cost path for the tactic's cost, cannot be trapped
 
 
+Descent: TypeAlias = Literal["paper", "navigation"]
+"""The descents a POTENTIAL path may come from, in the order they are tried."""
+
+DESCENTS: tuple[Descent, ...] = ("paper", "navigation")
+
+
 @dataclass(frozen=True, eq=False)
 class ObstacleFields:
     """Geodesic distance from every vertex to the ridge and to the valley lines.
@@ -38,12 +44,19 @@ class ObstacleFields:
         (:func:`planner.report.height_above_surroundings_m`). On a ridge, its height
         there: what a route crossing it would show (it weights crossings, so routes
         use passes); in a valley, its depth.
+    ridge_open_m, valley_open_m : ndarray of shape (V,), float64, or None
+        Distance to the same lines with their passes opened
+        (:func:`planner.navigation.open_passes`), metres: what the descent's repulsion
+        acts from. None: no pass was cut (or the caller did not compute them), the full
+        distance stands.
     """
 
     ridge_distance_m: FloatArray
     valley_distance_m: FloatArray
     height_above_m: FloatArray
     depth_below_m: FloatArray
+    ridge_open_m: FloatArray | None = None
+    valley_open_m: FloatArray | None = None
 
     def __post_init__(self) -> None:
         ridge = frozen_copy(self.ridge_distance_m, np.float64, (None,), "ridge_distance_m")
@@ -53,6 +66,11 @@ class ObstacleFields:
         object.__setattr__(self, "valley_distance_m", valley)
         for name in ("height_above_m", "depth_below_m"):
             object.__setattr__(self, name, frozen_copy(getattr(self, name), np.float64, n, name))
+        for name in ("ridge_open_m", "valley_open_m"):
+            if getattr(self, name) is not None:
+                object.__setattr__(
+                    self, name, frozen_copy(getattr(self, name), np.float64, n, name)
+                )
 
     def distance_m(self, lines: LineKind) -> FloatArray:
         """Distance (V,) to the ridge or to the valley lines, metres."""
@@ -61,6 +79,12 @@ class ObstacleFields:
     def obstacle_m(self, tactic: Tactic) -> FloatArray:
         """Distance to the lines that repel under `tactic` (its spec's ``avoids``)."""
         return self.distance_m(tactic_spec(tactic).avoids)
+
+    def open_obstacle_m(self, tactic: Tactic) -> FloatArray:
+        """Distance to the lines that repel under `tactic`, their passes opened (the descent's)."""
+        ridges = tactic_spec(tactic).avoids == "ridges"
+        opened = self.ridge_open_m if ridges else self.valley_open_m
+        return opened if opened is not None else self.obstacle_m(tactic)
 
     def preferred_m(self, tactic: Tactic) -> FloatArray:
         """Distance to the lines `tactic` seeks (its spec's ``seeks``)."""
@@ -270,7 +294,14 @@ class PlannedPath:
     method : Method
         POTENTIAL or GLOBAL: the method that produced this path.
     fallback_reason : str or None
-        Why ``auto`` fell back to the global planner (None when it did not).
+        Why ``auto`` fell back to the global planner (None when it did not): why the last
+        descent tried failed.
+    descent : {"paper", "navigation"} or None
+        Which descent made a POTENTIAL path: ``"paper"``, the paper's potentials as they
+        are; ``"navigation"``, the same potentials with the passes opened and the goal
+        distance measured around the walls (:mod:`planner.navigation`). None for GLOBAL.
+    descent_note : str or None
+        Why the paper's plain descent did not make the path, when it did not.
     report : PathReport
     baselines : dict of str to PathReport
         The same figures for ``"straight"`` (the straight line draped on the terrain),
@@ -304,6 +335,8 @@ class PlannedPath:
     random_observers: tuple[Observer, ...] = ()
     exposure_params: ExposureParams = field(default_factory=ExposureParams)
     observers_lonlat: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    descent: Descent | None = None
+    descent_note: str | None = None
 
     def exposure_summary(self) -> dict[str, Any]:
         """Return who was looking and what each saw of each route, JSON-ready."""
@@ -373,6 +406,8 @@ class PlannedPath:
         """Return the method, fallback reason and reports as JSON-ready data."""
         return {
             "method": self.method.value,
+            "descent": self.descent,
+            "descent_note": self.descent_note,
             "fallback_reason": self.fallback_reason,
             "points": len(self.xyz_m),
             "vertical_datum": self.vertical_datum,

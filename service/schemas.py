@@ -531,6 +531,19 @@ class PlanResultPublic(BaseModel):
     """What a successful plan produced."""
 
     method: str = Field(description="potential or global: the method that made the path")
+    descent: str | None = Field(
+        default=None,
+        description=(
+            "paper or navigation: which descent made a potential path (navigation: the "
+            "paper's potentials with the passes opened and the goal distance measured "
+            "around the lines); null for global"
+        ),
+    )
+    descent_note: str | None = Field(
+        default=None,
+        description="why the paper's plain descent did not make the path, and what the "
+        "descent's route cost against the least-cost path",
+    )
     fallback_reason: str | None
     points: int
     vertical_datum: str
@@ -815,6 +828,8 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
         ]
         result_public = PlanResultPublic(
             method=summary["method"],
+            descent=summary.get("descent"),
+            descent_note=summary.get("descent_note"),
             fallback_reason=summary["fallback_reason"],
             points=summary["points"],
             vertical_datum=summary["vertical_datum"],

@@ -353,6 +353,11 @@ def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
     r = path.report
     how = (
         "the paper's potential descent"
+        + (
+            " (passes opened, goal distance round the lines)"
+            if path.descent == "navigation"
+            else ""
+        )
         if path.method.value == "potential"
         else "the global least-cost planner"
         + (

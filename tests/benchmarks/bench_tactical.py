@@ -9,6 +9,7 @@ tactics), with the reasons it fell back.
 
 from __future__ import annotations
 
+import re
 import time
 from collections import Counter
 from pathlib import Path
@@ -67,7 +68,7 @@ def _pairs(model, rng):
 
 def test_auto_method_share(shared_dem_dir: Path) -> None:
     print(f"\n--method auto on {PAIRS} random pairs per tactic (seed 11, ground vehicle, 30 deg)")
-    total, potential = 0, 0
+    total, potential, rejected = 0, 0, 0
     for name, terrain in _terrains(shared_dem_dir).items():
         if terrain.elevation_m.size > 1_000_000:
             continue  # the full SRTM tile: see bench_plan.py
@@ -90,9 +91,20 @@ def test_auto_method_share(shared_dem_dir: Path) -> None:
                     used["no path"] += 1
                     continue
                 used[path.method.value] += 1
+                if path.descent:
+                    used[f"  by the {path.descent} descent"] += 1
+                if path.fallback_reason and "descent reached the goal" in path.fallback_reason:
+                    rejected += 1
                 if path.fallback_reason:
-                    reasons[path.fallback_reason.split(" (near")[0]] += 1
-            total += sum(used.values())
+                    # one key per kind of reason: numbers vary per pair
+                    reasons[
+                        re.sub(r"\d+(\.\d+)?", "N", path.fallback_reason.split(" (near")[0])
+                    ] += 1
+            total += sum(v for k, v in used.items() if not k.startswith(" "))
             potential += used[Method.POTENTIAL.value]
             print(f"  {name:30s} {tactic.value:8s} {dict(used)}  fell back: {dict(reasons)}")
     print(f"the paper's descent produced {potential} of {total} paths ({potential / total:.0%})")
+    print(
+        f"it reached the goal within the limits on {potential + rejected} of {total}; auto "
+        f"took the least-cost path instead on {rejected}, where the descent's route cost more"
+    )

@@ -105,3 +105,33 @@ def wall_model() -> TerrainModel:
         ((GAP[1] + CREST_END, RIDGE_Y), (1200.0, RIDGE_Y)),
     )
     return _model(z, s, lines)
+
+
+SADDLE_X = 600.0
+"""Where the saddle of :func:`saddle_model`'s ridge lies (its line runs along y = RIDGE_Y)."""
+
+
+def saddle_model(*, drop_m: float = 40.0) -> TerrainModel:
+    """A 60 m ridge across the whole tile (y = RIDGE_Y), with a saddle `drop_m` lower at x = 600.
+
+    Its one crest line runs from border to border: no way round it, only the pass.
+    """
+    ny, nx, s = 41, 61, 20.0
+    rows, cols = np.indices((ny, nx))
+    x, y = cols * s, (ny - 1 - rows) * s
+    crest = 60.0 - drop_m * np.exp(-0.5 * ((x - SADDLE_X) / 120.0) ** 2)
+    z = crest * np.exp(-0.5 * ((y - RIDGE_Y) / 60.0) ** 2)
+    points = np.column_stack([np.arange(0.0, 1201.0, 10.0), np.full(121, RIDGE_Y)])
+    zl = np.interp(points[:, 0], x[0], crest[0])
+    line = np.column_stack([points, zl])
+    lines = FeatureLines(
+        points_m=line,
+        offsets=np.array([0, len(line)]),
+        kind=np.array(["ridge"]),
+        strength=np.ones(1),
+        length_m=np.array([1200.0]),
+        ridge_vertices=np.zeros(1, dtype=np.int64),
+        valley_vertices=np.zeros(0, dtype=np.int64),
+        scale_m=60.0,
+    )
+    return _model(z, s, lines)

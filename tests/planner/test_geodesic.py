@@ -61,6 +61,24 @@ def test_plane_point_source_is_euclidean(plane: Mesh) -> None:
     assert (u >= exact * (1 - 1e-6)).all()
 
 
+def test_blocked_vertices_are_gone_round(plane: Mesh) -> None:
+    """A wall x = 400 m from y = 0 to 450 m: behind it the distance runs round its end."""
+    x, y = plane.vertices[:, 0], plane.vertices[:, 1]
+    wall = (np.abs(x - 400.0) < 1.0) & (y <= 450.0)
+    source = int(np.argmin(np.hypot(x - 300.0, y - 100.0)))
+    u = GeodesicSolver(plane).distance_m([source], blocked=wall)
+    assert np.isinf(u[wall]).all()
+    corner = (400.0, 460.0)  # the wave turns round the wall's end, one row above it
+    behind = (np.abs(y - 100.0) < 1.0) & (np.abs(x - 500.0) < 1.0)
+    exact = np.hypot(corner[0] - 300.0, corner[1] - 100.0) + np.hypot(500.0 - 400.0, 460.0 - 100.0)
+    assert u[behind][0] == pytest.approx(exact, rel=0.03)
+    assert u[behind][0] > 1.5 * 200.0  # the straight 200 m is cut off
+    free = GeodesicSolver(plane).distance_m([source])
+    assert free[behind][0] == pytest.approx(200.0, rel=0.01)
+    with pytest.raises(InvalidInputError, match="one flag per vertex"):
+        GeodesicSolver(plane).distance_m([source], blocked=wall[:-1])
+
+
 def test_heap_ordered_limit_is_exact_on_a_plane(plane: Mesh) -> None:
     # With tiny groups the march is ordinary fast marching, whose virtual-source update
     # reproduces planar point-source distances exactly.

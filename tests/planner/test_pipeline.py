@@ -25,9 +25,11 @@ from tests.planner.planning_terrains import (
     GAP_GOAL,
     GAP_START,
     RIDGE_Y,
+    SADDLE_X,
     U_GOAL,
     U_START,
     gap_model,
+    saddle_model,
     u_model,
     wall_model,
 )
@@ -140,17 +142,51 @@ def test_descent_steps_are_small_and_smooth(gap):
     assert np.degrees(np.abs(np.diff(heading))).max() < 15.0  # no zigzag
 
 
-def test_u_trap_is_detected_and_the_global_method_reaches_the_goal(trap):
+def test_u_trap_stops_the_plain_descent_and_the_navigation_descent_goes_round(trap):
+    """The paper's walk is trapped inside the U; measured around the walls, it walks out."""
     params = SearchParams(zeta=0.8, max_slope_deg=90, **paper_lengths(trap))
-    potential = PlanRequest(
+    request = PlanRequest(
         start_xy_m=U_START, goal_xy_m=U_GOAL, method=Method.POTENTIAL, params=params
     )
-    with pytest.raises(NoPathError, match="local minimum"):
-        plan_path(trap, potential)
-    auto = plan_path(trap, PlanRequest(start_xy_m=U_START, goal_xy_m=U_GOAL, params=params))
-    assert auto.method is Method.GLOBAL
-    assert auto.fallback_reason is not None and "local minimum" in auto.fallback_reason
-    np.testing.assert_allclose(auto.xyz_m[-1, :2], U_GOAL)
+    path = plan_path(trap, request)
+    assert path.method is Method.POTENTIAL and path.descent == "navigation"
+    assert path.descent_note is not None and "local minimum" in path.descent_note
+    np.testing.assert_allclose(path.xyz_m[-1, :2], U_GOAL)
+    xy = path.xyz_m[:, :2]
+    assert xy[:, 1].min() < 200.0  # out of the U's open end (it ends at y = 200)
+    assert clearance_rho_o(trap, path) >= 0.5  # round it, keeping the repulsion's distance
+    auto = plan_path(trap, replace(request, method=Method.AUTO))
+    assert auto.method is Method.POTENTIAL and auto.descent == "navigation"
+
+
+def test_a_ridge_without_a_pass_walls_the_descent_off_and_auto_falls_back():
+    """A crest line from border to border with no dip along it: no descent can cross it."""
+    model = saddle_model(drop_m=0.0)
+    rho_e = model.mesh.mean_edge_length_m
+    params = SearchParams(max_slope_deg=90, keep_off_m=4 * rho_e, transition_m=10 * rho_e)
+    request = PlanRequest(start_xy_m=(300.0, 150.0), goal_xy_m=(900.0, 650.0), params=params)
+    assert model.fields.ridge_open_m is None  # no pass was cut
+    auto = plan_path(model, request)
+    assert auto.method is Method.GLOBAL and auto.descent is None
+    assert auto.fallback_reason is not None and "no pass" in auto.fallback_reason
+    assert auto.descent_note is not None and auto.descent_note.startswith("the paper's plain")
+    np.testing.assert_allclose(auto.xyz_m[-1, :2], (900.0, 650.0))
+    with pytest.raises(NoPathError, match="no pass"):
+        plan_path(model, replace(request, method=Method.POTENTIAL))
+
+
+def test_the_descent_crosses_a_ridge_at_its_saddle():
+    """Issue 11, item 4, by the descent: the straight line runs over a peak 40 m above the pass."""
+    model = saddle_model(drop_m=40.0)
+    rho_e = model.mesh.mean_edge_length_m
+    assert model.fields.ridge_open_m is not None  # the pass was opened
+    params = SearchParams(max_slope_deg=90, keep_off_m=4 * rho_e, transition_m=10 * rho_e)
+    start, goal = (200.0, 100.0), (250.0, 700.0)  # straight over x = 225, 375 m off the pass
+    path = plan_path(
+        model, PlanRequest(start_xy_m=start, goal_xy_m=goal, method=Method.POTENTIAL, params=params)
+    )
+    assert path.descent == "navigation"
+    assert abs(ridge_crossing_x(path) - SADDLE_X) <= 2 * 20.0  # within 2 cells of the saddle
 
 
 def test_endpoints_off_the_terrain_or_in_no_go_areas(gap):
@@ -227,9 +263,9 @@ def test_slope_limit_is_a_hard_constraint():
         plan_path(wall, blocked)
 
 
-def test_auto_falls_back_when_the_descent_breaks_the_slope_limit(gap):
-    # without repulsion the descent runs straight over the ridge, whose flanks reach 20 degrees;
-    # the global planner may still cross it obliquely, on ground within the limit
+def test_a_descent_that_breaks_the_slope_limit_is_not_taken(gap):
+    # without repulsion the plain descent runs straight over the ridge, whose flanks reach
+    # 20 degrees; the navigation descent walls the steep faces off and goes round them
     request = PlanRequest(
         start_xy_m=GAP_START,
         goal_xy_m=GAP_GOAL,
@@ -237,8 +273,10 @@ def test_auto_falls_back_when_the_descent_breaks_the_slope_limit(gap):
     )
     path = plan_path(gap, request)
     assert path.report.max_slope_deg <= 10.0
-    assert path.method is Method.GLOBAL
-    assert "steeper than the vehicle's limit" in (path.fallback_reason or "")
+    assert "steeper than the vehicle's limit" in (path.descent_note or "")
+    assert path.method is Method.POTENTIAL and path.descent == "navigation"
+    steep = plan_path(gap, replace(request, method=Method.GLOBAL))
+    assert steep.report.max_slope_deg <= 10.0
 
 
 def test_should_stop_raises_a_timeout_naming_the_stage(gap):
@@ -298,7 +336,11 @@ def test_a_covert_route_crosses_a_ridge_at_its_saddle() -> None:
         # the pass term alone: the visibility index (below) trades height for cover
         exposure = ExposureParams(visibility_weight=visibility_weight)
         request = PlanRequest(
-            start_xy_m=(550.0, 80.0), goal_xy_m=(550.0, 720.0), params=params, exposure=exposure
+            start_xy_m=(550.0, 80.0),
+            goal_xy_m=(550.0, 720.0),
+            params=params,
+            exposure=exposure,
+            method=Method.GLOBAL,  # the pass weight is the global cost's
         )
         return plan_path(model, request)
 
@@ -317,6 +359,18 @@ def test_a_covert_route_crosses_a_ridge_at_its_saddle() -> None:
     default = plan(SearchParams().pass_weight, ExposureParams().visibility_weight)
     assert abs(ridge_crossing_x(default) - 800.0) <= 8 * 10.0
     assert default.xyz_m[:, 2].max() <= 240.0 + 15.0
+    # The paper's descent, passes opened, crosses at the pass too (measured 22 m off it)
+    descent = plan_path(
+        model,
+        PlanRequest(
+            start_xy_m=(550.0, 80.0),
+            goal_xy_m=(550.0, 720.0),
+            params=SearchParams(max_slope_deg=90),
+            method=Method.POTENTIAL,
+        ),
+    )
+    assert descent.descent == "navigation"
+    assert abs(ridge_crossing_x(descent) - 800.0) <= 3 * 10.0
 
 
 def test_a_smooth_full_tile_plans_in_seconds_along_the_geodesic() -> None:

@@ -99,6 +99,10 @@ def test_tactics_buy_what_they_promise(model, tactic):
         # which method ran is recorded, and a fallback always says why
         assert path.method in (Method.POTENTIAL, Method.GLOBAL)
         assert (path.method is Method.GLOBAL) == (path.fallback_reason is not None)
+        if "shortest_within_limits" not in path.baselines:
+            # the descent found a way over faces within the limit where the global
+            # planner's chords (each within it end to end) found none: no fair yardstick
+            continue
         methods.append(path.method)
         shortest = path.baselines["shortest_within_limits"]  # the same limits: a fair yardstick
         lower.append(path.report.mean_relative_height_m < shortest.mean_relative_height_m)
@@ -120,8 +124,9 @@ def test_tactics_buy_what_they_promise(model, tactic):
         f"{name}: farther from the avoided lines in {np.mean(farther):.0%}"
     )
     assert max(ratios) <= LENGTH_FACTOR
-    # Measured: the paper's descent is trapped on nearly every pair of these tiles (lines
-    # across the way that its repulsion never lets a route cross): 0 of 60 pairs in
-    # bench_tactical.py, 1 of these 60 (a Jacksboro covert pair). Asserted so that a
-    # change is seen and the README's figure is updated with it.
+    # Which method ran, asserted so that a change is seen and the README's figure is
+    # updated with it. Measured: the descent (passes opened, goal distance around the
+    # walls) reaches the goal within the limits on about a third of these pairs, but its
+    # routes cost 16-101 % more under the tactic's cost than the least-cost path, so
+    # auto kept it on 1 of these 58 paths (a Boulder surveil pair).
     assert methods.count(Method.POTENTIAL) <= 2, f"{name}: {methods}"

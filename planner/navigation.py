@@ -1,0 +1,165 @@
+"""What lets the paper's descent reach: passes in the avoided lines, a goal distance around them.
+
+The paper descends ``U = U_att(rho_goal) + U_rep(rho)``. On real terrain that walk is
+trapped in front of almost every line lying across the way (issue 11 measured 0 of 60
+plans): ``U_rep`` is unbounded at a line, so a covert route can never cross a ridge,
+and ``rho_goal`` pulls straight at the goal, into the wall. Three changes keep the
+paper's potentials and its walk, and remove those traps (``docs/algorithm.md`` section 6):
+
+1. **Passes are opened.** Along each avoided line, where its height above the
+   surroundings (its depth, for a valley) dips by at least ``drop_m`` between higher
+   stretches on both sides, the line is cut over ``half_gap_m`` either way: that is the
+   saddle a covert route should cross at. The repulsion acts from the remaining pieces.
+2. **The goal distance goes around walls.** ``rho_goal`` is measured over the surface with
+   the walls cut out: the band close to the remaining line pieces (where the repulsion
+   would stop the walk), terrain steeper than the vehicle may drive and no-go areas.
+   That is the distance a vehicle would actually travel, and a distance function on a
+   connected domain has no local minimum but the goal (a navigation function in the
+   sense of Rimon & Koditschek; the wavefront planner of Barraquand & Latombe).
+3. **The goal may lie near a line.** Within ``rho_o`` of the goal the repulsion fades as
+   ``(rho_goal / rho_o)^2`` (Ge & Cui 2000), else a goal next to a ridge is unreachable.
+
+Where no pass connects the start to the goal the attraction is infinite at the start:
+the descent cannot work there and the caller falls back, saying so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.signal import find_peaks
+from scipy.spatial import cKDTree
+
+from planner.types import BoolArray, FloatArray, Mesh
+
+PASS_DROP_M = 10.0
+"""How far, metres, a line's height above its surroundings must dip to make a pass."""
+
+PASS_HALF_GAP_SCALES = 1.5
+"""Half the opening cut at a pass, in feature scales ``sigma`` (the default ``rho_o``):
+wide enough for the walk to pass between the cut ends (it keeps about ``0.7 rho_o`` from
+each)."""
+
+WALL_KEEP_OFF = 0.6
+"""The walls of the goal distance reach this fraction of ``rho_o`` from a line: where
+two lines are closer than ``1.2 rho_o`` the repulsion of both stops the walk, so the
+goal distance does not lead through there either."""
+
+
+def open_passes(
+    lines: Sequence[FloatArray],
+    relief_m: Sequence[FloatArray],
+    *,
+    half_gap_m: float,
+    drop_m: float = PASS_DROP_M,
+) -> tuple[list[FloatArray], int]:
+    """Cut each line at its passes; return the remaining pieces and the number of passes.
+
+    Parameters
+    ----------
+    lines : sequence of ndarray of shape (P_i, 3), float64
+        Polylines on the surface, metres (mesh frame), points about half an edge apart.
+    relief_m : sequence of ndarray of shape (P_i,), float64
+        How high each point stands above its surroundings (a ridge's height, a valley's
+        depth), metres; NaN where unknown (treated as 0).
+    half_gap_m : float
+        Length cut along the line on either side of a pass, metres.
+    drop_m : float
+        Prominence of the dip in ``relief_m`` that makes a pass, metres.
+
+    Returns
+    -------
+    pieces : list of ndarray of shape (Q_j, 3), float64
+        The lines with the openings removed (a line without a pass is kept whole).
+    passes : int
+        Openings cut.
+    """
+    pieces: list[FloatArray] = []
+    passes = 0
+    for line, h in zip(lines, relief_m, strict=True):
+        if len(line) < 3:
+            pieces.append(line)
+            continue
+        along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+        dips, _ = find_peaks(-np.nan_to_num(np.asarray(h, dtype=np.float64)), prominence=drop_m)
+        if not dips.size:
+            pieces.append(line)
+            continue
+        passes += int(dips.size)
+        cut = (np.abs(along[:, None] - along[dips][None, :]) <= half_gap_m).any(axis=1)
+        kept = np.flatnonzero(~cut)
+        if kept.size:
+            runs = np.split(kept, np.flatnonzero(np.diff(kept) > 1) + 1)
+            pieces.extend(line[run] for run in runs)
+    return pieces, passes
+
+
+def longest_edge_m(mesh: Mesh) -> FloatArray:
+    """(V,) metres: the longest mesh edge at each vertex (3-D).
+
+    A band around a line at least half this wide at every vertex is a wall no face
+    update crosses: an edge crossing the line has an end within half its length of it.
+    """
+    v, f = mesh.vertices, mesh.faces
+    out = np.zeros(mesh.n_vertices)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        length = np.linalg.norm(v[f[:, a]] - v[f[:, b]], axis=1)
+        np.maximum.at(out, f[:, a], length)
+        np.maximum.at(out, f[:, b], length)
+    return out
+
+
+def fill_unreached(xy_m: FloatArray, distance_m: FloatArray) -> FloatArray:
+    """Give each unreached vertex the distance of the nearest reached one plus the gap.
+
+    Parameters
+    ----------
+    xy_m : ndarray of shape (V, 2), float64
+        Plan positions, metres.
+    distance_m : ndarray of shape (V,), float64
+        Goal distance, ``inf`` inside walls (and beyond the march's bound).
+
+    Returns
+    -------
+    ndarray of shape (V,), float64
+        Finite wherever any vertex was reached. Inside a wall the attraction then rises
+        from each side towards its middle, which lies on the line (where the repulsion
+        is unbounded anyway), instead of jumping to a ceiling: a jump would make the
+        fitted gradients of every face touching a wall enormous and close narrow gaps.
+    """
+    reached = np.isfinite(distance_m)
+    if reached.all() or not reached.any():
+        return distance_m
+    gap, nearest = cKDTree(xy_m[reached]).query(xy_m[~reached])
+    out = distance_m.copy()
+    out[~reached] = distance_m[reached][nearest] + gap
+    return out
+
+
+def goal_fade(rho_goal_m: FloatArray, keep_off_m: float) -> FloatArray:
+    """(V,) in [0, 1]: the factor ``min(1, rho_goal / rho_o)^2`` of the repulsion near the goal."""
+    return np.asarray(np.minimum(1.0, np.maximum(rho_goal_m, 0.0) / keep_off_m) ** 2)
+
+
+def endpoint_openings(
+    xy_m: FloatArray,
+    obstacle_m: FloatArray,
+    ends: Sequence[tuple[tuple[float, float], float]],
+    radius_m: float,
+    core_m: FloatArray,
+) -> BoolArray:
+    """(V,) bool: vertices a wall must leave open so each endpoint can leave its band.
+
+    An endpoint closer to a line than the wall reaches would be walled in. Around it
+    (within `radius_m` in plan) the vertices at least as far from the line as the
+    endpoint stay open, on both sides of the line; the line's core (within `core_m` of
+    it, (V,) metres: half the longest edge at each vertex) stays closed, so the goal
+    distance never leads across the line. `ends` holds each endpoint's plan position
+    (x, y) and its distance to the line, metres.
+    """
+    open_ = np.zeros(len(xy_m), dtype=bool)
+    for (x, y), distance in ends:
+        near = np.hypot(xy_m[:, 0] - x, xy_m[:, 1] - y) < radius_m
+        open_ |= near & (obstacle_m >= 0.9 * distance)
+    return open_ & (obstacle_m > core_m)
