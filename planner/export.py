@@ -105,7 +105,14 @@ def plan_geojson(
                 "vertical_datum": path.vertical_datum,
                 **{
                     k: summary[k]
-                    for k in ("method", "descent", "fallback_reason", "report", "baselines")
+                    for k in (
+                        "method",
+                        "descent",
+                        "descent_note",
+                        "fallback_reason",
+                        "report",
+                        "baselines",
+                    )
                 },
             },
         },

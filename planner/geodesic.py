@@ -238,6 +238,9 @@ class GeodesicSolver:
                 )
             cut = cut.copy()
             cut[src] = False
+            if targets is not None:  # a walled-in target would never stop the march
+                targets = targets[~cut[targets]]
+                targets = targets if targets.size else None
         return self._march(src, init, limit, targets, beyond_m, should_stop, front == "plane", cut)
 
     def distance_to_points_m(self, faces: Any, barycentric: Any, **query: Any) -> FloatArray:

@@ -15,9 +15,12 @@ paper's potentials and its walk, and remove those traps (``docs/algorithm.md`` s
    would stop the walk), terrain steeper than the vehicle may drive and no-go areas.
    That is the distance a vehicle would actually travel, and a distance function on a
    connected domain has no local minimum but the goal (a navigation function in the
-   sense of Rimon & Koditschek; the wavefront planner of Barraquand & Latombe).
+   sense of Rimon & Koditschek; the wavefront planner of Barraquand & Latombe); the
+   repulsion added to it can still make minima, in passages narrower than about
+   ``1.2 rho_o``.
 3. **The goal may lie near a line.** Within ``rho_o`` of the goal the repulsion fades as
-   ``(rho_goal / rho_o)^2`` (Ge & Cui 2000), else a goal next to a ridge is unreachable.
+   ``(rho_nav / rho_o)^2``, ``rho_nav`` the walled goal distance (Ge & Cui 2000), else a
+   goal next to a ridge is unreachable.
 
 Where no pass connects the start to the goal the attraction is infinite at the start:
 the descent cannot work there and the caller falls back, saying so.
@@ -162,4 +165,4 @@ def endpoint_openings(
     for (x, y), distance in ends:
         near = np.hypot(xy_m[:, 0] - x, xy_m[:, 1] - y) < radius_m
         open_ |= near & (obstacle_m >= 0.9 * distance)
-    return open_ & (obstacle_m > core_m)
+    return open_ & (obstacle_m > 1.01 * core_m)  # an edge crossed mid-way: both ends ~core

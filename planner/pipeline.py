@@ -386,8 +386,10 @@ def plan_path(
 
     ``method="potential"`` is the paper's steepest descent on ``U = U_att + U_rep``;
     ``"global"`` the least-cost path for a cost per metre that grows near the obstacle
-    lines, straightened on the surface; ``"auto"`` runs the descent and falls back to
-    the global planner when it is trapped or breaks a vehicle limit, and says why.
+    lines, straightened on the surface; ``"auto"`` runs the descents and the global
+    planner, and keeps the descent's route when it reached the goal within the vehicle's
+    limits at no more than ``AUTO_COST_SLACK`` above the least-cost path's tactical
+    cost; it says why when it does not.
 
     Raises
     ------
@@ -488,13 +490,17 @@ def plan_path(
             used, xy = Method.GLOBAL, least()
         else:
             try:
-                best = least()
+                best = least(hint=False)
             except NoPathError:
-                best = xy  # the chords find no way where the descent's faces did: keep it
+                best = None  # the chords find no way where the descent's faces did: keep it
             # auto keeps the descent only where it buys about what the least-cost path
             # does: the paper's potential knows no valley to seek, no visibility
-            ratio = _route_cost(model, cost, xy) / _route_cost(model, cost, best)
-            if ratio > 1.0 + AUTO_COST_SLACK:
+            ratio = (
+                1.0
+                if best is None
+                else _route_cost(model, cost, xy) / max(_route_cost(model, cost, best), 1e-9)
+            )
+            if best is not None and ratio > 1.0 + AUTO_COST_SLACK:
                 fallback = (
                     f"the {descent} descent reached the goal, but its route costs "
                     f"{100 * (ratio - 1):.0f} % more under the tactic's cost than the "
@@ -502,7 +508,11 @@ def plan_path(
                 )
                 used, xy, descent = Method.GLOBAL, best, None
             else:
-                kept = f"its route costs {100 * (ratio - 1):+.1f} % against the least-cost path"
+                kept = (
+                    "the least-cost planner's chords find no way within the limits"
+                    if best is None
+                    else f"its route costs {100 * (ratio - 1):+.1f} % against the least-cost path"
+                )
                 descent_note = f"{descent_note}; {kept}" if descent_note else kept
     progress("report", 0.0)
     check_stop(should_stop, "report")
@@ -657,7 +667,12 @@ def _walls(
     mesh = model.mesh
     xy = mesh.vertices[:, :2]
     core = 0.5 * model.longest_edge_m
-    walls = obstacle <= np.maximum(WALL_KEEP_OFF * lengths.keep_off_m, core)
+    # never wider than the cut at a pass allows, or a large keep-off would seal them all
+    reach = min(
+        WALL_KEEP_OFF * lengths.keep_off_m,
+        0.8 * PASS_HALF_GAP_SCALES * model.features.scale_m,
+    )
+    walls = obstacle <= np.maximum(reach, core)
     if walls.any():
         ends = [(end.xy_m, float(obstacle[end.corners].min())) for end in (start, goal)]
         walls &= ~endpoint_openings(xy, obstacle, ends, 2.0 * lengths.keep_off_m, core)
@@ -838,9 +853,11 @@ def _route_cost(model: TerrainModel, cost: FloatArray, xy: FloatArray) -> float:
     dense = densify(np.asarray(xy, dtype=np.float64), 0.5 * model.mesh.mean_edge_length_m)
     per_metre = model.locator.interpolate(cost, dense)
     z = model.locator.interpolate(model.mesh.vertices[:, 2], dense)
-    step = np.hypot(np.hypot(*np.diff(dense, axis=0).T), np.diff(z))
+    plan = np.hypot(*np.diff(dense, axis=0).T)
+    step = np.hypot(plan, np.diff(z))
+    step = np.where(np.isfinite(step), step, plan)  # off the mesh: the plan length
     mid = 0.5 * (per_metre[1:] + per_metre[:-1])
-    return float(np.nansum(np.nan_to_num(mid, nan=1.0) * step))
+    return float(np.sum(np.nan_to_num(mid, nan=1.0) * step))
 
 
 def _tactical_cost(model: TerrainModel, request: PlanRequest, lengths: Lengths) -> FloatArray:

@@ -18,7 +18,7 @@ from planner.visibility import Observer, RouteExposure
 class Method(StrEnum):
     """How the path is found."""
 
-    AUTO = "auto"  # the paper's descent, falling back to the global planner if trapped
+    AUTO = "auto"  # the descent where it reaches at about the global path's cost, else global
     POTENTIAL = "potential"  # the paper's steepest descent on the potential field
     GLOBAL = "global"  # least-cost path for the tactic's cost, cannot be trapped
 
@@ -294,14 +294,16 @@ class PlannedPath:
     method : Method
         POTENTIAL or GLOBAL: the method that produced this path.
     fallback_reason : str or None
-        Why ``auto`` fell back to the global planner (None when it did not): why the last
-        descent tried failed.
+        Why the path came from the global planner (None when it did not): why the last
+        descent tried failed, that its route cost too much (``auto``), or that observers
+        were given.
     descent : {"paper", "navigation"} or None
         Which descent made a POTENTIAL path: ``"paper"``, the paper's potentials as they
         are; ``"navigation"``, the same potentials with the passes opened and the goal
         distance measured around the walls (:mod:`planner.navigation`). None for GLOBAL.
     descent_note : str or None
-        Why the paper's plain descent did not make the path, when it did not.
+        Why the paper's plain descent did not make the path, when it did not; and, for a
+        descent route ``auto`` kept, what it cost against the least-cost path.
     report : PathReport
     baselines : dict of str to PathReport
         The same figures for ``"straight"`` (the straight line draped on the terrain),

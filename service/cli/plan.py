@@ -367,6 +367,8 @@ def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
         )
     )
     print(f"path: {r.length_m / 1000:.2f} km by {how}, {len(path.xyz_m):,} points")
+    if path.descent_note:
+        print(f"descent: {path.descent_note}")
     print(
         f"  climbs {r.elevation_gain_m:.0f} m, descends {r.elevation_loss_m:.0f} m, "
         f"steepest {r.max_slope_deg:.1f} deg"
@@ -484,7 +486,8 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
         "--method",
         choices=[m.value for m in Method],
         default="auto",
-        help="auto (default): the paper's descent, global planner if trapped",
+        help="auto (default): the paper's descent where it reaches the goal at about the "
+        "least-cost path's tactical cost, else the global planner",
     )
     parser.add_argument("--zeta", type=float, default=0.65, help="attraction weight (0..1)")
     parser.add_argument("--eta", type=float, default=None, help="repulsion weight (default 1-zeta)")

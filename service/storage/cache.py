@@ -213,7 +213,11 @@ def _features_fit(mesh: Mesh) -> Callable[[FeatureLines], None]:
 
 def _fields_fit(mesh: Mesh) -> Callable[[ObstacleFields], None]:
     def check(fields: ObstacleFields) -> None:
-        for name in ("ridge_distance_m", "valley_distance_m", "height_above_m", "depth_below_m"):
+        names = ("ridge_distance_m", "valley_distance_m", "height_above_m", "depth_below_m")
+        opened = tuple(
+            n for n in ("ridge_open_m", "valley_open_m") if getattr(fields, n) is not None
+        )
+        for name in names + opened:
             values = getattr(fields, name)
             if len(values) != mesh.n_vertices:
                 raise ValueError(f"{name} has {len(values)} values for {mesh.n_vertices} vertices")

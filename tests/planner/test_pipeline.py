@@ -155,8 +155,13 @@ def test_u_trap_stops_the_plain_descent_and_the_navigation_descent_goes_round(tr
     xy = path.xyz_m[:, :2]
     assert xy[:, 1].min() < 200.0  # out of the U's open end (it ends at y = 200)
     assert clearance_rho_o(trap, path) >= 0.5  # round it, keeping the repulsion's distance
+    # auto weighs it against the least-cost path, which crosses the U's 20 m ridge where
+    # going round costs more: the descent's route is dropped, saying by how much
     auto = plan_path(trap, replace(request, method=Method.AUTO))
-    assert auto.method is Method.POTENTIAL and auto.descent == "navigation"
+    assert auto.method is Method.GLOBAL and auto.descent is None
+    assert auto.fallback_reason is not None
+    assert "navigation descent reached the goal, but its route costs" in auto.fallback_reason
+    assert auto.report.length_m < path.report.length_m
 
 
 def test_a_ridge_without_a_pass_walls_the_descent_off_and_auto_falls_back():
