@@ -627,13 +627,14 @@ def _descend(
     mesh, params = model.mesh, request.params
     obstacle = model.fields.open_obstacle_m(request.tactic)
     walls = _walls(model, obstacle, start, goal, params, lengths, blocked)
-    straight_m = float(np.hypot(*np.subtract(goal.xy_m, start.xy_m)))
     nav = model.solver.distance_to_points_m(
         [goal.face],
         [goal.barycentric],
         blocked=walls,
         until_reached=start.corners,
-        beyond_m=straight_m + 2.0 * lengths.transition_m + 20.0 * mesh.mean_edge_length_m,
+        # the walk starts at the start's distance and descends: a margin for the fits and
+        # for what the repulsion may push it up; past it the fill below extends the field
+        beyond_m=2.0 * lengths.transition_m + 20.0 * mesh.mean_edge_length_m,
         should_stop=should_stop,
     )
     if not np.isfinite(nav[start.corners]).any():

@@ -22,7 +22,7 @@ from starlette.testclient import TestClient
 from planner import Mesh, Terrain, read_terrain
 from planner.mesh import build_mesh
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
-from planner.pipeline_types import PlannedPath, PlanRequest
+from planner.pipeline_types import Method, PlannedPath, PlanRequest
 from planner.tactics import Tactic, tactic_spec
 from service.api.deps import current_operator
 from service.api.routes import preview as preview_routes
@@ -52,7 +52,14 @@ def crest_terrain() -> Terrain:
 @pytest.fixture(scope="module")
 def planned() -> tuple[TerrainModel, PlannedPath, PlanRequest]:
     model = prepare_terrain(crest_terrain())
-    request = PlanRequest(start_xy_m=(300.0, 60.0), goal_xy_m=(300.0, 730.0), tactic=Tactic.COVERT)
+    # the paper's descent, which drifts to the valley: a picture test needs a known path (auto
+    # takes the least-cost route here, which keeps to the tile's edge, least visible from it)
+    request = PlanRequest(
+        start_xy_m=(300.0, 60.0),
+        goal_xy_m=(300.0, 730.0),
+        tactic=Tactic.COVERT,
+        method=Method.POTENTIAL,
+    )
     return model, plan_path(model, request), request
 
 
