@@ -104,12 +104,9 @@ def longest_edge_m(mesh: Mesh) -> FloatArray:
     A band around a line at least half this wide at every vertex is a wall no face
     update crosses: an edge crossing the line has an end within half its length of it.
     """
-    v, f = mesh.vertices, mesh.faces
     out = np.zeros(mesh.n_vertices)
-    for a, b in ((0, 1), (1, 2), (2, 0)):
-        length = np.linalg.norm(v[f[:, a]] - v[f[:, b]], axis=1)
-        np.maximum.at(out, f[:, a], length)
-        np.maximum.at(out, f[:, b], length)
+    for end in (0, 1):  # the mesh's own edge table and lengths, each edge once
+        np.maximum.at(out, mesh.edges[:, end], mesh.edge_lengths_m)
     return out
 
 
