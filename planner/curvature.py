@@ -124,7 +124,7 @@ def neighbourhoods(topology: MeshTopology, rings: int) -> csr_matrix:
     reach.setdiag(0)
     reach.eliminate_zeros()
     reach.sort_indices()
-    return reach
+    return csr_matrix(reach)  # no copy; typed for the stubs
 
 
 def tangent_frames(normals: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -93,7 +93,8 @@ class GeodesicSolver:
         self._mesh = mesh
         faces = mesh.faces
         n = mesh.n_vertices
-        index_type = np.int32 if n < 2**31 - 1 else np.int64
+        wide = n >= 2**31 - 1
+        index_type: np.dtype[np.signedinteger[Any]] = np.dtype(np.int64 if wide else np.int32)
         p = mesh.vertices[faces]  # (F, 3, 3)
         # edge_m[:, j]: length of the edge from corner j to corner j + 1, metres.
         edge_m = np.linalg.norm(p[:, [1, 2, 0]] - p, axis=2).ravel()

@@ -7,6 +7,8 @@ cells leave holes. A TIN read from a file is smoothed on the mesh itself.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.ndimage import gaussian_filter, map_coordinates
 from scipy.sparse import diags
@@ -115,7 +117,8 @@ def grid_edges(faces: IndexArray, shape: tuple[int, int]) -> tuple[IndexArray, I
     no sort, O(F) instead of the O(F log F) of the generic path.
     """
     h, w = shape
-    small = np.int32 if 4 * h * w < 2**31 else np.int64  # half the memory on any real tile
+    # half the memory on any real tile
+    small: np.dtype[np.signedinteger[Any]] = np.dtype(np.int32 if 4 * h * w < 2**31 else np.int64)
     c0, c1, c2 = (faces[:, k].astype(small) for k in range(3))
     a = np.concatenate([c0, c1, c2])
     b = np.concatenate([c1, c2, c0])
@@ -302,7 +305,7 @@ def grid_faces(z: FloatArray, valid: BoolArray) -> IndexArray:
     tri_b = np.column_stack([np.where(main, nw, sw), se, ne])
     faces = np.concatenate([tri_a, tri_b])
     if ok.all():
-        return faces
+        return np.asarray(faces, dtype=np.int64)  # no copy: already int64
     return np.asarray(faces[ok[faces].all(axis=1)], dtype=np.int64)
 
 
