@@ -14,12 +14,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from planner import read_terrain
 from planner.errors import NoPathError
 from planner.params import SearchParams
 from planner.pipeline import plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest
+from planner.search import arc_allowed
 from planner.tactics import Tactic
 from planner.types import Terrain
 
@@ -66,13 +69,32 @@ def model(request, shared_dem_dir):
     return request.param, prepare_terrain(terrain)
 
 
-def _pairs(model, seed: int = 7):
+def _drivable(model, max_slope_deg: float) -> np.ndarray:
+    """(V,) bool: the vertices of the largest region the chords within the limit connect."""
+    ok = arc_allowed(model.mesh, model.graph, max_slope_deg=max_slope_deg, polygons=())
+    n = model.mesh.n_vertices
+    chords = coo_matrix((np.ones(int(ok.sum())), (model.graph.tails[ok], model.graph.heads[ok])),
+                        shape=(n, n))  # fmt: skip
+    _, label = connected_components(chords, directed=False)
+    return label == np.bincount(label).argmax()
+
+
+def _pairs(model, seed: int = 7, *, max_slope_deg: float = 90.0):
+    """Random endpoint pairs 30 % of the tile apart, both in the largest drivable region.
+
+    On steep tiles most random pairs are walled apart by the slope limit: the planner's
+    ``NoPathError`` is then the true answer, tested elsewhere, and costs time here.
+    """
     rng = np.random.default_rng(seed)
     xy = model.mesh.vertices[:, :2]
     lo, hi = np.percentile(xy, 10, axis=0), np.percentile(xy, 90, axis=0)
+    drivable = _drivable(model, max_slope_deg)
     while True:
         start, goal = rng.uniform(lo, hi), rng.uniform(lo, hi)
-        if np.hypot(*(goal - start)) > 0.3 * np.hypot(*(hi - lo)):
+        if np.hypot(*(goal - start)) <= 0.3 * np.hypot(*(hi - lo)):
+            continue
+        faces, _ = model.locator.locate(np.array([start, goal]))
+        if (faces >= 0).all() and drivable[model.mesh.faces[faces]].all():
             yield tuple(start), tuple(goal)
 
 
@@ -82,7 +104,7 @@ def test_tactics_buy_what_they_promise(model, tactic):
     rho_e = prepared.mesh.mean_edge_length_m
     params = SearchParams(max_slope_deg=SLOPE_LIMIT_DEG)
     lower, farther, ratios, methods, tried = [], [], [], [], 0
-    for start, goal in _pairs(prepared):
+    for start, goal in _pairs(prepared, max_slope_deg=SLOPE_LIMIT_DEG):
         if len(ratios) == PAIRS or tried > 4 * PAIRS:
             break
         tried += 1

@@ -328,7 +328,8 @@ def test_parallel_large_uploads_decode_off_the_api_process(
     server = Server(tmp_path / "db.sqlite3", env=env, workers=1).start()
     servers.append(server)
     assert server.process is not None
-    bodies = [grid_obj(700, seed) for seed in range(3)]
+    body = grid_obj(700, 0)  # savetxt takes seconds: one mesh, three distinct files
+    bodies = [f"# copy {i}\n".encode() + body for i in range(3)]
     size_mib = sum(len(b) for b in bodies) / 2**20
     before = rss_mib(server.process.pid)
     results: list[httpx.Response] = []
