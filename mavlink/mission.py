@@ -594,6 +594,9 @@ class Mission:
         `turn_radius_m`. ``inf`` for a straight route.
     turns_filleted : int
         Corners replaced by a polygon flyable at `turn_radius_m`.
+    speed_changes : int
+        DO_CHANGE_SPEED items after the first, where a ground vehicle's modelled speed
+        changes by more than :data:`SPEED_STEP` between legs.
     """
 
     items: tuple[MissionItem, ...]
@@ -617,6 +620,12 @@ class Mission:
     turn_radius_m: float | None = None
     tightest_turn_radius_m: float | None = None
     turns_filleted: int = 0
+    speed_changes: int = 0
+
+
+SPEED_STEP = 0.25
+"""A rover's mission changes speed where a leg's modelled speed differs from the one
+commanded by more than this share (smaller changes are not worth an item each)."""
 
 
 # --- quantisation ------------------------------------------------------------------------
@@ -722,6 +731,7 @@ def build_mission(
     profile: VehicleProfile | str,
     options: MissionOptions,
     terrain_height_m: TerrainHeightFn | None = None,
+    segment_speed_m_s: FloatArray | None = None,
 ) -> Mission:
     """Turn a dense planned path into a mission for one vehicle profile.
 
@@ -759,6 +769,12 @@ def build_mission(
     options : MissionOptions
     terrain_height_m : callable, optional
         ``(lon_deg (S,), lat_deg (S,)) -> height_m (S,)`` in the same datum as `alt_m`.
+    segment_speed_m_s : ndarray of shape (P - 1,), float64, optional
+        A ground vehicle's modelled speed along each path segment, m/s (> 0). Where
+        ``options.speed_m_s`` is None, a rover's mission then commands each leg's speed
+        (its length over the time the segments under it take) with a DO_CHANGE_SPEED
+        wherever it differs from the speed in force by more than :data:`SPEED_STEP`.
+        Ignored for aircraft.
 
     Returns
     -------
@@ -779,7 +795,10 @@ def build_mission(
     log scale, to 5 %); :attr:`Mission.notes` says so.
     """
     vehicle, lon, lat, ground, home = _prepared(lon_deg, lat_deg, alt_m, profile)
-    return _fitted(lon, lat, ground, vehicle, options, terrain_height_m, home, True, True)
+    speeds = _segment_speeds(segment_speed_m_s, len(lon))
+    return _fitted(
+        lon, lat, ground, vehicle, options, terrain_height_m, home, True, True, speeds=speeds
+    )
 
 
 def build_missions(
@@ -790,6 +809,7 @@ def build_missions(
     profile: VehicleProfile | str,
     options: MissionOptions,
     terrain_height_m: TerrainHeightFn | None = None,
+    segment_speed_m_s: FloatArray | None = None,
 ) -> tuple[Mission, ...]:
     """Like :func:`build_mission`, but a route too long for one mission becomes several.
 
@@ -808,8 +828,12 @@ def build_missions(
         Only if the vehicle cannot hold even a two-point part.
     """
     vehicle, lon, lat, ground, home = _prepared(lon_deg, lat_deg, alt_m, profile)
+    speeds = _segment_speeds(segment_speed_m_s, len(lon))
     try:
-        return (_fitted(lon, lat, ground, vehicle, options, terrain_height_m, home, True, True),)
+        whole = _fitted(
+            lon, lat, ground, vehicle, options, terrain_height_m, home, True, True, speeds=speeds
+        )
+        return (whole,)
     except CapacityError as error:
         needed = error.items
     capacity = vehicle.capacity_items if options.capacity_items is None else options.capacity_items
@@ -833,6 +857,7 @@ def build_missions(
             return _fitted(
                 lon[i : j + 1], lat[i : j + 1], ground[i : j + 1], vehicle, options,
                 terrain_height_m, home, k == 0, k == len(spans) - 1, pins[k],
+                speeds=None if speeds is None else speeds[i:j],
             )  # fmt: skip
 
         try:
@@ -900,6 +925,7 @@ def missions_summary(missions: Sequence[Mission]) -> dict[str, Any]:
         "items_per_part": [len(m.items) for m in missions],
         "vertical_datum": first.vertical_datum,
         "notes": [note for m in missions for note in m.notes],
+        "speed_changes": sum(m.speed_changes for m in missions),
     }
     tightest = [m.tightest_turn_radius_m for m in missions if m.tightest_turn_radius_m is not None]
     if tightest:  # an aircraft: how tight its turns are
@@ -934,11 +960,40 @@ def _prepared(
     return vehicle, lon, lat, ground, (float(lon[0]), float(lat[0]), float(ground[0]))
 
 
+def _segment_speeds(given: FloatArray | None, points: int) -> FloatArray | None:
+    """Check (P - 1,) segment speeds for a path of `points` points; None passes."""
+    if given is None:
+        return None
+    speeds = np.asarray(given, dtype=np.float64)
+    if speeds.shape != (points - 1,) or not (np.all(np.isfinite(speeds)) and np.all(speeds > 0)):
+        raise InvalidWaypointError(
+            f"segment_speed_m_s must be {points - 1} finite speeds > 0, got shape {speeds.shape}"
+        )
+    return speeds
+
+
+def _leg_speeds(xy_m: FloatArray, speeds: FloatArray, path_index: FloatArray) -> FloatArray:
+    """(W - 1,) speed of each leg between waypoints at fractional `path_index` (W,), m/s.
+
+    A leg's length over the time its path segments take at their `speeds` (P - 1,): the
+    length-weighted harmonic mean, what the vehicle averages when it keeps each speed.
+    """
+    seg = np.hypot(*np.diff(xy_m, axis=0).T)
+    along = np.concatenate([[0.0], np.cumsum(seg)])
+    clock = np.concatenate([[0.0], np.cumsum(seg / speeds)])
+    points = np.arange(len(along), dtype=np.float64)
+    length = np.diff(np.interp(path_index, points, along))
+    time = np.diff(np.interp(path_index, points, clock))
+    mean = float(along[-1] / clock[-1]) if clock[-1] > 0 else float(speeds.mean())
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(time > 0, length / time, mean)
+
+
 def _fitted(
     lon: FloatArray, lat: FloatArray, ground: FloatArray, vehicle: VehicleProfile,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None,
     home: tuple[float, float, float], first: bool, last: bool,
-    pins: tuple[float, float] = (-math.inf, -math.inf),
+    pins: tuple[float, float] = (-math.inf, -math.inf), *, speeds: FloatArray | None = None,
 ) -> Mission:  # fmt: skip
     """Build one mission, raising the tolerance (bisection) until it fits the vehicle.
 
@@ -953,7 +1008,7 @@ def _fitted(
     def build(tolerance_m: float) -> Mission:
         return _build_one(
             lon, lat, ground, vehicle, replace(options, tolerance_m=tolerance_m),
-            terrain_height_m, home, first, last, pins,
+            terrain_height_m, home, first, last, pins, speeds=speeds,
         )  # fmt: skip
 
     try:
@@ -992,12 +1047,13 @@ def _build_one(
     lon: FloatArray, lat: FloatArray, ground: FloatArray, vehicle: VehicleProfile,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None,
     home: tuple[float, float, float], first: bool, last: bool,
-    pins: tuple[float, float] = (-math.inf, -math.inf),
+    pins: tuple[float, float] = (-math.inf, -math.inf), *, speeds: FloatArray | None = None,
 ) -> Mission:  # fmt: skip
     """One mission for a checked path; `home` is (lon, lat, ground) of the launch point.
 
     `first`: the mission takes off (aircraft); `last`: it has the finish action; `pins`:
-    floors for the altitude of its first and last waypoint (input datum, metres).
+    floors for the altitude of its first and last waypoint (input datum, metres);
+    `speeds`: (P - 1,) modelled segment speeds of a ground vehicle, m/s.
     """
     if not options.tolerance_m > 0:
         raise InvalidWaypointError(f"tolerance_m must be > 0, got {options.tolerance_m}")
@@ -1139,14 +1195,27 @@ def _build_one(
     speed_m_s = vehicle.cruise_speed_m_s if options.speed_m_s is None else options.speed_m_s
     if not (math.isfinite(speed_m_s) and speed_m_s >= 0):
         raise InvalidWaypointError(f"speed_m_s must be >= 0, got {speed_m_s}")
-    if speed_m_s > 0:
-        items.append(
-            MissionItem(
-                command=Command.DO_CHANGE_SPEED, frame=Frame.MISSION,
-                param1=float(vehicle.speed_type), param2=float(np.float32(speed_m_s)),
-                param3=vehicle.throttle_param,
-            )
+    # a rover follows its speed model leg by leg unless the options fix one speed
+    follow = speeds is not None and options.speed_m_s is None and vehicle.vehicle_class == "rover"
+    legs = (  # to 0.1 m/s: what a ground station shows and an operator would type
+        np.maximum(
+            np.round(_leg_speeds(xy_m, speeds, np.array([w.path_index for w in waypoints])), 1), 0.1
+        )
+        if follow and speeds is not None
+        else None
+    )
+
+    def change_speed(value_m_s: float) -> MissionItem:
+        return MissionItem(
+            command=Command.DO_CHANGE_SPEED, frame=Frame.MISSION,
+            param1=float(vehicle.speed_type), param2=float(np.float32(value_m_s)),
+            param3=vehicle.throttle_param,
         )  # fmt: skip
+
+    if legs is not None and len(legs):
+        speed_m_s = float(legs[0])
+    if speed_m_s > 0:
+        items.append(change_speed(speed_m_s))
     wp_xy = np.array([w.xy_m for w in waypoints])  # (W, 2)
     wp_lon, wp_lat = from_local_m(wp_xy, lon0, lat0)
     # Kept path points are re-projected from the same local frame; use the exact input
@@ -1155,6 +1224,7 @@ def _build_one(
         if w.on_path:
             wp_lon[k], wp_lat[k] = lon[int(w.path_index)], lat[int(w.path_index)]
     first_wp = len(items)
+    changes = 0
     for k, w in enumerate(waypoints):
         items.append(
             MissionItem(
@@ -1165,6 +1235,11 @@ def _build_one(
                 param1=hold_s if vehicle.hold_supported else 0.0, param2=accept_m, param4=yaw,
             )
         )  # fmt: skip
+        # a DO item after waypoint k runs when k is reached: it sets the speed of leg k
+        if legs is not None and 0 < k < len(legs) and abs(legs[k] / speed_m_s - 1) > SPEED_STEP:
+            speed_m_s = float(legs[k])
+            items.append(change_speed(speed_m_s))
+            changes += 1
     if finish == "rtl":
         items.append(MissionItem(command=Command.NAV_RETURN_TO_LAUNCH, frame=Frame.MISSION))
     elif finish == "land":
@@ -1225,6 +1300,7 @@ def _build_one(
         turn_radius_m=radius_m if radius_m > 0 else None,
         tightest_turn_radius_m=tightest_m,
         turns_filleted=filleted,
+        speed_changes=changes,
     )  # fmt: skip
 
 

@@ -24,10 +24,12 @@ from planner.features import extract_features, features_geojson
 from planner.geo import LocalFrame
 from planner.geodesic import GeodesicSolver, geodesic_distance_m
 from planner.mesh import build_mesh
+from planner.motion import GroundMotion
 from planner.params import FeatureParams, MeshParams, SearchParams
 from planner.pipeline import TerrainModel, obstacle_fields, plan_path, prepare_terrain
 from planner.pipeline_types import (
     Method,
+    Objective,
     ObstacleFields,
     PathReport,
     PlannedPath,
@@ -50,6 +52,7 @@ __all__ = [
     "FeatureParams",
     "GeoReference",
     "GeodesicSolver",
+    "GroundMotion",
     "InvalidInputError",
     "InvalidTerrainError",
     "LocalFrame",
@@ -60,6 +63,7 @@ __all__ = [
     "NoDataError",
     "NoPathError",
     "NonFiniteError",
+    "Objective",
     "ObstacleFields",
     "PathReport",
     "PlanRequest",

@@ -39,6 +39,7 @@ from planner.features import extract_features
 from planner.geodesic import GeodesicSolver
 from planner.locate import SurfaceLocator
 from planner.mesh import build_mesh
+from planner.motion import GroundMotion
 from planner.navigation import (
     PASS_HALF_GAP_SCALES,
     WALL_KEEP_OFF,
@@ -59,6 +60,7 @@ from planner.pipeline_types import (
     DESCENTS,
     Descent,
     Method,
+    Objective,
     ObstacleFields,
     PathReport,
     PlannedPath,
@@ -76,6 +78,7 @@ from planner.search import (
     arc_allowed,
     blocked_vertices,
     densify,
+    entry_pace,
     face_slopes_deg,
     gentlest_slope_deg,
     least_cost_path,
@@ -455,6 +458,18 @@ def plan_path(
             )
         return allowed_arcs[0]
 
+    # objective time: the least-cost search weighs each chord's time at its grade
+    timed = request.motion if request.objective is Objective.TIME else None
+    paces: list[FloatArray] = []
+
+    def pace() -> FloatArray | None:
+        """Return (2A,) the chord entries' pace under objective time, else None (once)."""
+        if timed is None:
+            return None
+        if not paces:
+            paces.append(entry_pace(mesh, model.graph, model.graph_matrix, timed))
+        return paces[0]
+
     used = Method.POTENTIAL
     problems: list[str] = []  # why each descent tried failed, in order
     if avoid_observers:
@@ -484,8 +499,9 @@ def plan_path(
         check_stop(should_stop, "global least-cost path")
         cost = _tactical_cost(model, request, lengths)
         least = partial(
-            _global_path, model, cost, allowed(), start, goal, params, blocked, request.no_go_xy_m
-        )
+            _global_path, model, cost, allowed(), start, goal, params, blocked, request.no_go_xy_m,
+            pace=pace(),
+        )  # fmt: skip
         if xy is None:
             used, xy = Method.GLOBAL, least()
         else:
@@ -498,7 +514,8 @@ def plan_path(
             ratio = (
                 1.0
                 if best is None
-                else _route_cost(model, cost, xy) / max(_route_cost(model, cost, best), 1e-9)
+                else _route_cost(model, cost, xy, timed)
+                / max(_route_cost(model, cost, best, timed), 1e-9)
             )
             if best is not None and ratio > 1.0 + AUTO_COST_SLACK:
                 fallback = (
@@ -533,6 +550,16 @@ def plan_path(
             baselines["shortest_within_limits"] = _drape(model, fair)
         except NoPathError:
             pass
+    if timed is not None:
+        # the yardstick of objective time: the quickest drive, whatever the tactic
+        try:
+            quickest = _global_path(
+                model, np.ones(mesh.n_vertices), allowed(), start, goal, params, blocked,
+                request.no_go_xy_m, hint=False, pace=pace(),
+            )  # fmt: skip
+            baselines["fastest_within_limits"] = _drape(model, quickest)
+        except NoPathError:
+            pass
     xyz = _drape(model, xy)
     progress("exposure", 0.0)
     check_stop(should_stop, "exposure")
@@ -551,7 +578,8 @@ def plan_path(
             else None,
         }
 
-    report = _report(model, xyz, tactic, lengths, **exposures(xyz))
+    motion = request.motion
+    report = _report(model, xyz, tactic, lengths, motion=motion, **exposures(xyz))
     georef = mesh.georef
     observers = (*request.observers, *grade)
     if georef is not None:
@@ -573,7 +601,7 @@ def plan_path(
         descent_note=descent_note,
         report=report,
         baselines={
-            name: _report(model, b, tactic, lengths, **exposures(b))
+            name: _report(model, b, tactic, lengths, motion=motion, **exposures(b))
             for name, b in baselines.items()
         },
         baseline_xyz_m=baselines,
@@ -581,6 +609,8 @@ def plan_path(
         random_observers=grade,
         exposure_params=request.exposure,
         observers_lonlat=o_lonlat,
+        motion=motion,
+        objective=request.objective,
     )
 
 
@@ -811,11 +841,13 @@ def _global_path(
     no_go: tuple[FloatArray, ...],
     *,
     hint: bool = True,
+    pace: FloatArray | None = None,
 ) -> FloatArray:
     """Least-cost path for `cost` per metre (V,) on the `allowed` chords, straightened.
 
     `hint`: a failure says what slope limit would connect the endpoints (see
-    :func:`_no_path_hint`).
+    :func:`_no_path_hint`). `pace` (2A,): the cost is per unit of time instead
+    (:func:`planner.search.entry_pace`).
     """
     mesh = model.mesh
     rho_e = mesh.mean_edge_length_m
@@ -828,6 +860,7 @@ def _global_path(
             cost,
             (start.corners, start.corner_distances_m(mesh)),
             (goal.corners, goal.corner_distances_m(mesh)),
+            entry_pace=pace,
         )
     except NoPathError as exc:
         if not hint:
@@ -849,14 +882,23 @@ AUTO_COST_SLACK = 0.05
 ``auto`` to keep it."""
 
 
-def _route_cost(model: TerrainModel, cost: FloatArray, xy: FloatArray) -> float:
-    """Return the integral of `cost` per metre (V,) along the plan path `xy` (N, 2)."""
-    dense = densify(np.asarray(xy, dtype=np.float64), 0.5 * model.mesh.mean_edge_length_m)
+def _route_cost(
+    model: TerrainModel, cost: FloatArray, xy: FloatArray, motion: GroundMotion | None = None
+) -> float:
+    """Return the integral of `cost` per metre (V,) along the plan path `xy` (N, 2).
+
+    With `motion` (objective time) each metre counts its pace ``v_top / v(grade)``, as
+    the least-cost search weighs its chords.
+    """
+    mesh = model.mesh
+    dense = densify(np.asarray(xy, dtype=np.float64), 0.5 * mesh.mean_edge_length_m)
     per_metre = model.locator.interpolate(cost, dense)
-    z = model.locator.interpolate(model.mesh.vertices[:, 2], dense)
+    z = model.locator.interpolate(mesh.raw_z_m if motion else mesh.vertices[:, 2], dense)
     plan = np.hypot(*np.diff(dense, axis=0).T)
-    step = np.hypot(plan, np.diff(z))
-    step = np.where(np.isfinite(step), step, plan)  # off the mesh: the plan length
+    rise = np.nan_to_num(np.diff(z))  # off the mesh: flat
+    step = np.hypot(plan, rise)
+    if motion is not None:
+        step = step * motion.pace(plan, rise)
     mid = 0.5 * (per_metre[1:] + per_metre[:-1])
     return float(np.sum(np.nan_to_num(mid, nan=1.0) * step))
 
@@ -956,6 +998,7 @@ def _report(
     *,
     exposure: RouteExposure | None = None,
     observer_exposure: RouteExposure | None = None,
+    motion: GroundMotion | None = None,
 ) -> PathReport:
     report = path_report(
         xyz,
@@ -968,4 +1011,10 @@ def _report(
         slope_window_m=model.slope_window_m,
         relief_radius_m=lengths.relief_radius_m,
     )
-    return replace(report, exposure=exposure, observer_exposure=observer_exposure)
+    return replace(
+        report,
+        exposure=exposure,
+        observer_exposure=observer_exposure,
+        travel_time_s=None if motion is None else motion.time_s(xyz),
+        energy_wh=None if motion is None else motion.energy_j(xyz) / 3600.0,
+    )

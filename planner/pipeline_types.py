@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any, Literal, TypeAlias
 
 import numpy as np
 
 from planner.errors import InvalidInputError
+from planner.motion import GroundMotion
 from planner.params import ExposureParams, SearchParams
 from planner.tactics import DEFAULT_TACTIC, LineKind, Tactic, tactic_spec
 from planner.types import FloatArray, frozen_copy
@@ -21,6 +22,13 @@ class Method(StrEnum):
     AUTO = "auto"  # the descent where it reaches at about the global path's cost, else global
     POTENTIAL = "potential"  # the paper's steepest descent on the potential field
     GLOBAL = "global"  # least-cost path for the tactic's cost, cannot be trapped
+
+
+class Objective(StrEnum):
+    """What the least-cost planner's tactical cost is weighed over."""
+
+    LENGTH = "length"  # cost per metre driven (the paper's and the default)
+    TIME = "time"  # cost per second driven, by the vehicle's speed model (ground vehicles)
 
 
 Descent: TypeAlias = Literal["paper", "navigation"]
@@ -123,6 +131,12 @@ class PlanRequest:
         gives the exposure to each of them.
     exposure : ExposureParams
         Vehicle height, curvature, the random observers of the grade, the cost weight.
+    motion : GroundMotion or None
+        A ground vehicle's speed and energy model: every report then gives the
+        estimated time and energy of its route. None (aircraft): no estimate.
+    objective : Objective
+        ``length``: the least-cost planner weighs the tactic's cost per metre; ``time``:
+        per second at the speed `motion` gives each chord's grade (needs `motion`).
     """
 
     start_xy_m: tuple[float, float]
@@ -133,10 +147,19 @@ class PlanRequest:
     no_go_xy_m: tuple[FloatArray, ...] = ()
     observers: tuple[Observer, ...] = ()
     exposure: ExposureParams = field(default_factory=ExposureParams)
+    motion: GroundMotion | None = None
+    objective: Objective = Objective.LENGTH
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tactic", Tactic(self.tactic))
         object.__setattr__(self, "method", Method(self.method))
+        object.__setattr__(self, "objective", Objective(self.objective))
+        if self.objective is Objective.TIME and self.motion is None:
+            raise InvalidInputError("objective time needs a ground vehicle's speed model")
+        if self.objective is Objective.TIME and self.method is Method.POTENTIAL:
+            raise InvalidInputError(
+                "the potential descent has no term for travel time; use method auto or global"
+            )
         for name in ("start_xy_m", "goal_xy_m"):
             value = tuple(float(v) for v in getattr(self, name))
             if len(value) != 2 or not all(np.isfinite(value)):
@@ -201,6 +224,10 @@ class PathReport:
         (:func:`planner.exposure.random_observers`); None when the grade is off.
     observer_exposure : RouteExposure or None
         What the observers given with the request see; None when none were given.
+    travel_time_s, energy_wh : float or None
+        The ground vehicle's estimated driving time (s) and the energy it draws (Wh)
+        under the request's speed and energy model (:mod:`planner.motion`), on the raw
+        heights; None without a model (aircraft).
     """
 
     length_m: float
@@ -218,6 +245,8 @@ class PathReport:
     near_m: float
     exposure: RouteExposure | None = None
     observer_exposure: RouteExposure | None = None
+    travel_time_s: float | None = None
+    energy_wh: float | None = None
 
     def as_dict(self) -> dict[str, float | None]:
         """Return the figures as a flat JSON-ready dict, rounded to useful precision.
@@ -259,6 +288,8 @@ INDEPENDENT_FIGURES = (
     "observers_seen_share",
     "observers_mean_observer_share",
     "observers_longest_m",
+    "travel_time_s",
+    "energy_wh",
 )
 """Figures of :class:`PathReport` computed without the fields the planner optimised.
 
@@ -322,6 +353,10 @@ class PlannedPath:
     observers_lonlat : ndarray of shape (M + R, 2), float64
         WGS84 (lon, lat) of the given then the random observers; empty without a
         georeference.
+    motion : GroundMotion or None
+        The ground vehicle's model the reports were timed with; its speeds along the
+        path set a rover mission's speed changes.
+    objective : Objective
     """
 
     xyz_m: FloatArray
@@ -339,6 +374,8 @@ class PlannedPath:
     observers_lonlat: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     descent: Descent | None = None
     descent_note: str | None = None
+    motion: GroundMotion | None = None
+    objective: Objective = Objective.LENGTH
 
     def exposure_summary(self) -> dict[str, Any]:
         """Return who was looking and what each saw of each route, JSON-ready."""
@@ -411,6 +448,8 @@ class PlannedPath:
             "descent": self.descent,
             "descent_note": self.descent_note,
             "fallback_reason": self.fallback_reason,
+            "objective": self.objective.value,
+            "motion": None if self.motion is None else asdict(self.motion),
             "points": len(self.xyz_m),
             "vertical_datum": self.vertical_datum,
             "report": self.report.as_dict(),

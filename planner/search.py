@@ -23,6 +23,7 @@ from scipy.sparse.csgraph import breadth_first_order, dijkstra, minimum_spanning
 
 from planner.errors import NoPathError
 from planner.locate import SurfaceLocator, face_neighbours
+from planner.motion import GroundMotion
 from planner.types import BoolArray, FloatArray, IndexArray, Mesh
 
 # Half of the 16-neighbour stencil (row, col offsets); the other half is the reverse arcs.
@@ -356,6 +357,23 @@ class GraphMatrix:
         return cls(indptr=indptr, indices=cols[order].astype(np.int32), arc=arc[order])
 
 
+def entry_pace(
+    mesh: Mesh, graph: SurfaceGraph, matrix: GraphMatrix, motion: GroundMotion
+) -> FloatArray:
+    """(2A,) ``v_top / v(grade)`` of each directed entry of `matrix` (>= 1, dimensionless).
+
+    The grade of an entry is its rise on the raw heights over its plan length, signed
+    in its direction of travel (a chord is uphill one way, downhill the other).
+    """
+    rows = np.repeat(np.arange(mesh.n_vertices, dtype=np.int64), np.diff(matrix.indptr))
+    z = mesh.raw_z_m
+    rise = z[matrix.indices] - z[rows]
+    del rows
+    length = graph.length_m[matrix.arc]
+    run = np.sqrt(np.maximum(length * length - rise * rise, 0.0))
+    return motion.pace(run, rise)
+
+
 def least_cost_path(
     mesh: Mesh,
     graph: SurfaceGraph,
@@ -364,6 +382,8 @@ def least_cost_path(
     cost_per_m: FloatArray,
     start: tuple[IndexArray, FloatArray],
     goal: tuple[IndexArray, FloatArray],
+    *,
+    entry_pace: FloatArray | None = None,
 ) -> IndexArray:
     """Return the vertex sequence of the least-cost path from start to goal.
 
@@ -384,6 +404,9 @@ def least_cost_path(
         corner with the least total cost (search cost plus its last metres) ends it.
         Starting at a corner rather than the exact point costs at most one edge of
         optimality, and the endpoints themselves are joined to the path straight.
+    entry_pace : ndarray of shape (2A,), float64, optional
+        A factor per stored (directed) entry of `matrix`, e.g. :func:`entry_pace`: the
+        cost is then per unit of time, not length. None: 1.
 
     Returns
     -------
@@ -398,7 +421,10 @@ def least_cost_path(
     weight = graph.length_m * 0.5 * (cost_per_m[graph.tails] + cost_per_m[graph.heads])
     weight = np.where(allowed, weight, np.inf)
     n = mesh.n_vertices
-    csr = csr_matrix((weight[matrix.arc], matrix.indices, matrix.indptr), shape=(n, n))
+    entries = weight[matrix.arc]
+    if entry_pace is not None:
+        entries = entries * entry_pace
+    csr = csr_matrix((entries, matrix.indices, matrix.indptr), shape=(n, n))
     (s_corners, _), (g_corners, g_dist) = start, goal
     dist, pred, _ = dijkstra(
         csr, directed=True, indices=s_corners, return_predecessors=True, min_only=True

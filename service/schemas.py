@@ -22,6 +22,7 @@ from mavlink import PROFILES, Frame, MissionOptions, mission_datum
 from planner import LocalFrame
 from planner.errors import InvalidInputError
 from planner.geo import parse_crs
+from planner.motion import GroundMotion
 from planner.params import (
     ExposureParams,
     FeatureParams,
@@ -29,12 +30,13 @@ from planner.params import (
     SearchParams,
     vehicle_max_slope_deg,
 )
-from planner.pipeline_types import MAX_OBSERVERS, Method, PlanRequest
+from planner.pipeline_types import MAX_OBSERVERS, Method, Objective, PlanRequest
 from planner.rally import MAX_RALLY_POINTS
 from planner.tactics import DEFAULT_TACTIC, TACTICS, LineKind, Tactic, tactic_help
 from planner.visibility import Observer
 from service.route_missions import FenceOptions
 from service.storage.store import PlanRecord, PlanResult, TileRecord
+from service.vehicles import MOTION_FIELDS, ground_motion
 
 _FEATURES = FeatureParams()  # defaults the wire models repeat by reference, not by hand
 _SEARCH = SearchParams()
@@ -376,6 +378,43 @@ class ExposureIn(_Wire):
     )
 
 
+_MOTION = GroundMotion(top_speed_m_s=1.0)  # the documented defaults of the other fields
+
+
+class MotionIn(_Wire):
+    """A ground vehicle's speed and energy model (see ``planner.motion.GroundMotion``).
+
+    Speed by grade ``g``: ``top_speed * min(1, exp(-decay (|g - fastest_grade| -
+    |fastest_grade|)))`` (Tobler's curve, capped); energy: ``mass g0 (rolling_resistance
+    run + rise) / efficiency`` per stretch, ``regeneration`` of the braking work back on
+    steep descents. Every report then gives ``travel_time_s`` and ``energy_wh``. Ignored
+    for aircraft profiles.
+    """
+
+    top_speed_m_s: float | None = Field(
+        default=None,
+        gt=0,
+        le=100,
+        description="speed on flat ground, m/s; null: mission.speed_m_s, else the profile's "
+        "cruise speed",
+    )
+    decay: float = Field(default=_MOTION.decay, ge=0, lt=100, description="Tobler: 3.5")
+    fastest_grade: float = Field(default=_MOTION.fastest_grade, gt=-1, le=0)
+    mass_kg: float = Field(default=_MOTION.mass_kg, gt=0, le=1_000_000)
+    rolling_resistance: float = Field(
+        default=_MOTION.rolling_resistance,
+        ge=0,
+        lt=1,
+        description="0.02-0.05 tracks, 0.05-0.1 grass, 0.1-0.3 sand or mud",
+    )
+    efficiency: float = Field(
+        default=_MOTION.efficiency, gt=0, le=1, description="battery to wheel"
+    )
+    regeneration: float = Field(
+        default=_MOTION.regeneration, ge=0, lt=1, description="share of braking work recovered"
+    )
+
+
 class PlanCreate(_Wire):
     """A planning request on an uploaded tile."""
 
@@ -412,6 +451,12 @@ class PlanCreate(_Wire):
         "their sight lines, every report gives what each sees",
     )
     exposure: ExposureIn = Field(default_factory=ExposureIn)
+    objective: Objective = Field(
+        default=Objective.LENGTH,
+        description="length: the least-cost planner weighs the tactic's cost per metre; "
+        "time: per second at the ground vehicle's modelled speed (rover profiles)",
+    )
+    motion: MotionIn = Field(default_factory=MotionIn)
 
 
 class StagePublic(BaseModel):
@@ -461,6 +506,11 @@ class MissionPublic(BaseModel):
     )
     steepest_descent_deg: float | None = None
     notes: list[str] = Field(default_factory=list, description="e.g. a raised tolerance")
+    speed_changes: int = Field(
+        default=0,
+        description="rovers: DO_CHANGE_SPEED items after the first, where the modelled speed "
+        "changes by more than 25 % between legs",
+    )
     part: int = Field(default=1, description="which part of the route this mission flies")
     parts: int = Field(
         default=1,
@@ -545,6 +595,12 @@ class PlanResultPublic(BaseModel):
         "descent's route cost against the least-cost path",
     )
     fallback_reason: str | None
+    objective: str = Field(default="length", description="length or time (see the request)")
+    motion: dict[str, float] | None = Field(
+        default=None,
+        description="the ground vehicle model the reports' travel_time_s (s) and energy_wh "
+        "(Wh) come from, top_speed_m_s resolved; null for aircraft",
+    )
     points: int
     vertical_datum: str
     report: dict[str, float | None]
@@ -798,6 +854,7 @@ def mission_public(
         steepest_climb_deg=_rounded(mission.get("steepest_climb_deg")),
         steepest_descent_deg=_rounded(mission.get("steepest_descent_deg")),
         notes=list(mission.get("notes", [])),
+        speed_changes=int(mission.get("speed_changes", 0)),
         part=part,
         parts=parts,
         downloads={fmt: f"{base}?format={fmt}{suffix}" for fmt in ("waypoints", "plan", "geojson")},
@@ -831,6 +888,8 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
             descent=summary.get("descent"),
             descent_note=summary.get("descent_note"),
             fallback_reason=summary["fallback_reason"],
+            objective=summary.get("objective", "length"),
+            motion=summary.get("motion"),
             points=summary["points"],
             vertical_datum=summary["vertical_datum"],
             report=summary["report"],
@@ -981,7 +1040,10 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
             {"eye_m": o.eye_m, "range_m": o.range_m, "label": o.label} for o in create.observers
         ],
         "exposure": create.exposure.model_dump(),
+        "objective": create.objective.value,
+        "motion": create.motion.model_dump(),
     }
+    plan_motion(create)  # refuses objective time for an aircraft before it is queued
     text = json.dumps(keyed, sort_keys=True, separators=(",", ":"))
     key = hashlib.sha256(text.encode()).hexdigest()
     return key, {"create": create.model_dump(mode="json"), "local": local}
@@ -1001,6 +1063,24 @@ def search_params(create: PlanCreate) -> SearchParams:
         values["max_slope_deg"], aircraft=PROFILES[create.profile].is_aircraft
     )
     return SearchParams(**values)
+
+
+def plan_motion(create: PlanCreate) -> GroundMotion | None:
+    """Return the request's ground vehicle model (None for aircraft profiles).
+
+    Raises
+    ------
+    InvalidInputError
+        Objective time with an aircraft profile.
+    """
+    motion = create.motion
+    return ground_motion(
+        PROFILES[create.profile],
+        top_speed_m_s=motion.top_speed_m_s,
+        mission_speed_m_s=create.mission.speed_m_s,
+        objective=create.objective,
+        **{name: getattr(motion, name) for name in MOTION_FIELDS},
+    )
 
 
 def plan_request(stored: dict[str, Any], create: PlanCreate | None = None) -> PlanRequest:
@@ -1029,6 +1109,8 @@ def plan_request(stored: dict[str, Any], create: PlanCreate | None = None) -> Pl
             )
         ),
         exposure=exposure_params(create),
+        motion=plan_motion(create),
+        objective=create.objective,
     )
 
 
@@ -1144,6 +1226,12 @@ class StandingCreate(_Wire):
         description="observers by lon and lat (standing missions outlive any one tile)",
     )
     exposure: ExposureIn = Field(default_factory=ExposureIn)
+    objective: Objective = Field(
+        default=Objective.LENGTH,
+        description="length: the least-cost planner weighs the tactic's cost per metre; "
+        "time: per second at the ground vehicle's modelled speed (rover profiles)",
+    )
+    motion: MotionIn = Field(default_factory=MotionIn)
 
     def template(self) -> dict[str, Any]:
         """Return the PlanCreate document of every revision, without its tile."""

@@ -18,7 +18,7 @@ from mavlink import get_profile
 from planner import MeshParams, build_mesh, describe
 from planner.params import SearchParams, vehicle_max_slope_deg
 from planner.pipeline import prepare_terrain
-from planner.pipeline_types import Method, PlanRequest
+from planner.pipeline_types import Method, Objective, PlanRequest
 from planner.tactics import DEFAULT_TACTIC, Tactic, tactic_help
 from planner.terrain import DEFAULT_MAX_CELLS
 from service.cli import features as cli_features
@@ -29,7 +29,9 @@ from service.cli import serve as cli_serve
 from service.cli.files import DemoDEM, load_terrain, write_mesh
 from service.cli.plan import (
     add_exposure_options,
+    add_motion_options,
     exposure_params,
+    motion_of,
     parse_observer,
     print_summary,
     read_observers,
@@ -155,6 +157,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         params=SearchParams(zeta=args.zeta, eta=args.eta, max_slope_deg=demo_slope),
         observers=tuple(observers),
         exposure=exposure_params(args),
+        motion=motion_of(args),
+        objective=Objective(args.objective),
     )
     model = prepare_terrain(terrain, progress=progress)
     print(f"demo terrain: {DemoDEM.name} (USGS DEM, Jacksboro fault, Tennessee) from matplotlib")
@@ -213,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--vehicle", default="ardupilot-copter", help="mission profile")
     add_exposure_options(demo)
+    add_motion_options(demo)
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     demo.set_defaults(handler=cmd_demo)
 

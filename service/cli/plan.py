@@ -19,6 +19,7 @@ from mavlink import (
 from planner import Mesh, Terrain
 from planner.export import plan_geojson, plan_report
 from planner.geo import parse_crs
+from planner.motion import GroundMotion
 from planner.params import (
     ExposureParams,
     FeatureParams,
@@ -27,7 +28,7 @@ from planner.params import (
     vehicle_max_slope_deg,
 )
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
-from planner.pipeline_types import MAX_OBSERVERS, Method, PlannedPath, PlanRequest
+from planner.pipeline_types import MAX_OBSERVERS, Method, Objective, PlannedPath, PlanRequest
 from planner.tactics import DEFAULT_TACTIC, Tactic, tactic_help
 from planner.visibility import Observer, RouteExposure
 from service.cli.files import atomic_write, load_terrain, read_bytes, write_preview
@@ -43,6 +44,7 @@ from service.cli.mission import (
 from service.cli.progress import TerminalProgress
 from service.render.preview import flight_profile
 from service.route_missions import FenceOptions, VehicleProducts, vehicle_products
+from service.vehicles import DEFAULT_GROUND_SPEED_M_S, ground_motion
 
 
 class PlanInputError(Exception):
@@ -306,6 +308,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         no_go_xy_m=no_go,
         observers=tuple(observers),
         exposure=exposure_params(args),
+        motion=motion_of(args),
+        objective=Objective(args.objective),
     )
     if args.simplify_m is None:  # not given: a TIN for large rasters
         cells = terrain.elevation_m.size if isinstance(terrain, Terrain) else 0
@@ -344,6 +348,16 @@ def exposure_params(args: argparse.Namespace) -> ExposureParams:
     )
 
 
+def _duration(seconds: float) -> str:
+    """``1 h 05 min``, ``12 min 30 s`` or ``45 s``."""
+    whole = round(seconds)
+    hours, rest = divmod(whole, 3600)
+    minutes, secs = divmod(rest, 60)
+    if hours:
+        return f"{hours} h {minutes:02d} min"
+    return f"{minutes} min {secs:02d} s" if minutes else f"{secs} s"
+
+
 def _metres(value: float | None) -> str:
     return "none (no such line)" if value is None else f"{value:.0f} m"
 
@@ -373,6 +387,16 @@ def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
         f"  climbs {r.elevation_gain_m:.0f} m, descends {r.elevation_loss_m:.0f} m, "
         f"steepest {r.max_slope_deg:.1f} deg"
     )
+    if r.travel_time_s is not None and r.energy_wh is not None:
+        print(
+            f"  drives in {_duration(r.travel_time_s)} on {r.energy_wh:.0f} Wh "
+            f"(objective {path.objective.value})"
+            + "".join(
+                f"; {name} {_duration(b.travel_time_s)}"
+                for name, b in path.baselines.items()
+                if b.travel_time_s is not None and name != "straight"
+            )
+        )
     print(f"  independent of the objective: relative height (TPI at {r.relief_radius_m:.0f} m)")
     print(f"    {'this path':22s} {r.mean_relative_height_m:+7.1f} m")
     for name, b in path.baselines.items():
@@ -474,6 +498,68 @@ def add_exposure_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_motion_options(parser: argparse.ArgumentParser) -> None:
+    """Add the ground vehicle's speed and energy model and objective time (plan, demo)."""
+    d = GroundMotion(top_speed_m_s=DEFAULT_GROUND_SPEED_M_S)
+    group = parser.add_argument_group(
+        "ground vehicle time and energy",
+        "Speed by grade g: TOP x min(1, exp(-DECAY (|g + 0.05| - 0.05))) (Tobler's curve, "
+        "capped at the top speed); energy: mass x g0 x (rolling resistance x run + rise) / "
+        "efficiency. Every report gives the time and energy of the route and its baselines "
+        "(not for aircraft); a rover's mission changes speed where the model does.",
+    )
+    group.add_argument(
+        "--objective",
+        choices=[o.value for o in Objective],
+        default=Objective.LENGTH.value,
+        help="length (default): the least-cost planner weighs the tactic's cost per metre; "
+        "time: per second at the modelled speed (ground vehicles)",
+    )
+    group.add_argument(
+        "--top-speed-m-s",
+        type=float,
+        default=None,
+        help="speed on flat ground (default: --speed-m-s, else the rover profile's cruise "
+        f"speed, {DEFAULT_GROUND_SPEED_M_S:g} m/s)",
+    )
+    group.add_argument(
+        "--speed-decay", type=float, default=d.decay,
+        help=f"how fast grade slows the vehicle (default {d.decay:g}, Tobler's)",
+    )  # fmt: skip
+    group.add_argument(
+        "--mass-kg", type=float, default=d.mass_kg,
+        help=f"vehicle mass with payload (default {d.mass_kg:g})",
+    )  # fmt: skip
+    group.add_argument(
+        "--rolling-resistance", type=float, default=d.rolling_resistance,
+        help=f"coefficient (default {d.rolling_resistance:g}; 0.02-0.05 tracks, 0.05-0.1 "
+        "grass, 0.1-0.3 sand or mud)",
+    )  # fmt: skip
+    group.add_argument(
+        "--drive-efficiency", type=float, default=d.efficiency,
+        help=f"battery to wheel (default {d.efficiency:g})",
+    )  # fmt: skip
+    group.add_argument(
+        "--regeneration", type=float, default=d.regeneration,
+        help=f"share of braking work recovered on descents (default {d.regeneration:g})",
+    )  # fmt: skip
+
+
+def motion_of(args: argparse.Namespace) -> GroundMotion | None:
+    """Return the ground vehicle model the options give (None for aircraft)."""
+    return ground_motion(
+        get_profile(args.vehicle) if args.vehicle else None,
+        top_speed_m_s=args.top_speed_m_s,
+        mission_speed_m_s=getattr(args, "speed_m_s", None),  # demo has no mission options
+        objective=args.objective,
+        decay=args.speed_decay,
+        mass_kg=args.mass_kg,
+        rolling_resistance=args.rolling_resistance,
+        efficiency=args.drive_efficiency,
+        regeneration=args.regeneration,
+    )
+
+
 def add_plan_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``plan`` and ``demo``."""
     parser.add_argument(
@@ -549,6 +635,7 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
     )
     add_mission_options(parser)
     add_fence_options(parser)
+    add_motion_options(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
 
 

@@ -195,6 +195,7 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
     out["profile"] = mission.profile.name
     out["frame"] = int(mission.frame)
     out["notes"] = list(mission.notes)
+    out["speed_changes"] = mission.speed_changes
     out["items"] = [item_to_dict(item) for item in mission.items]
     return out
 
@@ -211,4 +212,5 @@ def mission_from_dict(data: dict[str, Any]) -> Mission:
         mean_agl_m=data.get("mean_agl_m"),
         steepest_climb_deg=data.get("steepest_climb_deg"),
         steepest_descent_deg=data.get("steepest_descent_deg"),
+        speed_changes=int(data.get("speed_changes", 0)),
     )

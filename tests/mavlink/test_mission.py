@@ -422,3 +422,69 @@ def test_without_a_callback_every_path_point_is_cleared_on_an_uneven_path() -> N
     # without a callback, waypoints (kept or inserted) are path points, at their own place
     assert {round(v, 7) for v in x} <= {round(v, 7) for v in lon}
     assert m.clearance_waypoints_added > 0  # rough ground needs some
+
+
+def _speed_items(mission) -> list[tuple[int, float]]:
+    """(index among the NAV_WAYPOINTs passed, speed) of each DO_CHANGE_SPEED."""
+    out, passed = [], 0
+    for it in mission.items:
+        if it.command == Command.NAV_WAYPOINT:
+            passed += 1
+        elif it.command == Command.DO_CHANGE_SPEED:
+            out.append((passed, it.speed_m_s))
+    return out
+
+
+@pytest.mark.parametrize("profile", ["ardupilot-rover", "px4-rover"])
+def test_a_rover_changes_speed_where_its_model_does(profile: str) -> None:
+    # an L-shaped route: 300 m east at 2 m/s, then 300 m north at 0.8 m/s (a climb)
+    east = np.column_stack([np.linspace(0, 300, 31), np.zeros(31)])
+    north = np.column_stack([np.full(30, 300.0), np.linspace(10, 300, 30)])
+    xy = np.vstack([east, north])
+    lon, lat = from_local_m(xy, 8.0, 47.0)
+    ground = np.full(len(xy), 400.0)
+    speeds = np.where(np.arange(len(xy) - 1) < 30, 2.0, 0.8)
+    m = build_mission(lon, lat, ground, profile=profile, options=MSL, segment_speed_m_s=speeds)
+    home = 1 if get_profile(profile).home_item else 0
+    # three waypoints (start, corner, end): 2 m/s from the start, 0.8 m/s from the corner
+    assert m.waypoint_count == 3
+    assert _speed_items(m) == [(home, 2.0), (home + 2, pytest.approx(0.8))]
+    assert m.speed_changes == 1
+    # a fixed speed in the options wins; a change under SPEED_STEP is not written
+    fixed = build_mission(lon, lat, ground, profile=profile, options=replace(MSL, speed_m_s=1.5),
+                          segment_speed_m_s=speeds)  # fmt: skip
+    assert _speed_items(fixed) == [(home, 1.5)]
+    small = np.where(np.arange(len(xy) - 1) < 30, 2.0, 1.7)
+    steady = build_mission(lon, lat, ground, profile=profile, options=MSL,
+                           segment_speed_m_s=small)  # fmt: skip
+    assert _speed_items(steady) == [(home, 2.0)]
+    # the leg speed is the length over the time: 1 m/s then 3 m/s on one leg is 1.5 m/s
+    mixed = np.where(np.arange(len(xy) - 1) < 15, 1.0, 3.0)[:30]
+    straight_line = build_mission(lon[:31], lat[:31], ground[:31], profile=profile, options=MSL,
+                                  segment_speed_m_s=mixed)  # fmt: skip
+    assert _speed_items(straight_line) == [(home, pytest.approx(1.5))]
+    with pytest.raises(InvalidWaypointError, match="segment_speed_m_s"):
+        build_mission(lon, lat, ground, profile=profile, options=MSL, segment_speed_m_s=speeds[1:])
+
+
+def test_aircraft_ignore_a_ground_speed_model() -> None:
+    lon, lat, ground = straight()
+    speeds = np.full(len(lon) - 1, 0.5)
+    m = build_mission(lon, lat, ground, profile="ardupilot-copter", options=MSL,
+                      segment_speed_m_s=speeds)  # fmt: skip
+    assert [s for _, s in _speed_items(m)] == [get_profile("ardupilot-copter").cruise_speed_m_s]
+
+
+def test_a_split_rover_route_keeps_its_speed_changes_within_each_part() -> None:
+    lon, lat, ground = _wiggle(relief_m=0.0)
+    # alternate 2 m/s and 1 m/s every 200 segments: a change every ~800 m
+    speeds = np.where((np.arange(len(lon) - 1) // 200) % 2 == 0, 2.0, 1.0)
+    options = MissionOptions(vertical_datum="EGM96 geoid", tolerance_m=1.0, capacity_items=40,
+                             max_tolerance_m=1.0)  # fmt: skip
+    parts = build_missions(lon, lat, ground, profile="ardupilot-rover", options=options,
+                           segment_speed_m_s=speeds)  # fmt: skip
+    assert len(parts) >= 2
+    assert all(len(p.items) <= 40 for p in parts)
+    assert sum(p.speed_changes for p in parts) >= 3
+    for part in parts:  # each part commands its own first leg's speed before it drives
+        assert _speed_items(part)[0][1] in (1.0, 2.0)

@@ -135,3 +135,21 @@ def saddle_model(*, drop_m: float = 40.0) -> TerrainModel:
         scale_m=60.0,
     )
     return _model(z, s, lines)
+
+
+HILL_START = (100.0, 400.0)
+HILL_GOAL = (1100.0, 400.0)
+
+
+def hill_model() -> TerrainModel:
+    """A 60 m Gaussian hill (sigma 150 m) midway between HILL_START and HILL_GOAL.
+
+    41 x 61 vertices, 20 m cells, flat elsewhere; one ridge line along the northern
+    edge, far from both routes. Over the top is the shortest way (grades up to 0.24);
+    round the hill's foot is longer but nearly flat.
+    """
+    ny, nx, s = 41, 61, 20.0
+    rows, cols = np.indices((ny, nx))
+    x, y = cols * s, (ny - 1 - rows) * s
+    z = 60.0 * np.exp(-0.5 * (((x - 600.0) / 150.0) ** 2 + ((y - 400.0) / 150.0) ** 2))
+    return _model(z, s, _lines(((0.0, 790.0), (1200.0, 790.0)), z=0.0))

@@ -254,3 +254,32 @@ def test_observers_in_a_plan_request(shared_client: TestClient, demo_tile) -> No
     assert "observers[0]" in off.json()["detail"]
     too_many = plan_body(demo_tile, observers=[{"lon": watcher[0], "lat": watcher[1]}] * 65)
     assert client.post("/v1/plans", json=too_many).status_code == 422
+
+
+def test_objective_time_for_a_rover(shared_client: TestClient, demo_tile) -> None:
+    client = shared_client
+    body = plan_body(
+        demo_tile, profile="ardupilot-rover", objective="time",
+        motion={"mass_kg": 80, "rolling_resistance": 0.08},
+    )  # fmt: skip
+    plan = wait_for(client, client.post("/v1/plans", json=body).headers["location"])
+    assert plan["status"] == "done", plan["error"]
+    result = plan["result"]
+    assert result["objective"] == "time"
+    # the rover's cruise speed, the request's overrides
+    assert result["motion"]["top_speed_m_s"] == 2.0 and result["motion"]["mass_kg"] == 80
+    report = result["report"]
+    assert report["travel_time_s"] > report["length_m"] / 2.0  # never above the top speed
+    assert report["energy_wh"] > 0
+    fastest = result["baselines"]["fastest_within_limits"]
+    assert fastest["travel_time_s"] <= report["travel_time_s"] * 1.02
+    assert result["mission"]["speed_changes"] >= 0
+    # an aircraft has no ground speed model: objective time is refused before queueing
+    copter = client.post("/v1/plans", json=plan_body(demo_tile, objective="time"))
+    assert copter.status_code == 422, copter.text
+    assert copter.json()["code"] == "invalid_input" and "ground vehicles" in copter.text
+    report = wait_for(client, client.post("/v1/plans", json=plan_body(demo_tile)).headers[
+        "location"])["result"]["report"]  # fmt: skip
+    assert report["travel_time_s"] is None and report["energy_wh"] is None
+    bad = client.post("/v1/plans", json=plan_body(demo_tile, motion={"efficiency": 0}))
+    assert bad.status_code == 422 and "efficiency" in bad.text
