@@ -878,6 +878,7 @@ def build_missions(
                     break
                 for k in sorted(stale):
                     missions[k] = part(k)
+            _check_junction_turns(missions, home)
         except (CapacityError, TurnRadiusError) as error:
             # a turn error: a cut fell just past a corner, leaving a leg too short to turn
             # onto; other cuts may not
@@ -893,6 +894,36 @@ def build_missions(
             for k, m in enumerate(missions, start=1)
         )
     raise CapacityError(needed, capacity, "no split of the route fits the vehicle")
+
+
+def _flown_xy(mission: Mission, home: tuple[float, float, float]) -> FloatArray:
+    """(W, 2) the mission's NAV_WAYPOINTs (home item excluded) in metres around `home`."""
+    items = mission.items[1:] if mission.profile.home_item else mission.items
+    wps = [it for it in items if it.command == Command.NAV_WAYPOINT]
+    lon = np.array([it.lon_deg for it in wps])
+    lat = np.array([it.lat_deg for it in wps])
+    return to_local_m(lon, lat, home[0], home[1])
+
+
+def _check_junction_turns(missions: Sequence[Mission], home: tuple[float, float, float]) -> None:
+    """Raise TurnRadiusError where a fixed wing cannot turn from one part onto the next.
+
+    Each part's own turns are checked as it is built; where two parts meet, the plane
+    arrives on the last leg of one and leaves on the first leg of the next, a corner no
+    part sees. It is checked with the two legs on either side, as :func:`largest_turn_radius_m`
+    checks any corner.
+    """
+    for before, after in itertools.pairwise(missions):
+        radius = before.turn_radius_m
+        if radius is None or radius <= 0:
+            return  # not a fixed wing, or no turn check asked
+        around = np.vstack([_flown_xy(before, home)[-3:], _flown_xy(after, home)[1:3]])
+        fits = largest_turn_radius_m(around)
+        if fits < radius * (1 - 1e-3):  # degE7 positions: a centimetre of round-off
+            raise TurnRadiusError(
+                f"the turn from one mission part onto the next needs a radius of at most "
+                f"{fits:.0f} m, but the aircraft turns at {radius:.0f} m"
+            )
 
 
 def finite_or_none(value: float, digits: int = 1) -> float | None:

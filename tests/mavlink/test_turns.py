@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mavlink.geometry import from_local_m, to_local_m
-from mavlink.mission import PROFILES, Command, MissionOptions, build_mission
+from mavlink.mission import PROFILES, Command, Mission, MissionOptions, build_mission
 from mavlink.turns import (
     TurnRadiusError,
     deflections_rad,
@@ -211,3 +211,26 @@ def test_a_plane_route_on_real_terrain_is_flyable_as_written(
     xy = to_local_m(lon, lat, float(lon[0]), float(lat[0]))
     assert len(points) > 10
     assert largest_turn_radius_m(xy) >= 300.0 - 0.5
+
+
+def test_the_turn_where_two_parts_of_a_split_route_meet_is_checked() -> None:
+    from mavlink.mission import _check_junction_turns
+
+    options = MissionOptions(vertical_datum="EGM96 geoid")
+
+    def part(xy: list[tuple[float, float]]) -> Mission:
+        corners = np.array(xy, dtype=np.float64)
+        steps = [np.linspace(a, b, 20, endpoint=False) for a, b in itertools.pairwise(corners)]
+        lon, lat = from_local_m(np.vstack([*steps, corners[-1:]]), 8.0, 47.0)
+        return build_mission(lon, lat, np.full(len(lon), 300.0), profile="ardupilot-plane",
+                             options=options)  # fmt: skip
+
+    home = (8.0, 47.0, 300.0)
+    east = part([(0.0, 0.0), (500.0, 0.0)])  # arrives at (500, 0) heading east
+    # leaves north for 30 m, then east: two right angles 30 m apart need a radius of at
+    # most 15 m, and the plane turns at 22.9 m; each part alone is flyable
+    short = part([(500.0, 0.0), (500.0, 30.0), (1000.0, 30.0)])
+    with pytest.raises(TurnRadiusError, match="one mission part onto the next"):
+        _check_junction_turns([east, short], home)
+    # 300 m north first: the same corners fit
+    _check_junction_turns([east, part([(500.0, 0.0), (500.0, 300.0), (1000.0, 300.0)])], home)
