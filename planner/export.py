@@ -110,6 +110,8 @@ def plan_geojson(
                         "descent",
                         "descent_note",
                         "fallback_reason",
+                        "objective",
+                        "motion",
                         "report",
                         "baselines",
                     )

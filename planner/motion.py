@@ -122,6 +122,18 @@ class GroundMotion:
         run, rise, _ = _stretches(xyz_m)
         return np.asarray(self.top_speed_m_s / self.pace(run, rise), dtype=np.float64)
 
+    def ground_speeds_m_s(self, xyz_m: FloatArray) -> FloatArray:
+        """Return (P - 1,) the horizontal speed over each segment, m/s.
+
+        What an autopilot holds (ArduRover and PX4 rover control the 2-D ground speed):
+        the modelled speed along the slope times ``run / surface``, so that a segment's
+        run at this speed takes the model's time.
+        """
+        run, rise, surface = _stretches(xyz_m)
+        along = self.top_speed_m_s / self.pace(run, rise)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.asarray(np.where(surface > 0, along * run / surface, along), np.float64)
+
 
 def _stretches(xyz_m: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(run, rise, surface length) of each segment of a polyline (P, 3), metres."""

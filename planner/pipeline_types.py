@@ -293,6 +293,11 @@ INDEPENDENT_FIGURES = (
 )
 """Figures of :class:`PathReport` computed without the fields the planner optimised.
 
+``travel_time_s`` and ``energy_wh`` come from the vehicle model alone; under objective
+time the least-cost planner weighs that same time (times the tactic's cost), so then
+the travel time says what the planner bought, like the length does under objective
+length.
+
 The ``observers_*`` figures grade against observers the covert cost avoided, so for a
 covert plan with observers they measure that the planner did what it was asked. The
 ``exposure_*`` figures are line of sight to random observers the planner never saw: the

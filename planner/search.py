@@ -46,6 +46,10 @@ class SurfaceGraph:
         Steepest terrain the chord crosses: the largest slope of the source-terrain
         faces around its ends (and, for chords longer than one cell, around the
         vertices it passes), degrees. Every face a chord crosses is among them.
+    mid_z_m : ndarray of shape (A, 2), float32, or None
+        Full grids: the two heights the source terrain may have under each chord's
+        midpoint (whichever way its quads were split), metres; None on a TIN, whose
+        chords are mesh edges.
     """
 
     tails: IndexArray
@@ -53,6 +57,7 @@ class SurfaceGraph:
     length_m: FloatArray
     slope_deg: FloatArray
     ground_slope_deg: FloatArray
+    mid_z_m: NDArray[np.float32] | None = None
 
 
 def face_slopes_deg(mesh: Mesh) -> FloatArray:
@@ -83,9 +88,11 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
     slope = np.arctan2(np.abs(step[:, 2]), plan)
     around = vertex_slopes_deg(mesh, face_slopes_deg(mesh))
     ground = np.maximum(around[tails], around[heads])
+    mid_z: NDArray[np.float32] | None = None
     if mesh.is_full_grid:
         # grade of each half-chord too: the chord is draped over the faces it crosses
         mid, via = _grid_midpoint_heights(mesh, tails, heads)
+        mid_z = mid.astype(np.float32)  # for travel time over a chord (entry_pace)
         ground = np.maximum(ground, np.maximum(around[via[:, 0]], around[via[:, 1]]))
         half = 0.5 * plan
         for m in (mid[:, 0], mid[:, 1]):
@@ -97,6 +104,7 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
         length_m=np.linalg.norm(step, axis=1),
         slope_deg=np.degrees(slope),
         ground_slope_deg=ground,
+        mid_z_m=mid_z,
     )
 
 
@@ -360,18 +368,39 @@ class GraphMatrix:
 def entry_pace(
     mesh: Mesh, graph: SurfaceGraph, matrix: GraphMatrix, motion: GroundMotion
 ) -> FloatArray:
-    """(2A,) ``v_top / v(grade)`` of each directed entry of `matrix` (>= 1, dimensionless).
+    """(2A,) travel time per metre of each directed entry of `matrix`, in ``1 / v_top`` units.
 
-    The grade of an entry is its rise on the raw heights over its plan length, signed
-    in its direction of travel (a chord is uphill one way, downhill the other).
+    ``v_top / v(grade)`` (>= 1) of the chord on the raw heights, its grade signed in
+    its direction of travel (a chord is uphill one way, downhill the other). A grid
+    chord is timed as two halves through its midpoint, at the slower of the midpoint's
+    two possible heights (:attr:`SurfaceGraph.mid_z_m`), so one over a bump between
+    level ends is not timed as flat.
     """
-    rows = np.repeat(np.arange(mesh.n_vertices, dtype=np.int64), np.diff(matrix.indptr))
     z = mesh.raw_z_m
-    rise = z[matrix.indices] - z[rows]
-    del rows
-    length = graph.length_m[matrix.arc]
+    z_tail, z_head = z[graph.tails], z[graph.heads]
+    rise = z_head - z_tail
+    length = graph.length_m
     run = np.sqrt(np.maximum(length * length - rise * rise, 0.0))
-    return motion.pace(run, rise)
+    if graph.mid_z_m is None:
+        ahead, back = motion.pace(run, rise), motion.pace(run, -rise)
+    else:
+        half = 0.5 * run
+        ahead = back = np.ones_like(run)
+        for k in range(2):
+            m = graph.mid_z_m[:, k].astype(np.float64)
+            first, second = np.hypot(half, m - z_tail), np.hypot(half, z_head - m)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                there = (
+                    first * motion.pace(half, m - z_tail) + second * motion.pace(half, z_head - m)
+                ) / length
+                again = (
+                    second * motion.pace(half, m - z_head) + first * motion.pace(half, z_tail - m)
+                ) / length
+            ahead = np.fmax(ahead, there)  # fmax: a zero-length chord stays at 1
+            back = np.fmax(back, again)
+    # an entry runs tail -> head when its column is the chord's head
+    forward = matrix.indices == graph.heads[matrix.arc]
+    return np.where(forward, ahead[matrix.arc], back[matrix.arc])
 
 
 def least_cost_path(

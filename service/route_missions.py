@@ -69,10 +69,10 @@ def route_missions(
         profile=profile,
         options=options,
         terrain_height_m=terrain_sampler(model, path),
-        # a rover's mission follows the speed its model gives each stretch
+        # a rover's mission follows the ground speed its model gives each stretch
         segment_speed_m_s=None
         if path.motion is None
-        else np.maximum(path.motion.speeds_m_s(path.xyz_m), 0.01),
+        else np.maximum(path.motion.ground_speeds_m_s(path.xyz_m), 0.01),
     )
 
 

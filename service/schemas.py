@@ -1041,9 +1041,10 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
         ],
         "exposure": create.exposure.model_dump(),
         "objective": create.objective.value,
-        "motion": create.motion.model_dump(),
+        # the model as resolved (the profile's speed filled in; none for aircraft), so
+        # equal models are one request; refuses what the planner would before queueing
+        "motion": None if (motion := plan_motion(create)) is None else dataclasses.asdict(motion),
     }
-    plan_motion(create)  # refuses objective time for an aircraft before it is queued
     text = json.dumps(keyed, sort_keys=True, separators=(",", ":"))
     key = hashlib.sha256(text.encode()).hexdigest()
     return key, {"create": create.model_dump(mode="json"), "local": local}
@@ -1071,8 +1072,12 @@ def plan_motion(create: PlanCreate) -> GroundMotion | None:
     Raises
     ------
     InvalidInputError
-        Objective time with an aircraft profile.
+        Objective time with an aircraft profile or with method potential.
     """
+    if create.objective is Objective.TIME and create.method == "potential":
+        raise InvalidInputError(
+            "the potential descent has no term for travel time; use method auto or global"
+        )
     motion = create.motion
     return ground_motion(
         PROFILES[create.profile],

@@ -35,6 +35,7 @@ from mavlink import (
 )
 from mavlink.fence import read_fence_wpl, write_fence_wpl
 from mavlink.geojson import write_geojson
+from mavlink.geometry import to_local_m
 from mavlink.mission import PROFILES
 from mavlink.plan_file import read_plan, write_plan
 from mavlink.qgc_wpl import read_qgc_wpl, write_qgc_wpl
@@ -45,6 +46,8 @@ from mavlink.transfer import (
     TransferSettings,
     open_link,
 )
+from planner.errors import PlannerError
+from planner.motion import GroundMotion
 from planner.rally import MAX_RALLY_POINTS
 from service.route_missions import FenceOptions
 
@@ -248,6 +251,28 @@ def _progress(p: TransferProgress) -> None:
     _say(f"\r{p.stage}: {p.done}/{p.total}{detail}\x1b[K{end}", err=True)
 
 
+def path_speeds(
+    document: Any, lon: np.ndarray, lat: np.ndarray, elevation: np.ndarray
+) -> np.ndarray | None:
+    """(P - 1,) ground speeds from the path's ``properties.motion``, or None without one.
+
+    ``plan`` records the ground vehicle model it timed the route with; the mission built
+    again from the file then changes speed where ``plan --vehicle``'s did.
+    """
+    path = next(
+        f for f in document["features"] if (f.get("properties") or {}).get("role") == "path"
+    )
+    given = path["properties"].get("motion")
+    if not isinstance(given, dict):
+        return None
+    try:
+        motion = GroundMotion(**{k: float(v) for k, v in given.items()})
+    except (TypeError, ValueError, PlannerError) as exc:
+        raise CliError(f"the path's properties.motion is not a speed model: {exc}") from None
+    xy = to_local_m(lon, lat, float(lon[0]), float(lat[0]))
+    return np.maximum(motion.ground_speeds_m_s(np.column_stack([xy, elevation])), 0.01)
+
+
 def cmd_mission(args: argparse.Namespace) -> int:
     """Build mission files from a planned-path GeoJSON."""
     try:
@@ -260,7 +285,10 @@ def cmd_mission(args: argparse.Namespace) -> int:
     # the same rule as `plan --vehicle`, so `mission` accepts what `plan` wrote
     options = mission_options(args, mission_datum(datum, args.vertical_datum))
     # --terrain-sampler none: legs are checked against the path's own elevations only.
-    missions = build_missions(lon, lat, elevation, profile=args.vehicle, options=options)
+    missions = build_missions(
+        lon, lat, elevation, profile=args.vehicle, options=options,
+        segment_speed_m_s=path_speeds(document, lon, lat, elevation),
+    )  # fmt: skip
     written: list[Path] = []
     for k, mission in enumerate(missions, start=1):
         stem = "mission" if len(missions) == 1 else f"mission_{k:02d}"

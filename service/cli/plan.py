@@ -527,6 +527,10 @@ def add_motion_options(parser: argparse.ArgumentParser) -> None:
         help=f"how fast grade slows the vehicle (default {d.decay:g}, Tobler's)",
     )  # fmt: skip
     group.add_argument(
+        "--fastest-grade", type=float, default=d.fastest_grade,
+        help=f"signed grade of fastest travel, <= 0 (default {d.fastest_grade:g}, Tobler's)",
+    )  # fmt: skip
+    group.add_argument(
         "--mass-kg", type=float, default=d.mass_kg,
         help=f"vehicle mass with payload (default {d.mass_kg:g})",
     )  # fmt: skip
@@ -553,6 +557,7 @@ def motion_of(args: argparse.Namespace) -> GroundMotion | None:
         mission_speed_m_s=getattr(args, "speed_m_s", None),  # demo has no mission options
         objective=args.objective,
         decay=args.speed_decay,
+        fastest_grade=args.fastest_grade,
         mass_kg=args.mass_kg,
         rolling_resistance=args.rolling_resistance,
         efficiency=args.drive_efficiency,

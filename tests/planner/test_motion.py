@@ -104,7 +104,9 @@ def test_objective_time_drives_round_the_hill_that_length_goes_over() -> None:
     for plan in plans.values():  # every report times its route and the baselines
         assert plan.report.travel_time_s is not None and plan.report.energy_wh is not None
         assert all(b.travel_time_s is not None for b in plan.baselines.values())
-        assert plan.report.travel_time_s == pytest.approx(ROVER.time_s(plan.xyz_m))
+        # never faster than the top speed, never slower than the steepest climb allows
+        assert plan.report.length_m / 2.0 <= plan.report.travel_time_s
+        assert plan.report.travel_time_s <= plan.report.length_m / (2.0 * math.exp(-3.5 * 0.3))
     # length goes over the top; time goes round it (measured: 1011 m in 706 s over the
     # 60 m top, 1107 m in 592 s round its foot at 21 m) and draws less energy
     assert by_length.xyz_m[:, 2].max() > 55.0
@@ -126,3 +128,47 @@ def test_without_a_model_there_is_no_estimate() -> None:
     )
     assert plan.report.travel_time_s is None and plan.report.energy_wh is None
     assert plan.report.as_dict()["travel_time_s"] is None
+
+
+def _grid_graph(z: np.ndarray, spacing_m: float):
+    from planner.mesh import build_mesh
+    from planner.params import MeshParams
+    from planner.search import GraphMatrix, surface_graph
+    from planner.types import Terrain
+
+    mesh = build_mesh(Terrain.from_grid(z, spacing_m), MeshParams(smooth_m=0))
+    graph = surface_graph(mesh)
+    return mesh, graph, GraphMatrix.of(graph, mesh.n_vertices)
+
+
+def test_each_directed_entry_is_timed_at_its_own_grade() -> None:
+    from planner.search import entry_pace
+
+    # a plane rising 10 % eastwards: east is uphill, west downhill (at the top speed)
+    x = np.arange(12) * 10.0
+    mesh, graph, matrix = _grid_graph(np.tile(0.1 * x, (9, 1)), 10.0)
+    pace = entry_pace(mesh, graph, matrix, ROVER)
+    rows = np.repeat(np.arange(mesh.n_vertices), np.diff(matrix.indptr))
+    cols = matrix.indices
+    step = mesh.vertices[cols] - mesh.vertices[rows]
+    rise = mesh.raw_z_m[cols] - mesh.raw_z_m[rows]
+    expected = ROVER.pace(np.hypot(step[:, 0], step[:, 1]), rise)
+    np.testing.assert_allclose(pace, expected, rtol=1e-6)
+    east = step[:, 0] > 0
+    assert pace[east].min() > 1.0 and np.allclose(pace[step[:, 0] < 0], 1.0)
+    assert pace[east & (step[:, 1] == 0)] == pytest.approx(math.exp(3.5 * 0.1))
+
+
+def test_a_chord_over_a_bump_between_level_ends_is_not_flat() -> None:
+    from planner.search import entry_pace
+
+    z = np.zeros((9, 9))
+    z[:, 4] = 4.0  # a 4 m wall one cell wide: chords hopping over it have level ends
+    mesh, graph, matrix = _grid_graph(z, 10.0)
+    pace = entry_pace(mesh, graph, matrix, ROVER)
+    rows = np.repeat(np.arange(mesh.n_vertices), np.diff(matrix.indptr))
+    xr, xc = mesh.vertices[rows, 0], mesh.vertices[matrix.indices, 0]
+    hop = ((xr == 30.0) & (xc == 50.0)) | ((xr == 50.0) & (xc == 30.0))  # knight moves over it
+    assert hop.any()
+    # level ends, but halves of 0.4 grade over 5 m of run: slower than flat both ways
+    assert pace[hop].min() > 1.5

@@ -273,7 +273,10 @@ def test_objective_time_for_a_rover(shared_client: TestClient, demo_tile) -> Non
     assert report["energy_wh"] > 0
     fastest = result["baselines"]["fastest_within_limits"]
     assert fastest["travel_time_s"] <= report["travel_time_s"] * 1.02
-    assert result["mission"]["speed_changes"] >= 0
+    # the demo's climbs slow the rover: its mission changes speed
+    assert result["mission"]["speed_changes"] > 0
+    potential = client.post("/v1/plans", json={**body, "method": "potential"})
+    assert potential.status_code == 422 and "travel time" in potential.text
     # an aircraft has no ground speed model: objective time is refused before queueing
     copter = client.post("/v1/plans", json=plan_body(demo_tile, objective="time"))
     assert copter.status_code == 422, copter.text
