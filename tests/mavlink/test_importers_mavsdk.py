@@ -1,4 +1,4 @@
-"""Our mission files through MAVSDK's own importers (a real parser, from the ``mavsdk`` wheel).
+"""Our mission files through MAVSDK's own importers and pymavlink's ``mavwp`` loader.
 
 MAVSDK's ``MissionRaw.import_qgroundcontrol_mission_from_string`` reads a QGroundControl
 ``.plan`` and ``import_mission_planner_mission_from_string`` a Mission Planner / QGC WPL
@@ -12,10 +12,12 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from pymavlink import mavwp
 
 from mavlink.geometry import from_local_m
 from mavlink.messages import diff_items
@@ -97,7 +99,9 @@ def _imported(importer: Any, mission: Mission) -> tuple[list[MissionItem], list[
 
 
 @pytest.mark.parametrize("profile", list(PROFILES))
-def test_mavsdk_reads_every_profiles_files_as_written(importer: Any, profile: str) -> None:
+def test_mavsdk_reads_every_profiles_files_as_written(
+    importer: Any, profile: str, tmp_path: Path
+) -> None:
     lon, lat, ground, speeds = _route()
     mission = build_mission(lon, lat, ground, profile=profile, options=MSL,
                             segment_speed_m_s=speeds)  # fmt: skip
@@ -109,6 +113,18 @@ def test_mavsdk_reads_every_profiles_files_as_written(importer: Any, profile: st
     # a .plan holds ArduPilot's home as plannedHomePosition, not as an item (QGC puts it
     # back at seq 0 when it uploads); MAVSDK reads the items only
     assert diff_items(_listed(mission), from_plan, skip_seq0_position=False) == []
+    # and pymavlink's loader, what MAVProxy's `wp load` runs, reads the .waypoints alike
+    path = tmp_path / "mission.waypoints"
+    path.write_text(_files(mission)[1])
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(str(path)) == len(items)
+    for k, item in enumerate(items):
+        wp = loader.wp(k)
+        assert (wp.command, wp.param1, wp.param2) == (item.command, item.param1, item.param2)
+        if item.is_positional:
+            assert (wp.x, wp.y) == (pytest.approx(item.lat_deg, abs=1e-7),
+                                    pytest.approx(item.lon_deg, abs=1e-7))  # fmt: skip
+            assert wp.z == pytest.approx(item.alt_m, abs=1e-3)
     speeds_read = [i.param2 for i in from_plan if i.command == Command.DO_CHANGE_SPEED]
     assert speeds_read == [
         pytest.approx(i.param2) for i in items if i.command == Command.DO_CHANGE_SPEED
