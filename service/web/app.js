@@ -17,6 +17,7 @@
 
   const state = {
     auth: "open",
+    profiles: {},        // name -> {name, description, vehicle_class} from /ui/config.json
     tiles: [],
     tile: null,          // TilePublic
     image: null,         // ImageBitmap / HTMLImageElement of the hillshade
@@ -426,6 +427,8 @@
       // no buttons (the configuration did not load): left out, the service's default applies
       tactic: document.querySelector("input[name=tactic]:checked")?.value,
       profile: $("profile").value,
+      // aircraft have no ground speed model: their select is disabled, length applies
+      objective: $("objective").disabled ? "length" : $("objective").value,
       observers: state.observers.map((o, i) => ({
         lon: o.lonlat[0], lat: o.lonlat[1], eye_m: o.eye_m, range_m: o.range_m,
         label: `observer ${i + 1}`,
@@ -563,6 +566,9 @@
     row(table, "length", `${(r.length_m / 1000).toFixed(2)} km`);
     row(table, "climb / descent", `${m(r.elevation_gain_m)} / ${m(r.elevation_loss_m)}`);
     row(table, "steepest", `${r.max_slope_deg.toFixed(1)}°`);
+    if (r.travel_time_s != null) {
+      row(table, `drive (by ${result.objective})`, `${duration(r.travel_time_s)} · ${Math.round(r.energy_wh).toLocaleString()} Wh`);
+    }
     row(table, `TPI at ${m(r.relief_radius_m)}`, `${r.mean_relative_height_m >= 0 ? "+" : ""}${r.mean_relative_height_m.toFixed(0)} m`);
     const pct = (v) => (v == null ? "n/a" : `${(100 * v).toFixed(0)} %`);
     const straight = result.baselines.straight || {};
@@ -575,9 +581,11 @@
     }
     row(table, `to ${avoided} (min / mean)`, `${m(r.min_obstacle_distance_m)} / ${m(r.mean_obstacle_distance_m)} (planner's field)`);
     row(table, `near ${sought}`, r.share_near_preferred == null ? `no ${sought}` : `${(100 * r.share_near_preferred).toFixed(0)} % of length`);
-    row(table, "compared with", "length · rel. height", "sep");
+    const timed = r.travel_time_s != null;
+    row(table, "compared with", "length · rel. height" + (timed ? " · drive" : ""), "sep");
     for (const [name, b] of Object.entries(result.baselines)) {
-      row(table, name, `${(b.length_m / 1000).toFixed(2)} km · ${b.mean_relative_height_m >= 0 ? "+" : ""}${b.mean_relative_height_m.toFixed(0)} m`);
+      const drive = timed && b.travel_time_s != null ? ` · ${duration(b.travel_time_s)}` : "";
+      row(table, name, `${(b.length_m / 1000).toFixed(2)} km · ${b.mean_relative_height_m >= 0 ? "+" : ""}${b.mean_relative_height_m.toFixed(0)} m${drive}`);
     }
     if (result.mission) {
       row(table, "mission", `${result.mission.profile}, ${result.mission.items} items, frame ${result.mission.frame}`, "sep");
@@ -657,9 +665,31 @@
     canvas.classList.remove("dragging");
     if (wasClick && state.bounds && document.body.dataset.state !== "planning") {
       const rect = canvas.getBoundingClientRect();
+      recent.push({ time: performance.now(), before: snapshot() });
+      recent.splice(0, recent.length - 2);
       setPoint(fromScreen(e.clientX - rect.left, e.clientY - rect.top));
     }
   });
+  // A double click fits the view; its two clicks must not also move a point or add
+  // observers, so it puts back what was there before the first of them.
+  const recent = [];
+  function snapshot() {
+    return { start: state.start, goal: state.goal, observers: state.observers.slice(),
+             pick: state.pick, path: state.path, pathWorld: state.pathWorld,
+             exposedWorld: state.exposedWorld };
+  }
+  function undoDoubleClick() {
+    const now = performance.now();
+    const first = recent.find((c) => now - c.time < 700);
+    recent.length = 0;
+    if (!first) return;
+    Object.assign(state, { start: first.before.start, goal: first.before.goal,
+      observers: first.before.observers, path: first.before.path,
+      pathWorld: first.before.pathWorld, exposedWorld: first.before.exposedWorld });
+    setPick(first.before.pick);
+    renderObservers();
+    updatePoints();
+  }
   canvas.addEventListener("wheel", (e) => {
     if (!state.bounds) return;
     e.preventDefault();
@@ -672,7 +702,7 @@
     state.view.scale *= factor;
     draw();
   }, { passive: false });
-  canvas.addEventListener("dblclick", fit);
+  canvas.addEventListener("dblclick", () => { undoDoubleClick(); fit(); });
   window.addEventListener("resize", () => { resize(); });
 
   for (const b of document.querySelectorAll("button.pick")) {
@@ -719,6 +749,20 @@
     }
   }
 
+  function duration(seconds) {
+    const s = Math.round(seconds);
+    const h = Math.floor(s / 3600), min = Math.floor((s % 3600) / 60);
+    return h ? `${h} h ${String(min).padStart(2, "0")} min` : `${min} min ${String(s % 60).padStart(2, "0")} s`;
+  }
+
+  function syncObjective() {
+    // objective time needs a ground vehicle's speed model (the API refuses it for aircraft)
+    const p = state.profiles[$("profile").value];
+    const ground = !p || p.vehicle_class === "rover";
+    $("objective").disabled = !ground;
+    if (!ground) $("objective").value = "length";
+  }
+
   async function start() {
     resize();
     try {
@@ -727,6 +771,8 @@
       $("token-section").hidden = config.auth !== "token";
       $("token").value = localStorage.getItem("ridgevalley-token") || "";
       const select = $("profile");
+      state.profiles = Object.fromEntries(config.profiles.map((p) => [p.name, p]));
+      select.addEventListener("change", syncObjective);
       for (const p of config.profiles) {
         const o = document.createElement("option");
         o.value = p.name;
@@ -735,6 +781,7 @@
         select.appendChild(o);
       }
       select.value = "ardupilot-rover";
+      syncObjective();
       buildTactics(config.tactics || []);
     } catch (e) {
       say("Could not read the page configuration: " + e.message, "error");

@@ -40,6 +40,7 @@ CHROMIUM_ARGS = [
 ]
 DEM = "srtm_bigtujunga30m_utm11.tif"
 START_LONLAT, GOAL_LONLAT = (-118.2, 34.3), (-118.15, 34.32)
+ROVER_START, ROVER_GOAL = (-118.125, 34.32), (-118.05, 34.30)
 SCREENSHOT_COPY = os.environ.get("RIDGEVALLEY_SCREENSHOT")  # also save it here, if set
 
 pytestmark = pytest.mark.slow
@@ -188,7 +189,9 @@ def test_plan_a_mission_through_the_page(
     )
 
     page.check("input[name=tactic][value=covert]")
+    assert page.is_enabled("#objective")  # the default rover profile may plan by time
     page.select_option("#profile", "ardupilot-copter")
+    assert page.is_disabled("#objective")  # aircraft have no ground speed model
     page.click("#plan-button")
     page.wait_for_function(
         "['done', 'failed'].includes(document.body.dataset.state)", timeout=240_000
@@ -232,6 +235,33 @@ def test_plan_a_mission_through_the_page(
             assert text.startswith("QGC WPL 110")
         else:
             assert '"fileType": "Plan"' in text or '"fileType":"Plan"' in text
+
+    # a rover by drive time, between points a 25 degree limit connects (the pair above
+    # needs 43 degrees): the report gives the drive and its yardstick
+    before = page.evaluate("[window.ridgevalley.state.start, window.ridgevalley.state.goal]")
+    page.dblclick("#map")  # back to the whole tile (the view framed the last route)
+    # the double click's own clicks placed nothing (the pick was still "observer")
+    assert page.evaluate("window.ridgevalley.state.observers.length") == 1
+    assert (
+        page.evaluate("[window.ridgevalley.state.start, window.ridgevalley.state.goal]") == before
+    )
+    for button, (lon, lat) in (("#pick-start", ROVER_START), ("#pick-goal", ROVER_GOAL)):
+        page.click(button)
+        x, y = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
+        page.mouse.click(box["x"] + x, box["y"] + y)
+    assert page.evaluate("window.ridgevalley.state.start") == pytest.approx(ROVER_START, abs=0.002)
+    assert page.evaluate("window.ridgevalley.state.goal") == pytest.approx(ROVER_GOAL, abs=0.002)
+    page.select_option("#profile", "ardupilot-rover")
+    page.select_option("#objective", "time")
+    page.click("#plan-button")
+    page.wait_for_function(
+        "['done', 'failed'].includes(document.body.dataset.state)", timeout=240_000
+    )
+    assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#message")
+    assert page.evaluate("window.ridgevalley.state.plan.request.objective") == "time"
+    report = page.inner_text("#report")
+    assert "drive (by time)" in report and "Wh" in report
+    assert "fastest_within_limits" in report
 
     shot = tmp_path / "web_ui.png"
     page.screenshot(path=str(shot))

@@ -62,7 +62,11 @@ def config(request: Request) -> JSONResponse:
         {
             "auth": settings.auth_mode,
             "profiles": [
-                {"name": name, "description": profile.description}
+                {
+                    "name": name,
+                    "description": profile.description,
+                    "vehicle_class": profile.vehicle_class,
+                }
                 for name, profile in PROFILES.items()
             ],
             "tactics": tactics_public().model_dump(mode="json")["items"],
