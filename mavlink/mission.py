@@ -910,15 +910,16 @@ def _check_junction_turns(missions: Sequence[Mission], home: tuple[float, float,
 
     Each part's own turns are checked as it is built; where two parts meet, the plane
     arrives on the last leg of one and leaves on the first leg of the next, a corner no
-    part sees. It is checked with the two legs on either side, as :func:`largest_turn_radius_m`
-    checks any corner.
+    part sees. The two parts are checked as one route (:func:`largest_turn_radius_m`
+    drops the points on a straight leg first, so a window of a few items could end
+    mid-leg and misjudge the legs beside the hand-over).
     """
     for before, after in itertools.pairwise(missions):
         radius = before.turn_radius_m
         if radius is None or radius <= 0:
             return  # not a fixed wing, or no turn check asked
-        around = np.vstack([_flown_xy(before, home)[-3:], _flown_xy(after, home)[1:3]])
-        fits = largest_turn_radius_m(around)
+        both = np.vstack([_flown_xy(before, home), _flown_xy(after, home)[1:]])
+        fits = largest_turn_radius_m(both)
         if fits < radius * (1 - 1e-3):  # degE7 positions: a centimetre of round-off
             raise TurnRadiusError(
                 f"the turn from one mission part onto the next needs a radius of at most "

@@ -151,6 +151,7 @@ class TerrainModel:
         default_factory=dict, init=False, repr=False
     )
     _relief: dict[float, FloatArray] = field(default_factory=dict, init=False, repr=False)
+    _pace: dict[GroundMotion, FloatArray] = field(default_factory=dict, init=False, repr=False)
 
     @cached_property
     def visibility(self) -> FloatArray:
@@ -220,6 +221,17 @@ class TerrainModel:
     def graph_matrix(self) -> GraphMatrix:
         """The chord graph's sparse structure, built on first use and kept."""
         return GraphMatrix.of(self.graph, self.mesh.n_vertices)
+
+    def entry_pace(self, motion: GroundMotion) -> FloatArray:
+        """(2A,) the chord graph's directed paces for `motion` (:func:`planner.search.entry_pace`).
+
+        Kept for the last model asked: re-plans of one vehicle reuse it, and a tile holds
+        one such array (2A float64) at most.
+        """
+        if motion not in self._pace:
+            self._pace.clear()
+            self._pace[motion] = entry_pace(self.mesh, self.graph, self.graph_matrix, motion)
+        return self._pace[motion]
 
     @cached_property
     def longest_edge_m(self) -> FloatArray:
@@ -460,15 +472,12 @@ def plan_path(
 
     # objective time: the least-cost search weighs each chord's time at its grade
     timed = request.motion if request.objective is Objective.TIME else None
-    paces: list[FloatArray] = []
 
     def pace() -> FloatArray | None:
-        """Return (2A,) the chord entries' pace under objective time, else None (once)."""
+        """Return (2A,) the chord entries' pace under objective time, else None."""
         if timed is None:
             return None
-        if not paces:
-            paces.append(entry_pace(mesh, model.graph, model.graph_matrix, timed))
-        return paces[0]
+        return model.entry_pace(timed)
 
     used = Method.POTENTIAL
     problems: list[str] = []  # why each descent tried failed, in order

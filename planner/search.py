@@ -46,10 +46,6 @@ class SurfaceGraph:
         Steepest terrain the chord crosses: the largest slope of the source-terrain
         faces around its ends (and, for chords longer than one cell, around the
         vertices it passes), degrees. Every face a chord crosses is among them.
-    mid_z_m : ndarray of shape (A, 2), float32, or None
-        Full grids: the two heights the source terrain may have under each chord's
-        midpoint (whichever way its quads were split), metres; None on a TIN, whose
-        chords are mesh edges.
     """
 
     tails: IndexArray
@@ -57,7 +53,6 @@ class SurfaceGraph:
     length_m: FloatArray
     slope_deg: FloatArray
     ground_slope_deg: FloatArray
-    mid_z_m: NDArray[np.float32] | None = None
 
 
 def face_slopes_deg(mesh: Mesh) -> FloatArray:
@@ -88,11 +83,9 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
     slope = np.arctan2(np.abs(step[:, 2]), plan)
     around = vertex_slopes_deg(mesh, face_slopes_deg(mesh))
     ground = np.maximum(around[tails], around[heads])
-    mid_z: NDArray[np.float32] | None = None
     if mesh.is_full_grid:
         # grade of each half-chord too: the chord is draped over the faces it crosses
         mid, via = _grid_midpoint_heights(mesh, tails, heads)
-        mid_z = mid.astype(np.float32)  # for travel time over a chord (entry_pace)
         ground = np.maximum(ground, np.maximum(around[via[:, 0]], around[via[:, 1]]))
         half = 0.5 * plan
         for m in (mid[:, 0], mid[:, 1]):
@@ -104,7 +97,6 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
         length_m=np.linalg.norm(step, axis=1),
         slope_deg=np.degrees(slope),
         ground_slope_deg=ground,
-        mid_z_m=mid_z,
     )
 
 
@@ -347,11 +339,15 @@ class GraphMatrix:
     arc : ndarray of shape (2A,), int64
         The chord behind each stored entry, so per-request weights of the A chords
         fill the matrix without rebuilding it.
+    forward : ndarray of shape (2A,), bool
+        True where the entry runs from the chord's tail to its head (directed
+        weights such as travel time, :func:`entry_pace`).
     """
 
     indptr: NDArray[np.int32]
     indices: NDArray[np.int32]
     arc: IndexArray
+    forward: NDArray[np.bool_] | None = None
 
     @classmethod
     def of(cls, graph: SurfaceGraph, n_vertices: int) -> GraphMatrix:
@@ -362,7 +358,14 @@ class GraphMatrix:
         order = np.lexsort((cols, rows))
         counts = np.bincount(rows, minlength=n_vertices)
         indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-        return cls(indptr=indptr, indices=cols[order].astype(np.int32), arc=arc[order])
+        forward = order < len(graph.tails)  # the first half of rows are the tails
+        return cls(
+            indptr=indptr, indices=cols[order].astype(np.int32), arc=arc[order], forward=forward
+        )
+
+
+PACE_CHUNK = 1 << 20
+"""Chords timed at once by :func:`entry_pace` (bounds its temporaries to ~100 MB)."""
 
 
 def entry_pace(
@@ -373,33 +376,37 @@ def entry_pace(
     ``v_top / v(grade)`` (>= 1) of the chord on the raw heights, its grade signed in
     its direction of travel (a chord is uphill one way, downhill the other). A grid
     chord is timed as two halves through its midpoint, at the slower of the midpoint's
-    two possible heights (:attr:`SurfaceGraph.mid_z_m`), so one over a bump between
-    level ends is not timed as flat.
+    two possible heights (:func:`_grid_midpoint_heights`), so one over a bump between
+    level ends is not timed as flat. Chords are timed :data:`PACE_CHUNK` at a time.
     """
     z = mesh.raw_z_m
-    z_tail, z_head = z[graph.tails], z[graph.heads]
-    rise = z_head - z_tail
-    length = graph.length_m
-    run = np.sqrt(np.maximum(length * length - rise * rise, 0.0))
-    if graph.mid_z_m is None:
-        ahead, back = motion.pace(run, rise), motion.pace(run, -rise)
-    else:
+    n = len(graph.tails)
+    ahead, back = np.empty(n), np.empty(n)
+    for lo in range(0, n, PACE_CHUNK):
+        sl = slice(lo, min(n, lo + PACE_CHUNK))
+        tails, heads = graph.tails[sl], graph.heads[sl]
+        z_tail, z_head = z[tails], z[heads]
+        rise = z_head - z_tail
+        length = graph.length_m[sl]
+        run = np.sqrt(np.maximum(length * length - rise * rise, 0.0))
+        if not mesh.is_full_grid:  # a TIN's chords are its edges: straight on the surface
+            ahead[sl], back[sl] = motion.pace(run, rise), motion.pace(run, -rise)
+            continue
+        mids, _ = _grid_midpoint_heights(mesh, tails, heads)
         half = 0.5 * run
-        ahead = back = np.ones_like(run)
-        for k in range(2):
-            m = graph.mid_z_m[:, k].astype(np.float64)
-            first, second = np.hypot(half, m - z_tail), np.hypot(half, z_head - m)
+        a = b = np.ones_like(run)
+        for m in mids.T:
+            up, down = m - z_tail, z_head - m  # the two halves' rises, tail to head
+            first, second = np.hypot(half, up), np.hypot(half, down)
+            there = first * motion.pace(half, up) + second * motion.pace(half, down)
+            again = second * motion.pace(half, -down) + first * motion.pace(half, -up)
             with np.errstate(divide="ignore", invalid="ignore"):
-                there = (
-                    first * motion.pace(half, m - z_tail) + second * motion.pace(half, z_head - m)
-                ) / length
-                again = (
-                    second * motion.pace(half, m - z_head) + first * motion.pace(half, z_tail - m)
-                ) / length
-            ahead = np.fmax(ahead, there)  # fmax: a zero-length chord stays at 1
-            back = np.fmax(back, again)
-    # an entry runs tail -> head when its column is the chord's head
-    forward = matrix.indices == graph.heads[matrix.arc]
+                a = np.fmax(a, there / length)  # fmax: a zero-length chord stays at 1
+                b = np.fmax(b, again / length)
+        ahead[sl], back[sl] = a, b
+    forward = matrix.forward
+    if forward is None:  # an entry runs tail -> head where its column is the chord's head
+        forward = matrix.indices == graph.heads[matrix.arc]
     return np.where(forward, ahead[matrix.arc], back[matrix.arc])
 
 

@@ -14,6 +14,7 @@ datum of the elevations (e.g. ``"EGM96 geoid"``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 import json
 import sys
@@ -257,16 +258,20 @@ def path_speeds(
     """(P - 1,) ground speeds from the path's ``properties.motion``, or None without one.
 
     ``plan`` records the ground vehicle model it timed the route with; the mission built
-    again from the file then changes speed where ``plan --vehicle``'s did.
+    again from the file then changes speed where ``plan --vehicle``'s did. Keys the
+    model does not know (a later version's) are left out.
     """
-    path = next(
-        f for f in document["features"] if (f.get("properties") or {}).get("role") == "path"
-    )
-    given = path["properties"].get("motion")
+    paths = [
+        f for f in document.get("features", [])
+        if isinstance(f, dict) and (f.get("properties") or {}).get("role") == "path"
+        and (f.get("geometry") or {}).get("type") == "LineString"
+    ]  # fmt: skip
+    given = paths[0]["properties"].get("motion") if len(paths) == 1 else None
     if not isinstance(given, dict):
         return None
+    known = {f.name for f in dataclasses.fields(GroundMotion)}
     try:
-        motion = GroundMotion(**{k: float(v) for k, v in given.items()})
+        motion = GroundMotion(**{k: float(v) for k, v in given.items() if k in known})
     except (TypeError, ValueError, PlannerError) as exc:
         raise CliError(f"the path's properties.motion is not a speed model: {exc}") from None
     xy = to_local_m(lon, lat, float(lon[0]), float(lat[0]))

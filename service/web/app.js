@@ -420,6 +420,7 @@
   }
 
   async function plan() {
+    beforeClick = null;  // a double click during the plan must not undo what it plans
     const body = {
       tile_id: state.tile.id,
       start: state.start,
@@ -659,36 +660,37 @@
       draw();
     }
   });
-  canvas.addEventListener("pointerup", (e) => {
-    const wasClick = drag && !drag.moved;
+  let lastWasClick = false;  // the last press ended where it began (not a drag)
+  canvas.addEventListener("pointerup", () => {
+    lastWasClick = Boolean(drag && !drag.moved);
     drag = null;
     canvas.classList.remove("dragging");
-    if (wasClick && state.bounds && document.body.dataset.state !== "planning") {
-      const rect = canvas.getBoundingClientRect();
-      recent.push({ time: performance.now(), before: snapshot() });
-      recent.splice(0, recent.length - 2);
-      setPoint(fromScreen(e.clientX - rect.left, e.clientY - rect.top));
-    }
   });
-  // A double click fits the view; its two clicks must not also move a point or add
-  // observers, so it puts back what was there before the first of them.
-  const recent = [];
-  function snapshot() {
-    return { start: state.start, goal: state.goal, observers: state.observers.slice(),
-             pick: state.pick, path: state.path, pathWorld: state.pathWorld,
-             exposedWorld: state.exposedWorld };
-  }
-  function undoDoubleClick() {
-    const now = performance.now();
-    const first = recent.find((c) => now - c.time < 700);
-    recent.length = 0;
-    if (!first) return;
-    Object.assign(state, { start: first.before.start, goal: first.before.goal,
-      observers: first.before.observers, path: first.before.path,
-      pathWorld: first.before.pathWorld, exposedWorld: first.before.exposedWorld });
-    setPick(first.before.pick);
+  // A click places a point; a double click fits the view and places nothing: the first
+  // of its clicks (detail 1) placed one, which the dblclick puts back, and the second
+  // (detail 2) is ignored, whatever the system's double-click speed.
+  let beforeClick = null;
+  canvas.addEventListener("click", (e) => {
+    if (e.detail !== 1) return;  // the second click of a double (or third of a triple)
+    beforeClick = null;
+    if (!lastWasClick || !state.bounds || document.body.dataset.state === "planning") return;
+    beforeClick = { start: state.start, goal: state.goal, observers: state.observers.slice(),
+                    pick: state.pick, path: state.path, pathWorld: state.pathWorld,
+                    exposedWorld: state.exposedWorld, tile: state.tile };
+    const rect = canvas.getBoundingClientRect();
+    setPoint(fromScreen(e.clientX - rect.left, e.clientY - rect.top));
+  });
+  function undoFirstClick() {
+    const before = beforeClick;
+    beforeClick = null;
+    // nothing to put back, another tile since, or a plan under way for what was placed
+    if (!before || before.tile !== state.tile || document.body.dataset.state === "planning") return;
+    Object.assign(state, { start: before.start, goal: before.goal, observers: before.observers,
+      path: before.path, pathWorld: before.pathWorld, exposedWorld: before.exposedWorld });
+    setPick(before.pick);
     renderObservers();
     updatePoints();
+    say("");
   }
   canvas.addEventListener("wheel", (e) => {
     if (!state.bounds) return;
@@ -702,7 +704,7 @@
     state.view.scale *= factor;
     draw();
   }, { passive: false });
-  canvas.addEventListener("dblclick", () => { undoDoubleClick(); fit(); });
+  canvas.addEventListener("dblclick", () => { undoFirstClick(); fit(); });
   window.addEventListener("resize", () => { resize(); });
 
   for (const b of document.querySelectorAll("button.pick")) {

@@ -46,6 +46,7 @@ def test_objective_time_against_length_on_the_demo() -> None:
     options = MissionOptions(vertical_datum=terrain.georef.vertical_datum)
     rows: dict[Objective, list[tuple[float, float, float, float, int]]] = {o: [] for o in Objective}
     for start, goal in pairs:
+        pair = {}
         for objective in Objective:
             request = PlanRequest(start_xy_m=start, goal_xy_m=goal, motion=motion,
                                   objective=objective, params=SearchParams())  # fmt: skip
@@ -53,15 +54,18 @@ def test_objective_time_against_length_on_the_demo() -> None:
             try:
                 path = plan_path(model, request)
             except NoPathError:
-                break
+                break  # walled in: the pair is left out for both objectives
             seconds = time.perf_counter() - t0
             changes = sum(m.speed_changes for m in route_missions(path, model, rover, options))
             r = path.report
             assert r.travel_time_s is not None and r.energy_wh is not None
-            rows[objective].append((seconds, r.length_m, r.travel_time_s, r.energy_wh, changes))
+            pair[objective] = (seconds, r.length_m, r.travel_time_s, r.energy_wh, changes)
             if objective is Objective.TIME:  # the yardstick: no route drives faster
                 fastest = path.baselines["fastest_within_limits"].travel_time_s
                 assert fastest is not None and fastest <= r.travel_time_s * 1.02
+        if len(pair) == len(Objective):
+            for objective, row in pair.items():
+                rows[objective].append(row)
     n = min(len(v) for v in rows.values())
     print(f"\n{n} pairs on {model.mesh.n_vertices:,} vertices (demo pair first), ArduRover model")
     print(f"{'objective':10s} {'plan s':>7s} {'km':>6s} {'h':>6s} {'Wh':>6s} {'changes':>8s}")

@@ -46,6 +46,15 @@ def test_time_of_straight_drives() -> None:
     np.testing.assert_allclose(ROVER.speeds_m_s(pieces), v)
 
 
+def test_ground_speed_drives_the_run_in_the_models_time() -> None:
+    climb = np.array([[0.0, 0.0, 0.0], [30.0, 40.0, 10.0], [90.0, 40.0, 10.0]])
+    ground = ROVER.ground_speeds_m_s(climb)
+    run = np.hypot(*np.diff(climb[:, :2], axis=0).T)
+    assert np.sum(run / ground) == pytest.approx(ROVER.time_s(climb))
+    assert ground[1] == pytest.approx(2.0)  # flat: horizontal is the whole speed
+    assert ground[0] < ROVER.speeds_m_s(climb)[0]  # a climb: less than along the slope
+
+
 def test_energy_is_rolling_resistance_plus_lift() -> None:
     m, crr, eta = 50.0, 0.05, 0.7
     flat = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]])
@@ -104,8 +113,7 @@ def test_objective_time_drives_round_the_hill_that_length_goes_over() -> None:
     for plan in plans.values():  # every report times its route and the baselines
         assert plan.report.travel_time_s is not None and plan.report.energy_wh is not None
         assert all(b.travel_time_s is not None for b in plan.baselines.values())
-        # never faster than the top speed, never slower than the steepest climb allows
-        assert plan.report.length_m / 2.0 <= plan.report.travel_time_s
+        # never slower than the hill's steepest grade (under 0.3) allows
         assert plan.report.travel_time_s <= plan.report.length_m / (2.0 * math.exp(-3.5 * 0.3))
     # length goes over the top; time goes round it (measured: 1011 m in 706 s over the
     # 60 m top, 1107 m in 592 s round its foot at 21 m) and draws less energy

@@ -342,3 +342,22 @@ def test_a_fence_the_missions_own_legs_would_breach_is_refused() -> None:
     inner = np.column_stack(from_local_m(band_m * 0.95, 8.5, 47.39))
     fence, _ = route_fence(FenceOptions(no_go_lonlat=(inner,)), missions, lon, lat)
     assert len(fence.polygons) == 1
+
+
+def test_mission_rebuilds_a_rovers_speeds_from_the_path_file() -> None:
+    import numpy as np
+
+    from service.cli.mission import path_speeds
+
+    lon = np.array([-84.30, -84.29, -84.28])
+    lat = np.array([36.60, 36.60, 36.60])
+    elevation = np.array([300.0, 390.0, 390.0])  # a steep climb, then flat
+    motion = {"top_speed_m_s": 2.0, "decay": 3.5, "a_later_field": 1.0}
+    path = {"type": "Feature", "properties": {"role": "path", "motion": motion},
+            "geometry": {"type": "LineString", "coordinates": []}}  # fmt: skip
+    document = {"type": "FeatureCollection", "features": [None, path]}
+    speeds = path_speeds(document, lon, lat, elevation)
+    assert speeds is not None and speeds.shape == (2,)
+    assert speeds[0] < 1.5 and speeds[1] == pytest.approx(2.0)
+    del path["properties"]["motion"]  # an aircraft's plan, or an older file: one speed
+    assert path_speeds(document, lon, lat, elevation) is None
