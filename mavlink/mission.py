@@ -1227,15 +1227,12 @@ def _build_one(
     speed_m_s = vehicle.cruise_speed_m_s if options.speed_m_s is None else options.speed_m_s
     if not (math.isfinite(speed_m_s) and speed_m_s >= 0):
         raise InvalidWaypointError(f"speed_m_s must be >= 0, got {speed_m_s}")
-    # a rover follows its speed model leg by leg unless the options fix one speed
-    follow = speeds is not None and options.speed_m_s is None and vehicle.vehicle_class == "rover"
-    legs = (  # to 0.1 m/s: what a ground station shows and an operator would type
-        np.maximum(
-            np.round(_leg_speeds(xy_m, speeds, np.array([w.path_index for w in waypoints])), 1), 0.1
-        )
-        if follow and speeds is not None
-        else None
-    )
+    # a rover follows its speed model leg by leg unless the options fix one speed; to
+    # 0.1 m/s, what a ground station shows and an operator would type
+    legs = None
+    if speeds is not None and options.speed_m_s is None and vehicle.vehicle_class == "rover":
+        path_index = np.array([w.path_index for w in waypoints])
+        legs = np.maximum(np.round(_leg_speeds(xy_m, speeds, path_index), 1), 0.1)
 
     def change_speed(value_m_s: float) -> MissionItem:
         return MissionItem(

@@ -470,14 +470,10 @@ def plan_path(
             )
         return allowed_arcs[0]
 
-    # objective time: the least-cost search weighs each chord's time at its grade
+    # objective time: the least-cost search weighs each chord's time at its grade (the
+    # global planner always runs then: PlanRequest refuses objective time for potential)
     timed = request.motion if request.objective is Objective.TIME else None
-
-    def pace() -> FloatArray | None:
-        """Return (2A,) the chord entries' pace under objective time, else None."""
-        if timed is None:
-            return None
-        return model.entry_pace(timed)
+    pace = None if timed is None else model.entry_pace(timed)
 
     used = Method.POTENTIAL
     problems: list[str] = []  # why each descent tried failed, in order
@@ -509,7 +505,7 @@ def plan_path(
         cost = _tactical_cost(model, request, lengths)
         least = partial(
             _global_path, model, cost, allowed(), start, goal, params, blocked, request.no_go_xy_m,
-            pace=pace(),
+            pace=pace,
         )  # fmt: skip
         if xy is None:
             used, xy = Method.GLOBAL, least()
@@ -564,7 +560,7 @@ def plan_path(
         try:
             quickest = _global_path(
                 model, np.ones(mesh.n_vertices), allowed(), start, goal, params, blocked,
-                request.no_go_xy_m, hint=False, pace=pace(),
+                request.no_go_xy_m, hint=False, pace=pace,
             )  # fmt: skip
             baselines["fastest_within_limits"] = _drape(model, quickest)
         except NoPathError:

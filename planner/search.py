@@ -347,7 +347,7 @@ class GraphMatrix:
     indptr: NDArray[np.int32]
     indices: NDArray[np.int32]
     arc: IndexArray
-    forward: NDArray[np.bool_] | None = None
+    forward: NDArray[np.bool_]
 
     @classmethod
     def of(cls, graph: SurfaceGraph, n_vertices: int) -> GraphMatrix:
@@ -404,10 +404,7 @@ def entry_pace(
                 a = np.fmax(a, there / length)  # fmax: a zero-length chord stays at 1
                 b = np.fmax(b, again / length)
         ahead[sl], back[sl] = a, b
-    forward = matrix.forward
-    if forward is None:  # an entry runs tail -> head where its column is the chord's head
-        forward = matrix.indices == graph.heads[matrix.arc]
-    return np.where(forward, ahead[matrix.arc], back[matrix.arc])
+    return np.where(matrix.forward, ahead[matrix.arc], back[matrix.arc])
 
 
 def least_cost_path(

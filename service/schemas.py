@@ -1041,13 +1041,16 @@ def normalise_plan(create: PlanCreate, tile: TileRecord) -> tuple[str, dict[str,
         ],
         "exposure": create.exposure.model_dump(),
         "objective": create.objective.value,
-        # the model as resolved (the profile's speed filled in; none for aircraft), so
-        # equal models are one request; refuses what the planner would before queueing
-        "motion": None if (motion := plan_motion(create)) is None else dataclasses.asdict(motion),
     }
+    stored = {"create": create.model_dump(mode="json"), "local": local}
+    # the planner's own request: what it would refuse is refused before queueing, and
+    # the key holds the motion model as resolved (the profile's speed filled in; none
+    # for aircraft), so equal models are one request
+    motion = plan_request(stored, create).motion
+    keyed["motion"] = None if motion is None else dataclasses.asdict(motion)
     text = json.dumps(keyed, sort_keys=True, separators=(",", ":"))
     key = hashlib.sha256(text.encode()).hexdigest()
-    return key, {"create": create.model_dump(mode="json"), "local": local}
+    return key, stored
 
 
 def _millimetres(value: Any) -> Any:
@@ -1072,12 +1075,8 @@ def plan_motion(create: PlanCreate) -> GroundMotion | None:
     Raises
     ------
     InvalidInputError
-        Objective time with an aircraft profile or with method potential.
+        Objective time with an aircraft profile.
     """
-    if create.objective is Objective.TIME and create.method == "potential":
-        raise InvalidInputError(
-            "the potential descent has no term for travel time; use method auto or global"
-        )
     motion = create.motion
     return ground_motion(
         PROFILES[create.profile],

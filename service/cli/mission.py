@@ -66,13 +66,13 @@ _FRAMES = {
 }
 
 
-def path_from_geojson(document: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-    """Extract ``(lon_deg, lat_deg, elevation_m, vertical_datum)`` from a planned-path document.
+def path_feature(document: Any) -> dict[str, Any]:
+    """Return the one LineString Feature with ``properties.role == "path"`` of a document.
 
     Raises
     ------
     CliError
-        If there is no single path LineString with 3-D coordinates and a vertical datum.
+        If the document is no FeatureCollection, or holds no such feature or several.
     """
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
         raise CliError("the path file must be a GeoJSON FeatureCollection")
@@ -85,10 +85,22 @@ def path_from_geojson(document: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray
     ]
     if len(paths) != 1:
         raise CliError(f'expected one LineString feature with role "path", found {len(paths)}')
-    datum = paths[0]["properties"].get("vertical_datum")
+    return dict(paths[0])
+
+
+def path_from_geojson(document: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Extract ``(lon_deg, lat_deg, elevation_m, vertical_datum)`` from a planned-path document.
+
+    Raises
+    ------
+    CliError
+        If there is no single path LineString with 3-D coordinates and a vertical datum.
+    """
+    path = path_feature(document)
+    datum = path["properties"].get("vertical_datum")
     if not isinstance(datum, str) or not datum:
         raise CliError("the path feature has no properties.vertical_datum")
-    coords = paths[0]["geometry"].get("coordinates")
+    coords = path["geometry"].get("coordinates")
     try:
         xyz = np.asarray(coords, dtype=np.float64)
     except (TypeError, ValueError):
@@ -261,12 +273,7 @@ def path_speeds(
     again from the file then changes speed where ``plan --vehicle``'s did. Keys the
     model does not know (a later version's) are left out.
     """
-    paths = [
-        f for f in document.get("features", [])
-        if isinstance(f, dict) and (f.get("properties") or {}).get("role") == "path"
-        and (f.get("geometry") or {}).get("type") == "LineString"
-    ]  # fmt: skip
-    given = paths[0]["properties"].get("motion") if len(paths) == 1 else None
+    given = path_feature(document)["properties"].get("motion")
     if not isinstance(given, dict):
         return None
     known = {f.name for f in dataclasses.fields(GroundMotion)}

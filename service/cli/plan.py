@@ -44,7 +44,7 @@ from service.cli.mission import (
 from service.cli.progress import TerminalProgress
 from service.render.preview import flight_profile
 from service.route_missions import FenceOptions, VehicleProducts, vehicle_products
-from service.vehicles import DEFAULT_GROUND_SPEED_M_S, ground_motion
+from service.vehicles import DEFAULT_GROUND_SPEED_M_S, MOTION_FIELDS, ground_motion
 
 
 class PlanInputError(Exception):
@@ -522,31 +522,26 @@ def add_motion_options(parser: argparse.ArgumentParser) -> None:
         help="speed on flat ground (default: --speed-m-s, else the rover profile's cruise "
         f"speed, {DEFAULT_GROUND_SPEED_M_S:g} m/s)",
     )
-    group.add_argument(
-        "--speed-decay", type=float, default=d.decay,
-        help=f"how fast grade slows the vehicle (default {d.decay:g}, Tobler's)",
-    )  # fmt: skip
-    group.add_argument(
-        "--fastest-grade", type=float, default=d.fastest_grade,
-        help=f"signed grade of fastest travel, <= 0 (default {d.fastest_grade:g}, Tobler's)",
-    )  # fmt: skip
-    group.add_argument(
-        "--mass-kg", type=float, default=d.mass_kg,
-        help=f"vehicle mass with payload (default {d.mass_kg:g})",
-    )  # fmt: skip
-    group.add_argument(
-        "--rolling-resistance", type=float, default=d.rolling_resistance,
-        help=f"coefficient (default {d.rolling_resistance:g}; 0.02-0.05 tracks, 0.05-0.1 "
-        "grass, 0.1-0.3 sand or mud)",
-    )  # fmt: skip
-    group.add_argument(
-        "--drive-efficiency", type=float, default=d.efficiency,
-        help=f"battery to wheel (default {d.efficiency:g})",
-    )  # fmt: skip
-    group.add_argument(
-        "--regeneration", type=float, default=d.regeneration,
-        help=f"share of braking work recovered on descents (default {d.regeneration:g})",
-    )  # fmt: skip
+    flags = {  # GroundMotion's fields (service.vehicles.MOTION_FIELDS) by their flags
+        "decay": ("--speed-decay", f"how fast grade slows the vehicle (default {d.decay:g}, "
+                  "Tobler's)"),
+        "fastest_grade": ("--fastest-grade", "signed grade of fastest travel, <= 0 (default "
+                          f"{d.fastest_grade:g}, Tobler's)"),
+        "mass_kg": ("--mass-kg", f"vehicle mass with payload (default {d.mass_kg:g})"),
+        "rolling_resistance": ("--rolling-resistance", f"coefficient (default "
+                               f"{d.rolling_resistance:g}; 0.02-0.05 tracks, 0.05-0.1 grass, "
+                               "0.1-0.3 sand or mud)"),
+        "efficiency": ("--drive-efficiency", f"battery to wheel (default {d.efficiency:g})"),
+        "regeneration": ("--regeneration", "share of braking work recovered on descents "
+                         f"(default {d.regeneration:g})"),
+    }  # fmt: skip
+    assert set(flags) == set(MOTION_FIELDS)
+    for name in MOTION_FIELDS:
+        flag, text = flags[name]
+        group.add_argument(
+            flag, dest=f"motion_{name}", metavar=name.upper(), type=float,
+            default=getattr(d, name), help=text,
+        )  # fmt: skip
 
 
 def motion_of(args: argparse.Namespace) -> GroundMotion | None:
@@ -556,12 +551,7 @@ def motion_of(args: argparse.Namespace) -> GroundMotion | None:
         top_speed_m_s=args.top_speed_m_s,
         mission_speed_m_s=getattr(args, "speed_m_s", None),  # demo has no mission options
         objective=args.objective,
-        decay=args.speed_decay,
-        fastest_grade=args.fastest_grade,
-        mass_kg=args.mass_kg,
-        rolling_resistance=args.rolling_resistance,
-        efficiency=args.drive_efficiency,
-        regeneration=args.regeneration,
+        **{name: getattr(args, f"motion_{name}") for name in MOTION_FIELDS},
     )
 
 
