@@ -11,7 +11,7 @@ COVERAGE_FLOOR := 90
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]' --config-settings editable_mode=compat
+	$(BIN)/python -m pip install --quiet -e '.[dev,dask]' --config-settings editable_mode=compat
 	touch $@
 
 install: $(STAMP)

@@ -170,6 +170,39 @@ class Settings(BaseSettings):
     busy_timeout_s: float = Field(default=30.0, gt=0, description="SQLite busy timeout")
     poll_interval_s: float = Field(default=0.5, gt=0, description="job queue poll interval")
 
+    # Planning on a Dask cluster (service/work/dask.py); unset, the local processes plan.
+    dask_scheduler: str | None = Field(
+        default=None,
+        description="Dask scheduler (tcp://HOST:PORT, tls://HOST:PORT) that plans, feature "
+        "lines and re-plans run on; null: this machine's worker processes",
+    )
+    dask_tls_ca_file: Path | None = Field(
+        default=None, description="CA certificate (PEM) the scheduler's certificate must chain to"
+    )
+    dask_tls_cert_file: Path | None = Field(
+        default=None, description="this service's client certificate (PEM) for a tls:// scheduler"
+    )
+    dask_tls_key_file: Path | None = Field(
+        default=None, description="the private key (PEM) of dask_tls_cert_file"
+    )
+    dask_allow_plaintext: bool = Field(
+        default=False,
+        description="allow a tcp:// scheduler outside loopback (tiles and plans then cross the "
+        "network unencrypted and unauthenticated)",
+    )
+    dask_fallback_local: bool = Field(
+        default=False,
+        description="while the Dask scheduler is unreachable, plan on this machine's worker "
+        "processes instead of keeping plans queued",
+    )
+    dask_connect_timeout_s: float = Field(
+        default=10.0, gt=0, description="how long one connection attempt to the scheduler may take"
+    )
+    dask_tiles_held: int = Field(
+        default=4, ge=1, le=64,
+        description="tiles (bytes and cached stages) kept on the Dask workers between plans",
+    )  # fmt: skip
+
     # Re-planning standing missions on new terrain (service/replan/).
     terrain_inbox: Path | None = Field(
         default=None,
@@ -223,6 +256,35 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"no tokens configured: open development mode is only allowed on 127.0.0.1, "
                 f"not on {self.host!r}; set RIDGEVALLEY_TOKENS to serve other hosts"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _dask_secure(self) -> Settings:
+        tls = (self.dask_tls_ca_file, self.dask_tls_cert_file, self.dask_tls_key_file)
+        if self.dask_scheduler is None:
+            if any(f is not None for f in tls):
+                raise ValueError("dask_tls_* files are set but dask_scheduler is not")
+            return self
+        scheme, sep, rest = self.dask_scheduler.partition("://")
+        host, _, port = rest.rpartition(":")
+        if not sep or scheme not in ("tcp", "tls") or not host or not port.isdigit():
+            raise ValueError(
+                f"bad dask_scheduler {self.dask_scheduler!r}; use tcp://HOST:PORT or "
+                "tls://HOST:PORT"
+            )
+        if scheme == "tls" and any(f is None for f in tls):
+            raise ValueError(
+                "a tls:// Dask scheduler needs dask_tls_ca_file, dask_tls_cert_file and "
+                "dask_tls_key_file"
+            )
+        if scheme == "tcp" and any(f is not None for f in tls):
+            raise ValueError("dask_tls_* files are set but dask_scheduler is tcp://; use tls://")
+        if scheme == "tcp" and not is_loopback(host) and not self.dask_allow_plaintext:
+            raise ValueError(
+                f"refusing plain-TCP Dask scheduler {self.dask_scheduler!r} outside loopback: "
+                "use tls:// with dask_tls_* files, or set dask_allow_plaintext to accept an "
+                "unencrypted, unauthenticated link"
             )
         return self
 

@@ -773,6 +773,30 @@ def tactics_public() -> TacticList:
 # -- health ------------------------------------------------------------------------------
 
 
+class ExecutorPublic(BaseModel):
+    """Where plans run: this machine's worker processes, or a Dask cluster."""
+
+    kind: Literal["local", "dask"]
+    workers: int = Field(description="local: worker processes; dask: workers the scheduler has")
+    running: int = Field(description="plan attempts running there now")
+    address: str | None = Field(default=None, description="dask: the scheduler's address")
+    state: Literal["connecting", "connected", "unreachable"] | None = Field(
+        default=None, description="dask: the connection; plans stay queued while unreachable"
+    )
+    detail: str | None = Field(default=None, description="dask: why it is unreachable")
+    threads: int | None = Field(default=None, description="dask: worker threads (plans at once)")
+    worker_memory_limit_bytes: int | None = Field(
+        default=None, description="dask: the smallest worker memory limit, if any is set"
+    )
+    tiles_held: int | None = Field(default=None, description="dask: tiles kept on the workers")
+    sent_bytes: int | None = Field(
+        default=None, description="dask: tile and cache bytes sent to the cluster so far"
+    )
+    fallback_local: bool | None = Field(
+        default=None, description="dask: plans run locally while the scheduler is unreachable"
+    )
+
+
 class HealthPublic(BaseModel):
     """Liveness and what the service is running with."""
 
@@ -783,6 +807,7 @@ class HealthPublic(BaseModel):
     schema_version: int
     workers: int
     busy_workers: int
+    executor: ExecutorPublic
     plans: dict[str, int]
     cache: dict[str, int]
 

@@ -20,19 +20,24 @@ from typing import Any
 
 from service.config import Settings, SettingsError, load_settings, settings_help
 from service.storage.store import Store
+from service.work.dask import check_installed
 
 EXIT = {"done": 0, "locked": 0, "incomplete": 4, "failed": 1, "interrupted": 1}
 
 
 def _settings(args: argparse.Namespace) -> Settings:
     config = Path(args.config) if args.config is not None else None
-    return load_settings(
+    settings = load_settings(
         config,
         database_path=args.db,
         workers=args.workers,
         terrain_inbox=args.inbox,
         replan_webhook_url=args.webhook,
+        dask_scheduler=args.dask_scheduler,
     )
+    if settings.dask_scheduler is not None:
+        check_installed()
+    return settings
 
 
 def summary_lines(report: dict[str, Any]) -> list[str]:
@@ -103,6 +108,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--once", action="store_true", help="run the job once, then exit")
     parser.add_argument("--db", help="SQLite database file (default var/ridgevalley.sqlite3)")
     parser.add_argument("--workers", type=int, help="planning worker processes (default 2)")
+    parser.add_argument(
+        "--dask-scheduler",
+        metavar="ADDRESS",
+        help="fan the plans out on this Dask cluster (tcp://HOST:PORT or tls://HOST:PORT)",
+    )
     parser.add_argument("--inbox", help="folder of new DEM files (default: replan setting)")
     parser.add_argument("--webhook", help="URL to POST the run's new revisions to")
     parser.add_argument("--config", help="TOML file of settings")

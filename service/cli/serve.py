@@ -14,13 +14,22 @@ from pathlib import Path
 from typing import Any
 
 from service.config import Settings, SettingsError, load_settings, settings_help
+from service.work.dask import check_installed
 
 
 def _settings(args: argparse.Namespace) -> Settings:
     config = Path(args.config) if args.config is not None else None
-    return load_settings(
-        config, host=args.host, port=args.port, database_path=args.db, workers=args.workers
+    settings = load_settings(
+        config,
+        host=args.host,
+        port=args.port,
+        database_path=args.db,
+        workers=args.workers,
+        dask_scheduler=args.dask_scheduler,
     )
+    if settings.dask_scheduler is not None:
+        check_installed()
+    return settings
 
 
 def bind_host(host: str) -> str:
@@ -40,11 +49,14 @@ def banner(settings: Settings) -> str:
     else:
         auth = f"auth: bearer tokens ({len(settings.tokens)} operator(s) configured)"
     vehicles = ", ".join(sorted(settings.vehicles)) or "none configured"
+    if settings.dask_scheduler is None:
+        runs = f"workers: {settings.workers}"
+    else:
+        runs = f"plans run on the Dask scheduler {settings.dask_scheduler}"
     return (
         f"ridgevalley service on {url}/v1 (API docs: {url}/docs)\n"
         f"{auth}\n"
-        f"database: {settings.database_path.resolve()}; workers: {settings.workers}; "
-        f"vehicles: {vehicles}\n"
+        f"database: {settings.database_path.resolve()}; {runs}; vehicles: {vehicles}\n"
     )
 
 
@@ -73,6 +85,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, help="TCP port (default 8000)")
     parser.add_argument("--db", help="SQLite database file (default var/ridgevalley.sqlite3)")
     parser.add_argument("--workers", type=int, help="planning worker processes (default 2)")
+    parser.add_argument(
+        "--dask-scheduler",
+        metavar="ADDRESS",
+        help="plan on this Dask cluster (tcp://HOST:PORT or tls://HOST:PORT) instead of "
+        "local workers",
+    )
     parser.add_argument("--config", help="TOML file of settings (tokens, vehicles, limits)")
     parser.add_argument(
         "--log-level",

@@ -35,7 +35,7 @@ from planner.pipeline_types import ObstacleFields
 from planner.types import FeatureLines
 from planner.visibility import Observer, SightGrid, SightOptions, Viewshed
 from service.storage.codec import CODEC_VERSION, CodecError, decode, encode
-from service.storage.store import CacheRow, Store
+from service.storage.store import CacheRow, CacheStore
 
 log = logging.getLogger(__name__)
 
@@ -115,9 +115,9 @@ def viewshed_key(tile_id: str, observer: Observer, options: SightOptions) -> str
 
 @dataclass
 class StageCache:
-    """Typed get/put of stage products in a :class:`Store`, with integrity checks."""
+    """Typed get/put of stage products in a store, with integrity checks."""
 
-    store: Store
+    store: CacheStore
     events: list[tuple[str, str]] = field(default_factory=list)
     """``(stage, "hit" | "miss" | "corrupt" | "stale")`` in order, for reports and tests."""
 

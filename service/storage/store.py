@@ -31,7 +31,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, Protocol
 
 PlanStatus = Literal["queued", "running", "done", "failed"]
 ACTIVE: tuple[PlanStatus, ...] = ("queued", "running")
@@ -168,6 +168,40 @@ class CacheRow:
     checksum: str
     size_bytes: int
     payload: bytes
+
+
+class CacheStore(Protocol):
+    """What the stage cache needs of a store (:class:`Store`, or a Dask worker's stand-in)."""
+
+    def cache_get(self, key: str) -> CacheRow | None: ...  # noqa: D102
+    def cache_put(self, row: CacheRow) -> None: ...  # noqa: D102
+    def cache_delete(self, key: str) -> None: ...  # noqa: D102
+
+
+class PlanStore(CacheStore, Protocol):
+    """What one plan attempt needs of a store.
+
+    :class:`Store` on the API host; on a Dask worker, which never sees the database,
+    :class:`service.work.remote.RemoteStore` serves the same calls from what the runner
+    sent and keeps what the attempt wrote for the runner to store.
+    """
+
+    def set_worker(self, plan_id: str, lease: str, pid: int) -> bool: ...  # noqa: D102
+    def get_plan(self, plan_id: str) -> PlanRecord | None: ...  # noqa: D102
+    def get_tile(self, tile_id: str) -> TileRecord | None: ...  # noqa: D102
+    def tile_data(self, tile_id: str) -> bytes | None: ...  # noqa: D102
+    def update_progress(self, plan_id: str, lease: str, progress: dict[str, Any]) -> bool: ...  # noqa: D102
+    def finish_done(  # noqa: D102
+        self, plan_id: str, lease: str, result: PlanResult, progress: dict[str, Any]
+    ) -> bool: ...
+    def finish_failed(  # noqa: D102
+        self,
+        plan_id: str,
+        lease: str,
+        code: str,
+        detail: str,
+        progress: dict[str, Any] | None = None,
+    ) -> bool: ...
 
 
 def _tile(row: sqlite3.Row) -> TileRecord:

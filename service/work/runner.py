@@ -10,6 +10,12 @@ tries, and the slot gets a fresh executor. The event loop only awaits futures
 (``asyncio.wrap_future``); it never plans. What a worker does is in
 :mod:`service.work.worker`.
 
+With ``dask_scheduler`` set, plan attempts and feature-line requests go to a Dask cluster
+instead (:mod:`service.work.dask`): the dispatcher claims as many plans as the cluster
+has worker threads, and stores what each attempt sends back. The local slots then serve
+uploads, hillshades and, if ``dask_fallback_local`` is set, plans while the scheduler is
+unreachable; without that fallback, plans wait in the queue until it returns.
+
 Durability: a plan's state lives only in SQLite. A restarted service queues again every
 plan left ``running`` (:meth:`Store.recover_interrupted`); an orphaned worker of the old
 process loses its lease and can no longer write. Identical requests share one plan row
@@ -19,6 +25,7 @@ process loses its lease and can no longer write. Identical requests share one pl
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import logging
 import multiprocessing
@@ -32,7 +39,17 @@ from typing import Any, TypeVar
 
 from service.config import Settings
 from service.storage.store import PlanRecord, Store
-from service.work.worker import JobSpec, WorkerLimits, _worker_init, run_plan
+from service.work.dask import DaskExecutor, DaskUnavailableError, DataLostError
+from service.work.remote import RemoteOutcome
+from service.work.tiles import TileGoneError
+from service.work.worker import (
+    FeatureSpec,
+    JobSpec,
+    WorkerLimits,
+    _worker_init,
+    run_features,
+    run_plan,
+)
 
 log = logging.getLogger(__name__)
 
@@ -120,6 +137,8 @@ class JobRunner:
         # never behind an upload; the event loop only waits for it.
         self._decoders: list[Slot] = []
         self._decode_free: asyncio.Queue[Slot] = asyncio.Queue()
+        self._dask: DaskExecutor | None = None
+        self._remote: dict[str, str] = {}  # plan id -> lease, of attempts on the Dask cluster
 
     async def __aenter__(self) -> JobRunner:
         self._loop = asyncio.get_running_loop()
@@ -134,7 +153,12 @@ class JobRunner:
             decoder = Slot(-1 - index)
             self._decoders.append(decoder)
             self._decode_free.put_nowait(decoder)
-        self._dispatcher = asyncio.create_task(self._dispatch(), name="ridgevalley-dispatcher")
+        dispatch = self._dispatch
+        if self.settings.dask_scheduler is not None:
+            self._dask = DaskExecutor(self.settings, self.store, on_change=self.notify)
+            await self._dask.start()
+            dispatch = self._dispatch_dask
+        self._dispatcher = asyncio.create_task(dispatch(), name="ridgevalley-dispatcher")
         return self
 
     async def __aexit__(self, *exc_info: object) -> None:
@@ -147,6 +171,8 @@ class JobRunner:
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
+        if self._dask is not None:
+            await self._dask.close()
         for slot in self._slots:
             slot.shutdown()
         for decoder in self._decoders:
@@ -170,6 +196,43 @@ class JobRunner:
     def busy(self) -> int:
         """Slots running something now."""
         return len(self._slots) - self._free.qsize()
+
+    def executor_info(self) -> dict[str, Any]:
+        """Say where plans run: ``kind`` local or dask, with the cluster's state."""
+        if self._dask is None:
+            return {"kind": "local", "workers": self.workers, "running": self.busy}
+        return self._dask.info()
+
+    async def features(self, spec: FeatureSpec, *, timeout_s: float) -> str:
+        """Return a tile's ridge/valley GeoJSON, computed on the Dask cluster or a local slot.
+
+        Raises
+        ------
+        ServiceBusyError
+            The Dask scheduler is unreachable (and plans do not fall back to local), or
+            every local worker stayed busy.
+        WorkerLostError
+            The worker computing it died (Dask: each worker the scheduler tried).
+        TimeoutError
+            Over `timeout_s`.
+        """
+        dask = self._dask
+        if dask is None or (not dask.connected and self.settings.dask_fallback_local):
+            text: str = await self.call(run_features, spec, timeout_s=timeout_s)
+            return text
+        from distributed import KilledWorker
+
+        tile = await asyncio.to_thread(self.store.get_tile, spec.tile_id)
+        if tile is None:
+            raise TileGoneError(f"tile {spec.tile_id} was deleted")
+        try:
+            return await asyncio.wait_for(dask.run_features(spec, tile), timeout_s)
+        except TimeoutError:
+            raise TimeoutError(f"the job took longer than its {timeout_s:g} s") from None
+        except DaskUnavailableError as exc:
+            raise ServiceBusyError(f"{exc}; try again later", retry_after_s=5) from None
+        except (KilledWorker, DataLostError):
+            raise WorkerLostError("the Dask workers computing it died") from None
 
     async def call(self, fn: Callable[[T], Any], spec: T, *, timeout_s: float) -> Any:
         """Run ``fn(spec)`` in a worker process (waiting for a free slot) and return its result.
@@ -249,6 +312,118 @@ class JobRunner:
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
 
+    async def _dispatch_dask(self) -> None:
+        """Claim plans while the cluster has free threads (or a local slot, as fallback)."""
+        dask = self._dask
+        assert dask is not None
+        while True:
+            self._wake.clear()  # before claiming: a plan queued from now on wakes us
+            if dask.connected and len(self._remote) < dask.capacity:
+                lease = secrets.token_hex(16)
+                plan = await self._claim(lease)
+                if plan is not None:
+                    self._spawn(self._run_remote(plan, lease))
+                    continue
+            elif not dask.connected and self.settings.dask_fallback_local and self._free.qsize():
+                slot = self._free.get_nowait()
+                lease = secrets.token_hex(16)
+                plan = await self._claim(lease)
+                if plan is not None:
+                    self._spawn(self._run(slot, plan, lease))
+                    continue
+                self._free.put_nowait(slot)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), self.settings.poll_interval_s)
+
+    async def _claim(self, lease: str) -> PlanRecord | None:
+        try:
+            return await asyncio.to_thread(self.store.claim_next, lease)
+        except Exception:
+            log.exception("claiming a plan failed")
+            return None
+
+    def _spawn(self, job: Any) -> None:
+        task = asyncio.create_task(job)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _run_remote(self, plan: PlanRecord, lease: str) -> None:
+        """Run one attempt on the Dask cluster and store its outcome under `lease`."""
+        from distributed import KilledWorker
+
+        s, dask = self.settings, self._dask
+        assert dask is not None
+        self._running[plan.id] = self._remote[plan.id] = lease
+        try:
+            tile = await asyncio.to_thread(self.store.get_tile, plan.tile_id)
+            if tile is None:
+                detail = f"tile {plan.tile_id} was deleted before the plan ran"
+                await asyncio.to_thread(
+                    self.store.finish_failed, plan.id, lease, TileGoneError.code, detail
+                )
+                return
+            outcome = await asyncio.wait_for(
+                dask.run_plan(plan, tile, self._spec(plan, lease)),
+                s.plan_timeout_s + s.hard_kill_grace_s,
+            )
+            status = await asyncio.to_thread(self._store_outcome, plan, lease, outcome)
+            log.info("plan %s: %s on Dask worker %s", plan.id, status, outcome.worker)
+        except TimeoutError:
+            await asyncio.to_thread(
+                self.store.finish_failed,
+                plan.id,
+                lease,
+                "timeout",
+                f"the plan overran its time limit of {s.plan_timeout_s:g} s and was stopped",
+            )
+        except DaskUnavailableError as exc:
+            # The link failed, not the plan: back to the queue, uncharged.
+            await asyncio.to_thread(self.store.requeue_running, plan.id, lease)
+            log.warning("plan %s: re-queued, %s", plan.id, exc)
+        except concurrent.futures.CancelledError:
+            # We stopped it (a cancel, or a lease that moved on): nothing of it to keep.
+            await asyncio.to_thread(self.store.requeue_running, plan.id, lease)
+        except (KilledWorker, DataLostError):
+            status_after = await asyncio.to_thread(
+                self.store.worker_lost,
+                plan.id,
+                lease,
+                max_attempts=s.max_attempts,
+                code="worker_lost",
+                detail=(
+                    f"Dask workers died {s.max_attempts} time(s) over while planning it "
+                    "(killed, or over their memory limit); giving up"
+                ),
+            )
+            log.warning("plan %s: Dask workers died; plan is now %s", plan.id, status_after)
+        except Exception:
+            log.exception("plan %s: unexpected failure in the runner", plan.id)
+            await asyncio.to_thread(
+                self.store.finish_failed, plan.id, lease, "internal", "the job runner failed"
+            )
+        finally:
+            self._running.pop(plan.id, None)
+            self._remote.pop(plan.id, None)
+            self._wake.set()  # a thread of the cluster is free again
+            await dask.forget(lease)
+
+    def _store_outcome(self, plan: PlanRecord, lease: str, outcome: RemoteOutcome) -> str:
+        """Write a remote attempt's result or failure under `lease` (in a thread)."""
+        if outcome.status == "done" and outcome.result is not None:
+            return (
+                "done"
+                if self.store.finish_done(plan.id, lease, outcome.result, outcome.progress)
+                else "lost"
+            )
+        if outcome.status == "failed" and outcome.failure is not None:
+            code, detail = outcome.failure
+            ok = self.store.finish_failed(plan.id, lease, code, detail, outcome.progress)
+            return "failed" if ok else "lost"
+        # Stopped: by a cancel (the lease is gone, nothing to do) or a stop we sent for
+        # a lease still current (give the plan back rather than leave it running).
+        self.store.requeue_running(plan.id, lease)
+        return "lost"
+
     def _spec(self, plan: PlanRecord, lease: str) -> JobSpec:
         return JobSpec(plan_id=plan.id, lease=lease, **WorkerLimits.of(self.settings))
 
@@ -256,8 +431,13 @@ class JobRunner:
         """Kill the worker computing `plan_id` (after the store cancelled it); True if one was.
 
         Its slot gets a fresh worker at once; the killed attempt's lease is already gone, so
-        nothing it did is stored.
+        nothing it did is stored. An attempt on the Dask cluster is asked to stop (callable
+        from any thread).
         """
+        lease = self._remote.get(plan_id)
+        if lease is not None and self._dask is not None and self._loop is not None:
+            asyncio.run_coroutine_threadsafe(self._dask.stop(lease), self._loop)
+            return True
         for slot in self._slots:
             if slot.plan_id == plan_id:
                 slot.cancelled = True

@@ -19,7 +19,7 @@ from typing import Any
 
 from planner import Mesh, MissingCRSError, PlannerError, Terrain, read_terrain
 from planner.terrain import describe
-from service.storage.store import Store, TileRecord
+from service.storage.store import PlanStore, Store, TileRecord
 
 Describe = Callable[[bytes, dict[str, str | None]], dict[str, Any]]
 """Decode a file read with the given options and return its tile metadata."""
@@ -31,7 +31,7 @@ class TileGoneError(PlannerError):
     code = "tile_not_found"
 
 
-def decode_tile(store: Store, tile: TileRecord, *, max_cells: int) -> Terrain | Mesh:
+def decode_tile(store: PlanStore, tile: TileRecord, *, max_cells: int) -> Terrain | Mesh:
     """Read the stored bytes of `tile` with the options it was uploaded with.
 
     Parameters

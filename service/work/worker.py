@@ -36,6 +36,7 @@ from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
+from planner.pipeline_types import PlanRequest
 from planner.tactics import tactic_spec
 from service import schemas
 from service.config import Settings
@@ -46,9 +47,10 @@ from service.storage.cache import (
     load_viewsheds,
     prepare_lines_cached,
     prepare_model_cached,
+    viewshed_key,
 )
 from service.storage.codec import item_to_dict, mission_to_dict
-from service.storage.store import PlanRecord, PlanResult, Store, TileRecord
+from service.storage.store import PlanRecord, PlanResult, PlanStore, Store, TileRecord
 from service.work.tiles import TileGoneError, decode_tile
 
 log = logging.getLogger(__name__)
@@ -167,7 +169,9 @@ class ProgressTracker:
     which makes ``should_stop`` true, so the planner stops at its next check.
     """
 
-    def __init__(self, store: Store, plan_id: str, lease: str, *, interval_s: float = 0.25) -> None:
+    def __init__(
+        self, store: PlanStore, plan_id: str, lease: str, *, interval_s: float = 0.25
+    ) -> None:
         self.store, self.plan_id, self.lease = store, plan_id, lease
         self.interval_s = interval_s
         self.doc: dict[str, Any] = {"stage": None, "fraction": 0.0, "stages": {}}
@@ -206,7 +210,7 @@ class ProgressTracker:
 
 
 def _model(
-    store: Store,
+    store: PlanStore,
     tile: TileRecord,
     create: schemas.PlanCreate,
     *,
@@ -249,8 +253,18 @@ def run_plan(job: JobSpec) -> str:
     time limit, ``memory_limit`` for the memory limit, ``internal`` for bugs). Returns
     ``"lost"`` when the lease was taken away meanwhile.
     """
+    return attempt(_store(job.database_path, job.busy_timeout_s), job, limit_memory=True)
+
+
+def attempt(store: PlanStore, job: JobSpec, *, limit_memory: bool) -> str:
+    """Run one attempt of plan ``job.plan_id`` against `store`; return its final status.
+
+    `store` is the database (:func:`run_plan`) or a Dask worker's stand-in
+    (:mod:`service.work.remote`). `limit_memory` applies ``job.memory_limit_bytes`` as
+    this process's address-space limit: right for a one-plan worker process, wrong in a
+    Dask worker, whose other threads would share it (its nanny's memory limit applies).
+    """
     deadline = time.monotonic() + job.timeout_s
-    store = _store(job.database_path, job.busy_timeout_s)
     if not store.set_worker(job.plan_id, job.lease, os.getpid()):
         return "lost"
     plan = store.get_plan(job.plan_id)
@@ -265,8 +279,9 @@ def run_plan(job: JobSpec) -> str:
         ok = store.finish_failed(job.plan_id, job.lease, code, detail, tracker.doc)
         return "failed" if ok else "lost"
 
+    limit = memory_limit(job.memory_limit_bytes) if limit_memory else contextlib.nullcontext()
     try:
-        with memory_limit(job.memory_limit_bytes):
+        with limit:
             return _plan(store, plan, job, tracker, should_stop)
     except PlanningTimeout as exc:
         if tracker.lost:
@@ -288,7 +303,7 @@ def run_plan(job: JobSpec) -> str:
 
 
 def _plan(
-    store: Store,
+    store: PlanStore,
     plan: PlanRecord,
     job: JobSpec,
     tracker: ProgressTracker,
@@ -310,7 +325,7 @@ def _plan(
     )
     if tracker.lost:
         raise LeaseLost
-    if request.observers and tactic_spec(request.tactic).hides and request.exposure.weight > 0:
+    if _avoids_observers(request):
         tracker("viewsheds", "running", 0.0)
         load_viewsheds(
             StageCache(store),
@@ -359,6 +374,40 @@ def _plan(
     return "done"
 
 
+def _avoids_observers(request: PlanRequest) -> bool:
+    """Say whether the plan weighs its observers' viewsheds (so it needs them)."""
+    return (
+        bool(request.observers)
+        and tactic_spec(request.tactic).hides
+        and (request.exposure.weight > 0)
+    )
+
+
+def plan_cache_keys(plan: PlanRecord, tile: TileRecord) -> list[str]:
+    """Return the stage-cache keys an attempt of `plan` on `tile` may read.
+
+    The Dask runner sends a remote attempt the rows of these keys it has.
+    """
+    create = schemas.PlanCreate.model_validate(plan.request["create"])
+    request = schemas.plan_request(plan.request, create)
+    keys = StageKeys.of(
+        tile.id, schemas.mesh_params(create.mesh, tile), schemas.feature_params(create.features)
+    )
+    wanted = [keys.mesh, keys.features, keys.fields, keys.sight, keys.visibility]
+    if _avoids_observers(request):
+        options = sight_options(request.exposure)
+        wanted += [viewshed_key(tile.id, observer, options) for observer in request.observers]
+    return wanted
+
+
+def feature_cache_keys(spec: FeatureSpec, tile: TileRecord) -> list[str]:
+    """Return the stage-cache keys :func:`features_text` may read for `spec`."""
+    mesh_params = schemas.mesh_params(schemas.MeshParamsIn(**spec.mesh), tile)
+    feature_params = schemas.feature_params(schemas.FeatureParamsIn(**spec.features))
+    keys = StageKeys.of(tile.id, mesh_params, feature_params)
+    return [keys.mesh, keys.features]
+
+
 class RemotePlannerError(InvalidInputError):
     """A planner failure carried back from a worker process (code and message only).
 
@@ -384,8 +433,14 @@ def run_features(spec: FeatureSpec) -> str:
     RemotePlannerError
         With the planner's code for any other planner failure.
     """
+    store = _store(spec.database_path, spec.busy_timeout_s)
+    return guarded_features(store, spec, limit_memory=True)
+
+
+def guarded_features(store: PlanStore, spec: FeatureSpec, *, limit_memory: bool) -> str:
+    """:func:`features_text` with its failures as :func:`run_features` raises them."""
     try:
-        return _features(spec)
+        return features_text(store, spec, limit_memory=limit_memory)
     except PlanningTimeout as exc:
         raise TimeoutError(str(exc)) from None
     except MemoryError:
@@ -397,13 +452,17 @@ def run_features(spec: FeatureSpec) -> str:
         raise RemotePlannerError(exc.code, str(exc)) from None
 
 
-def _features(spec: FeatureSpec) -> str:
-    store = _store(spec.database_path, spec.busy_timeout_s)
+def features_text(store: PlanStore, spec: FeatureSpec, *, limit_memory: bool) -> str:
+    """Return the tile's ridge/valley GeoJSON text, from `store`'s tile and stage cache.
+
+    `limit_memory` as for :func:`attempt`.
+    """
     tile = store.get_tile(spec.tile_id)
     if tile is None:
         raise TileGoneError(f"tile {spec.tile_id} was deleted")
     deadline = time.monotonic() + spec.timeout_s
-    with memory_limit(spec.memory_limit_bytes):
+    limit = memory_limit(spec.memory_limit_bytes) if limit_memory else contextlib.nullcontext()
+    with limit:
         mesh_params = schemas.mesh_params(schemas.MeshParamsIn(**spec.mesh), tile)
         feature_params = schemas.feature_params(schemas.FeatureParamsIn(**spec.features))
         keys = StageKeys.of(tile.id, mesh_params, feature_params)

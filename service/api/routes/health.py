@@ -8,7 +8,7 @@ from fastapi import APIRouter
 
 from planner import ALGORITHM_VERSION
 from service.api.deps import JobsDep, SettingsDep, StoreDep
-from service.schemas import HealthPublic
+from service.schemas import ExecutorPublic, HealthPublic
 
 router = APIRouter(tags=["health"])
 
@@ -22,7 +22,7 @@ def _version() -> str:
 
 @router.get("/health")
 def health(settings: SettingsDep, store: StoreDep, jobs: JobsDep) -> HealthPublic:
-    """Report liveness, auth mode, schema version, workers, plan counts and cache size."""
+    """Report liveness, auth mode, schema version, workers, executor, plans and cache size."""
     return HealthPublic(
         status="ok",
         version=_version(),
@@ -31,6 +31,7 @@ def health(settings: SettingsDep, store: StoreDep, jobs: JobsDep) -> HealthPubli
         schema_version=store.schema_version(),
         workers=jobs.workers,
         busy_workers=jobs.busy,
+        executor=ExecutorPublic(**jobs.executor_info()),
         plans=store.count_by_status(),
         cache=store.cache_stats(),
     )

@@ -15,7 +15,7 @@ from service.api.errors import ApiError, NotFoundError, problem_responses
 from service.schemas import FeatureParamsIn, MeshParamsIn, TileList, TilePublic, tile_public
 from service.work.decode import UploadSpec, describe_upload
 from service.work.tiles import store_tile, tile_identity, upload_options
-from service.work.worker import FeatureSpec, WorkerLimits, run_features
+from service.work.worker import FeatureSpec, WorkerLimits
 
 router = APIRouter(prefix="/tiles", tags=["tiles"])
 
@@ -187,5 +187,5 @@ async def features(
         mesh=mesh.model_dump(),
         features=lines.model_dump(),
     )
-    text = await jobs.call(run_features, spec, timeout_s=settings.plan_timeout_s)
+    text = await jobs.features(spec, timeout_s=settings.plan_timeout_s)
     return Response(content=text, media_type=GEOJSON)
