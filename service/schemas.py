@@ -795,6 +795,10 @@ class ExecutorPublic(BaseModel):
     fallback_local: bool | None = Field(
         default=None, description="dask: plans run locally while the scheduler is unreachable"
     )
+    advice: str | None = Field(
+        default=None,
+        description="dask: a worker setting that slows planning, and how to change it",
+    )
 
 
 class HealthPublic(BaseModel):

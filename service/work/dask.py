@@ -47,6 +47,7 @@ from service.work.remote import (
     RemoteOutcome,
     run_features_remote,
     run_plan_remote,
+    worker_environ,
 )
 from service.work.tiles import TileGoneError
 from service.work.worker import FeatureSpec, JobSpec, feature_cache_keys, plan_cache_keys
@@ -57,6 +58,12 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 State = Literal["connecting", "connected", "unreachable"]
+
+TRIM_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
+"""glibc's trim threshold; the Dask nanny sets it to 64 KiB in every worker by default,
+which turns off glibc's adaptive mmap threshold: each large numpy temporary is then a
+fresh mapping, page-faulted in and unmapped again (measured: 55x the page faults of a
+plain process, the demo plan 1.6x slower)."""
 
 RECONNECT_S = 2.0
 """Pause between connection attempts, and between checks of a live connection."""
@@ -149,6 +156,8 @@ class DaskExecutor:
         self._flushers: set[asyncio.Future[None]] = set()
         self._inflight: dict[str, Future[Any]] = {}  # lease -> the attempt's future
         self._stopped: set[str] = set()  # leases we cancelled (their cancel is expected)
+        self._checked: set[str] = set()  # workers whose settings were looked at
+        self.advice: str | None = None
 
     # -- connection ----------------------------------------------------------------------
 
@@ -188,6 +197,7 @@ class DaskExecutor:
             "tiles_held": len(self._held),
             "sent_bytes": self.sent_bytes,
             "fallback_local": self.settings.dask_fallback_local,
+            "advice": self.advice,
         }
 
     async def _keep_connected(self) -> None:
@@ -239,6 +249,8 @@ class DaskExecutor:
             await self._drop(f"lost the Dask scheduler: {_reason(exc)}", state="unreachable")
             return
         workers = identity.get("workers", {})
+        if set(workers) != self._checked:
+            await self._check_workers(client, set(workers))
         self.workers = len(workers)
         self.threads = sum(int(w.get("nthreads", 0)) for w in workers.values())
         self.memory_limits = [
@@ -247,8 +259,32 @@ class DaskExecutor:
         detail = None if self.threads else "the scheduler has no workers yet"
         self._set_state("connected", detail)
 
+    async def _check_workers(self, client: Client, workers: set[str]) -> None:
+        """Look for worker settings known to slow planning down; say so in :meth:`info`."""
+        try:
+            found = await asyncio.wait_for(
+                client.run(worker_environ, TRIM_VARIABLE, workers=list(workers)),
+                self.settings.dask_connect_timeout_s,
+            )
+        except Exception:  # a worker leaving meanwhile: look again at the next refresh
+            return
+        self._checked = workers
+        trimmed = sorted(str(v) for v in found.values() if v is not None)
+        self.advice = (
+            f"{len(trimmed)} of {len(found)} Dask workers run with {TRIM_VARIABLE}="
+            f"{trimmed[0]} (the Dask nanny's default), which makes planning about 1.5x "
+            "slower (every large array is a fresh mapping); start them with the dask "
+            "config distributed.nanny.pre-spawn-environ."
+            f"{TRIM_VARIABLE}: null (see the README)"
+            if trimmed
+            else None
+        )
+        if self.advice:
+            log.warning("%s", self.advice)
+
     async def _drop(self, detail: str, *, state: State) -> None:
         client, self.client = self.client, None
+        self._checked = set()
         self._lost.set()
         self._held.clear()
         self._inflight.clear()

@@ -161,6 +161,11 @@ class RemoteStore:
         return True
 
 
+def worker_environ(name: str) -> str | None:
+    """Return the Dask worker's environment variable `name` (run by ``Client.run``)."""
+    return os.environ.get(name)
+
+
 def run_plan_remote(job: RemoteJob, data: bytes, rows: dict[str, CacheRow]) -> RemoteOutcome:
     """Run one attempt of ``job.plan`` on this Dask worker and return what it produced.
 

@@ -31,6 +31,7 @@ from tests.service.test_cli_serve import Server
 from tests.service.test_replan import DATUM, Grid
 
 distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
+dask = pytest.importorskip("dask")
 
 pytestmark = [pytest.mark.bench, pytest.mark.timeout(1200)]
 
@@ -88,20 +89,22 @@ def _run(db: Path, env: dict[str, str]) -> dict[str, Any]:
 
 def test_local_pool_against_a_two_worker_dask_cluster(tmp_path: Path) -> None:
     local = _run(tmp_path / "local.sqlite3", {})
-    with distributed.LocalCluster(
+    # The workers as the README starts them: without the nanny's MALLOC_TRIM_THRESHOLD_.
+    no_trim = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+    with dask.config.set(no_trim), distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, memory_limit="4GiB",
         dashboard_address=":0",
     ) as cluster:  # fmt: skip
-        dask = _run(
+        on_dask = _run(
             tmp_path / "dask.sqlite3", {"RIDGEVALLEY_DASK_SCHEDULER": cluster.scheduler_address}
         )
-    assert local["executor"]["kind"] == "local" and dask["executor"]["kind"] == "dask"
+    assert local["executor"]["kind"] == "local" and on_dask["executor"]["kind"] == "dask"
     print(f"\n{PLANS} plans on {len(WINDOWS)} tiles of {SIDE} x {SIDE} cells, cold caches")
-    for name, run in (("local pool (2 processes)", local), ("Dask (2 workers x 1)", dask)):
+    for name, run in (("local pool (2 processes)", local), ("Dask (2 workers x 1)", on_dask)):
         print(
             f"  {name:26s} wall {run['wall_s']:6.1f} s  {run['per_min']:5.1f} plans/min  "
             f"latency median {run['median_s']:5.1f} s  p95 {run['p95_s']:5.1f} s"
         )
-    sent = dask["executor"]["sent_bytes"]
+    sent = on_dask["executor"]["sent_bytes"]
     print(f"  sent to the cluster: {sent / 2**20:.1f} MiB (tiles and cached stages, each once)")
-    print(f"  Dask / local wall time: {dask['wall_s'] / local['wall_s']:.2f}")
+    print(f"  Dask / local wall time: {on_dask['wall_s'] / local['wall_s']:.2f}")

@@ -29,6 +29,7 @@ from tests.service.conftest import LOCAL, local_lonlat, make_settings, upload, w
 from tests.service.test_replan import CROP, DATUM, Grid, replan_args, wait_done
 
 distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
+dask = pytest.importorskip("dask")
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -72,17 +73,25 @@ class Recorder(distributed.diagnostics.plugin.SchedulerPlugin):
             }
 
 
+NO_TRIM = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+"""The worker setting the README gives operators (the nanny's default slows plans; it
+also leaks into this process's environment, and so into every later worker pool)."""
+
+
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[tuple[Any, Recorder]]:
     """Two worker processes, one thread each, with nannies (a killed worker comes back)."""
-    with distributed.LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        memory_limit="4GiB",
-        dashboard_address=":0",
-        worker_dashboard_address=":0",
-    ) as local:
+    with (
+        dask.config.set(NO_TRIM),
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            memory_limit="4GiB",
+            dashboard_address=":0",
+            worker_dashboard_address=":0",
+        ) as local,
+    ):
         recorder = Recorder(local.scheduler)
         local.scheduler.add_plugin(recorder)
         yield local, recorder
@@ -153,6 +162,7 @@ def test_plans_through_the_api_run_on_dask_workers_and_match_the_local_pool(
     # The tile went to the cluster once, with the stage rows the first plan computed.
     executor = client.get("/v1/health").json()["executor"]
     assert executor["tiles_held"] == 1
+    assert executor["advice"] is None  # the workers run without the nanny's trim setting
     assert executor["sent_bytes"] < 3 * len(CROP.npz()) + 50 * 2**20
 
     # The same request on the local pool plans the same path.
@@ -247,6 +257,22 @@ def test_replan_once_fans_20_standing_missions_over_both_workers(
     per_worker = {w: sum(1 for v in ran.values() if v == w) for w in set(ran.values())}
     assert len(per_worker) == 2, per_worker  # both workers planned
     assert min(per_worker.values()) >= 3, per_worker
+
+
+def test_health_advises_on_workers_that_trim_memory_after_every_array(
+    tmp_path: Path, client_for: Any
+) -> None:
+    with dask.config.set(NO_TRIM), distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0",
+        env={"MALLOC_TRIM_THRESHOLD_": "65536"},
+    ) as trimming:  # fmt: skip
+        client = client_for(dask_settings(tmp_path, trimming.scheduler_address))
+        deadline = time.monotonic() + 30
+        while (advice := client.get("/v1/health").json()["executor"]["advice"]) is None:
+            assert time.monotonic() < deadline, "no advice"
+            time.sleep(0.1)
+        assert "1 of 1 Dask workers run with MALLOC_TRIM_THRESHOLD_=65536" in advice
+        assert "pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null" in advice
 
 
 def test_unreachable_scheduler_keeps_plans_queued_until_it_comes(
