@@ -278,6 +278,9 @@ class Settings(BaseSettings):
                 "a tls:// Dask scheduler needs dask_tls_ca_file, dask_tls_cert_file and "
                 "dask_tls_key_file"
             )
+        missing = [str(f) for f in tls if f is not None and not Path(f).is_file()]
+        if missing:
+            raise ValueError(f"dask_tls_* file(s) not found: {', '.join(missing)}")
         if scheme == "tcp" and any(f is not None for f in tls):
             raise ValueError("dask_tls_* files are set but dask_scheduler is tcp://; use tls://")
         if scheme == "tcp" and not is_loopback(host) and not self.dask_allow_plaintext:

@@ -33,12 +33,13 @@ import asyncio
 import concurrent.futures
 import contextlib
 import logging
+import secrets
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
-from service.config import Settings, SettingsError
+from service.config import Settings, SettingsError, is_loopback
 from service.storage.store import PlanRecord, Store, TileRecord
 from service.work.remote import (
     PROGRESS_TOPIC,
@@ -64,6 +65,9 @@ TRIM_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
 which turns off glibc's adaptive mmap threshold: each large numpy temporary is then a
 fresh mapping, page-faulted in and unmapped again (measured: 55x the page faults of a
 plain process, the demo plan 1.6x slower)."""
+
+ROWS_HELD_BYTES = 2 * 2**30
+"""Cached stage rows kept on the cluster between plans, at most (least recently used go)."""
 
 RECONNECT_S = 2.0
 """Pause between connection attempts, and between checks of a live connection."""
@@ -134,10 +138,18 @@ class DaskExecutor:
         Called when the connection comes up or goes down (the runner's wake-up).
     """
 
-    def __init__(self, settings: Settings, store: Store, *, on_change: Callable[[], None]) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        store: Store,
+        *,
+        on_change: Callable[[], None],
+        db: Callable[..., Awaitable[Any]] = asyncio.to_thread,
+    ) -> None:
         assert settings.dask_scheduler is not None
         check_installed()
         self.settings, self.store, self.on_change = settings, store, on_change
+        self._db = db  # runs a blocking call (the store's) off the event loop
         self.address: str = settings.dask_scheduler
         self.client: Client | None = None
         self.state: State = "connecting"
@@ -148,6 +160,7 @@ class DaskExecutor:
         self.sent_bytes = 0
         """Bytes scattered to the cluster so far (each tile and row once, to every worker)."""
         self._held: OrderedDict[str, _Held] = OrderedDict()
+        self._row_sizes: OrderedDict[tuple[str, str], int] = OrderedDict()  # LRU of rows held
         self._tile_lock = asyncio.Lock()
         self._lost = asyncio.Event()  # set when the current connection goes down
         self._watch: asyncio.Task[None] | None = None
@@ -157,6 +170,9 @@ class DaskExecutor:
         self._inflight: dict[str, Future[Any]] = {}  # lease -> the attempt's future
         self._stopped: set[str] = set()  # leases we cancelled (their cancel is expected)
         self._checked: set[str] = set()  # workers whose settings were looked at
+        self._scheduler_id: str | None = None  # the scheduler of the current connection
+        self._live: set[str] = set()  # leases of attempts between submit and their end
+        self._features: set[Future[Any]] = set()  # feature tasks on the cluster now
         self.advice: str | None = None
 
     # -- connection ----------------------------------------------------------------------
@@ -172,6 +188,10 @@ class DaskExecutor:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._watch
         await self._drop("the service is shutting down", state="unreachable")
+        flushers = list(self._flushers)
+        for task in flushers:
+            task.cancel()
+        await asyncio.gather(*flushers, return_exceptions=True)
 
     @property
     def connected(self) -> bool:
@@ -180,8 +200,8 @@ class DaskExecutor:
 
     @property
     def capacity(self) -> int:
-        """Attempts the cluster can run at once now (its worker threads; 0 when down)."""
-        return self.threads if self.connected else 0
+        """Plan attempts the cluster can take now: its worker threads less feature tasks."""
+        return max(0, self.threads - len(self._features)) if self.connected else 0
 
     def info(self) -> dict[str, Any]:
         """Describe the executor for ``GET /v1/health``."""
@@ -202,10 +222,15 @@ class DaskExecutor:
 
     async def _keep_connected(self) -> None:
         while True:
-            if self.client is None:
-                await self._connect()
-            else:
-                await self._refresh()
+            try:
+                if self.client is None:
+                    await self._connect()
+                else:
+                    await self._refresh()
+            except Exception:  # a bug must not end the reconnect loop: say it, go on
+                log.exception("Dask scheduler %s: checking the connection failed", self.address)
+                with contextlib.suppress(Exception):
+                    await self._drop("checking the connection failed", state="unreachable")
             await asyncio.sleep(RECONNECT_S)
 
     async def _connect(self) -> None:
@@ -248,10 +273,25 @@ class DaskExecutor:
         except Exception as exc:  # the connection is gone, whatever the exception says
             await self._drop(f"lost the Dask scheduler: {_reason(exc)}", state="unreachable")
             return
+        scheduler_id = identity.get("id")
+        if self._scheduler_id is not None and scheduler_id != self._scheduler_id:
+            # The client reconnected by itself, to a scheduler that holds none of our
+            # data, events or topic subscriptions: start over as after a lost link.
+            await self._drop("the Dask scheduler restarted", state="connecting")
+            return
+        self._scheduler_id = scheduler_id
         workers = identity.get("workers", {})
         if set(workers) != self._checked:
             await self._check_workers(client, set(workers))
         self.workers = len(workers)
+        exposed = _plaintext_workers(self.settings, workers)
+        if exposed:
+            await self._drop(
+                f"refused: {len(exposed)} Dask worker(s) talk plain TCP outside loopback "
+                f"({exposed[0]}); use tls:// or set dask_allow_plaintext",
+                state="unreachable",
+            )
+            return
         self.threads = sum(int(w.get("nthreads", 0)) for w in workers.values())
         self.memory_limits = [
             int(w["memory_limit"]) for w in workers.values() if w.get("memory_limit")
@@ -285,8 +325,10 @@ class DaskExecutor:
     async def _drop(self, detail: str, *, state: State) -> None:
         client, self.client = self.client, None
         self._checked = set()
+        self._scheduler_id = None
         self._lost.set()
         self._held.clear()
+        self._row_sizes.clear()
         self._inflight.clear()
         self.workers = self.threads = 0
         self._set_state(state, detail)
@@ -309,16 +351,27 @@ class DaskExecutor:
         async with self._tile_lock:  # two plans on a new tile send it once
             held = self._held.get(tile.id)
             if held is None:
-                data = await asyncio.to_thread(self.store.tile_data, tile.id)
+                data = await self._db(self.store.tile_data, tile.id)
                 if data is None:
                     raise TileGoneError(f"tile {tile.id} was deleted")
-                future = await client.scatter(data, hash=False)
+                future = await self._scatter(client, data)
                 self.sent_bytes += len(data)
                 held = self._held[tile.id] = _Held(future)
         self._held.move_to_end(tile.id)
         while len(self._held) > self.settings.dask_tiles_held:
-            self._held.popitem(last=False)  # its futures are released with it
+            gone, _ = self._held.popitem(last=False)  # its futures are released with it
+            self._forget_sizes(gone)
         return held
+
+    async def _scatter(self, client: Client, value: Any) -> Future[Any]:
+        """Send `value` to the cluster; any failure is the cluster's, not the plan's."""
+        try:
+            future: Future[Any] = await client.scatter(value, hash=False)
+        except Exception as exc:  # no workers yet (TimeoutError), the link going down, ...
+            raise DaskUnavailableError(
+                f"could not send data to the Dask cluster: {_reason(exc)}"
+            ) from exc
+        return future
 
     async def _rows(
         self, client: Client, held: _Held, tile_id: str, keys: list[str]
@@ -326,13 +379,30 @@ class DaskExecutor:
         async with held.lock:
             for key in keys:
                 if key in held.rows:
+                    self._row_sizes.move_to_end((tile_id, key))
                     continue
-                row = await asyncio.to_thread(self.store.cache_get, key)
+                row = await self._db(self.store.cache_get, key)
                 if row is None or row.tile_id != tile_id:
                     continue
-                held.rows[key] = await client.scatter(row, hash=False)
+                held.rows[key] = await self._scatter(client, row)
+                self._row_sizes[(tile_id, key)] = row.size_bytes
                 self.sent_bytes += row.size_bytes
-            return {key: held.rows[key] for key in keys if key in held.rows}
+            rows = {key: held.rows[key] for key in keys if key in held.rows}
+        self._trim_rows(keep=set(rows))
+        return rows
+
+    def _trim_rows(self, keep: set[str]) -> None:
+        """Release the least recently used rows past :data:`ROWS_HELD_BYTES` (not `keep`)."""
+        total = sum(self._row_sizes.values())
+        for tile_id, key in list(self._row_sizes):
+            if total <= ROWS_HELD_BYTES:
+                break
+            held = self._held.get(tile_id)
+            if key in keep and held is not None:
+                continue
+            total -= self._row_sizes.pop((tile_id, key))
+            if held is not None:
+                held.rows.pop(key, None)
 
     def _store_rows(self, outcome: RemoteOutcome) -> None:
         """Write the rows an attempt computed, drop the ones it found bad (in a thread)."""
@@ -341,17 +411,24 @@ class DaskExecutor:
         for key in outcome.cache_deleted:
             self.store.cache_delete(key)
 
-    def _data_lost(self, tile_id: str, what: str) -> None:
+    def _data_lost(self, tile_id: str, held: _Held, what: str) -> None:
         """Forget a tile's data on the cluster: a worker died with its only copy."""
         log.warning("%s: its task was cancelled, the tile's data died with a worker; "
                     "sending it again", what)  # fmt: skip
-        self._held.pop(tile_id, None)
+        if self._held.get(tile_id) is held:  # not a copy another plan has sent since
+            del self._held[tile_id]
+            self._forget_sizes(tile_id)
+
+    def _forget_sizes(self, tile_id: str) -> None:
+        for row in [k for k in self._row_sizes if k[0] == tile_id]:
+            del self._row_sizes[row]
 
     def _forget_rows(self, tile_id: str, outcome: RemoteOutcome) -> None:
         held = self._held.get(tile_id)
         if held is not None:
             for key in outcome.cache_deleted:
                 held.rows.pop(key, None)
+                self._row_sizes.pop((tile_id, key), None)
 
     # -- jobs ----------------------------------------------------------------------------
 
@@ -366,6 +443,9 @@ class DaskExecutor:
         gone = asyncio.ensure_future(lost.wait())
         try:
             await asyncio.wait({result, gone}, return_when=asyncio.FIRST_COMPLETED)
+        except BaseException:
+            result.cancel()
+            raise
         finally:
             gone.cancel()
         if not result.done():
@@ -391,79 +471,115 @@ class DaskExecutor:
             Workers kept dying while running it (``allowed-failures`` of the scheduler).
         """
         client = self._client()
-        keys = await asyncio.to_thread(plan_cache_keys, plan, tile)
+        keys = await self._db(plan_cache_keys, plan, tile)
         job = RemoteJob(spec=spec, plan=plan, tile=tile, stop_event=_stop_name(spec.lease))
-        self._stopped.discard(spec.lease)
-        for attempt in range(DATA_LOST_RETRIES + 1):
-            held = await self._tile_data(client, tile)
-            rows = await self._rows(client, held, tile.id, keys)
-            future = client.submit(
-                run_plan_remote, job, held.data, rows,
-                key=f"ridgevalley-plan-{plan.id}-{spec.lease[:8]}-{attempt}", pure=False,
-                retries=0,
+        lease = spec.lease
+        self._live.add(lease)
+        try:
+            outcome = await self._run(
+                client, tile, keys, run_plan_remote, job, what=f"plan {plan.id}",
+                key=f"ridgevalley-plan-{plan.id}-{lease[:8]}", lease=lease,
             )  # fmt: skip
-            self._inflight[spec.lease] = future
-            try:
-                outcome: RemoteOutcome = await self._await(future)
-                break
-            except concurrent.futures.CancelledError:
-                if spec.lease in self._stopped:
-                    raise
-                self._data_lost(tile.id, plan.id)
-            finally:
-                self._inflight.pop(spec.lease, None)
-        else:
-            raise DataLostError(f"the cluster lost plan {plan.id}'s data {attempt + 1} times")
-        await asyncio.to_thread(self._store_rows, outcome)
-        self._forget_rows(tile.id, outcome)
+        finally:
+            self._live.discard(lease)
         return outcome
 
     async def run_features(self, spec: FeatureSpec, tile: TileRecord) -> str:
         """Return a tile's ridge/valley GeoJSON computed on the cluster (rows stored).
 
         Raises what :func:`service.work.worker.run_features` raises, and
-        :class:`DaskUnavailableError`.
+        :class:`DaskUnavailableError`, :class:`DataLostError`.
         """
         client = self._client()
-        keys = await asyncio.to_thread(feature_cache_keys, spec, tile)
+        keys = await self._db(feature_cache_keys, spec, tile)
         job = RemoteFeatures(spec=spec, tile=tile)
-        for _ in range(DATA_LOST_RETRIES + 1):
+        outcome = await self._run(
+            client, tile, keys, run_features_remote, job, what=f"features of tile {tile.id}",
+            key=f"ridgevalley-features-{tile.id[:12]}-{secrets.token_hex(4)}", lease=None,
+        )  # fmt: skip
+        assert outcome.text is not None
+        return outcome.text
+
+    async def _run(
+        self,
+        client: Client,
+        tile: TileRecord,
+        keys: list[str],
+        fn: Callable[..., RemoteOutcome],
+        job: RemoteJob | RemoteFeatures,
+        *,
+        what: str,
+        key: str,
+        lease: str | None,
+    ) -> RemoteOutcome:
+        """Send the tile and its rows, run ``fn(job, data, rows)``, store its rows.
+
+        Resubmits (with the data sent again) when the task was cancelled because a
+        worker died with the data's only copy; an attempt stopped through
+        :meth:`stop` re-raises the cancellation.
+        """
+        for attempt in range(DATA_LOST_RETRIES + 1):
             held = await self._tile_data(client, tile)
             rows = await self._rows(client, held, tile.id, keys)
-            future = client.submit(run_features_remote, job, held.data, rows, pure=False)
+            future = client.submit(
+                fn, job, held.data, rows, key=f"{key}-{attempt}", pure=False, retries=0
+            )
+            if lease is None:
+                self._features.add(future)
+            else:
+                self._inflight[lease] = future
             try:
                 outcome: RemoteOutcome = await self._await(future)
                 break
-            except concurrent.futures.CancelledError:
-                self._data_lost(tile.id, "features")
+            except concurrent.futures.CancelledError as exc:
+                if lease is not None and lease in self._stopped:
+                    raise
+                if getattr(exc, "reason", None) == "scheduler-connection-lost" or (
+                    client.status != "running"
+                ):
+                    raise DaskUnavailableError(f"lost the Dask scheduler: {exc}") from None
+                self._data_lost(tile.id, held, what)
+            except asyncio.CancelledError:
+                # The runner's deadline, or the service closing: stop it there too.
+                if lease is not None:
+                    await asyncio.shield(self.stop(lease))
+                else:
+                    with contextlib.suppress(Exception):
+                        await asyncio.shield(asyncio.wait_for(client.cancel(future), 5))
+                raise
+            finally:
+                if lease is None:
+                    self._features.discard(future)
+                else:
+                    self._inflight.pop(lease, None)
         else:
-            raise DataLostError(f"the cluster lost tile {tile.id}'s data, again and again")
-        await asyncio.to_thread(self._store_rows, outcome)
+            raise DataLostError(f"the cluster lost the data of {what} {attempt + 1} times")
+        await self._db(self._store_rows, outcome)
         self._forget_rows(tile.id, outcome)
-        assert outcome.text is not None
-        return outcome.text
+        return outcome
 
     async def stop(self, lease: str) -> None:
         """Ask the attempt under `lease` to stop, and release its task on the cluster."""
         from distributed import Event
 
-        client, future = self.client, self._inflight.pop(lease, None)
+        client = self.client
+        if client is None or lease not in self._live:
+            return  # ended already (its forget() may have run): nothing to stop or leak
+        future = self._inflight.get(lease)
         self._stopped.add(lease)
-        if client is None:
-            return
         with contextlib.suppress(Exception):
-            await Event(_stop_name(lease), client=client).set()
+            await asyncio.wait_for(Event(_stop_name(lease), client=client).set(), 5)
         if future is not None:
             with contextlib.suppress(Exception):
-                await client.cancel(future)
+                await asyncio.wait_for(client.cancel(future), 5)
 
     async def forget(self, lease: str) -> None:
         """Drop the stop event of a finished attempt from the scheduler (if one was set)."""
         from distributed import Event
 
-        if self.client is not None:
+        if self.client is not None and lease in self._stopped:  # only a set event is kept
             with contextlib.suppress(Exception):
-                await Event(_stop_name(lease), client=self.client).clear()
+                await asyncio.wait_for(Event(_stop_name(lease), client=self.client).clear(), 5)
         self._stopped.discard(lease)
 
     # -- progress ------------------------------------------------------------------------
@@ -486,7 +602,7 @@ class DaskExecutor:
         try:
             while plan_id in self._pending:
                 lease, doc = self._pending.pop(plan_id)
-                current = await asyncio.to_thread(self.store.update_progress, plan_id, lease, doc)
+                current = await self._db(self.store.update_progress, plan_id, lease, doc)
                 if not current and lease in self._inflight:
                     await self.stop(lease)  # cancelled or re-queued meanwhile
         except Exception:
@@ -498,6 +614,24 @@ class DaskExecutor:
 async def _opened(client: Client) -> None:
     """Await the client's connection (``wait_for`` needs a coroutine, not an awaitable)."""
     await client
+
+
+def _plaintext_workers(settings: Settings, workers: dict[str, Any]) -> list[str]:
+    """Return the worker addresses that plain TCP would reach outside loopback.
+
+    A loopback scheduler address says nothing of its workers: they may join it over the
+    network, and then tiles and code cross it unencrypted all the same.
+    """
+    if settings.dask_allow_plaintext:
+        return []
+    exposed = []
+    for address in workers:
+        scheme, _, rest = str(address).partition("://")
+        if scheme != "tcp":
+            continue
+        if not is_loopback(rest.rsplit(":", 1)[0]):
+            exposed.append(str(address))
+    return exposed
 
 
 def _stop_name(lease: str) -> str:

@@ -33,7 +33,7 @@ import os
 import secrets
 import signal
 from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
@@ -54,6 +54,7 @@ from service.work.worker import (
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+R = TypeVar("R")
 
 RETRYABLE_CODES = ("worker_lost", "internal", "cancelled")
 """Failure codes that say nothing about the request: posting it again plans again."""
@@ -139,6 +140,14 @@ class JobRunner:
         self._decode_free: asyncio.Queue[Slot] = asyncio.Queue()
         self._dask: DaskExecutor | None = None
         self._remote: dict[str, str] = {}  # plan id -> lease, of attempts on the Dask cluster
+        # The runner's database calls run on threads of its own, so that closing can wait
+        # for them: a task cancelled mid-call leaves its thread running, and closing the
+        # store under a running statement crashes sqlite3.
+        self._db_threads = ThreadPoolExecutor(4, thread_name_prefix="ridgevalley-runner-db")
+
+    async def _db(self, fn: Callable[..., R], /, *args: Any, **kwargs: Any) -> R:
+        """``fn(*args, **kwargs)`` on the runner's database threads."""
+        return await asyncio.wrap_future(self._db_threads.submit(fn, *args, **kwargs))
 
     async def __aenter__(self) -> JobRunner:
         self._loop = asyncio.get_running_loop()
@@ -155,7 +164,7 @@ class JobRunner:
             self._decode_free.put_nowait(decoder)
         dispatch = self._dispatch
         if self.settings.dask_scheduler is not None:
-            self._dask = DaskExecutor(self.settings, self.store, on_change=self.notify)
+            self._dask = DaskExecutor(self.settings, self.store, on_change=self.notify, db=self._db)
             await self._dask.start()
             dispatch = self._dispatch_dask
         self._dispatcher = asyncio.create_task(dispatch(), name="ridgevalley-dispatcher")
@@ -173,6 +182,8 @@ class JobRunner:
         await asyncio.gather(*tasks, return_exceptions=True)
         if self._dask is not None:
             await self._dask.close()
+        # Calls of cancelled tasks may still run: let them end before the store can close.
+        await asyncio.to_thread(self._db_threads.shutdown, wait=True)
         for slot in self._slots:
             slot.shutdown()
         for decoder in self._decoders:
@@ -222,7 +233,7 @@ class JobRunner:
             return text
         from distributed import KilledWorker
 
-        tile = await asyncio.to_thread(self.store.get_tile, spec.tile_id)
+        tile = await self._db(self.store.get_tile, spec.tile_id)
         if tile is None:
             raise TileGoneError(f"tile {spec.tile_id} was deleted")
         try:
@@ -298,7 +309,7 @@ class JobRunner:
             slot = await self._free.get()
             lease = secrets.token_hex(16)
             try:
-                plan = await asyncio.to_thread(self.store.claim_next, lease)
+                plan = await self._db(self.store.claim_next, lease)
             except Exception:
                 log.exception("claiming a plan failed")
                 plan = None
@@ -337,7 +348,7 @@ class JobRunner:
 
     async def _claim(self, lease: str) -> PlanRecord | None:
         try:
-            return await asyncio.to_thread(self.store.claim_next, lease)
+            return await self._db(self.store.claim_next, lease)
         except Exception:
             log.exception("claiming a plan failed")
             return None
@@ -355,21 +366,19 @@ class JobRunner:
         assert dask is not None
         self._running[plan.id] = self._remote[plan.id] = lease
         try:
-            tile = await asyncio.to_thread(self.store.get_tile, plan.tile_id)
+            tile = await self._db(self.store.get_tile, plan.tile_id)
             if tile is None:
                 detail = f"tile {plan.tile_id} was deleted before the plan ran"
-                await asyncio.to_thread(
-                    self.store.finish_failed, plan.id, lease, TileGoneError.code, detail
-                )
+                await self._db(self.store.finish_failed, plan.id, lease, TileGoneError.code, detail)
                 return
             outcome = await asyncio.wait_for(
                 dask.run_plan(plan, tile, self._spec(plan, lease)),
                 s.plan_timeout_s + s.hard_kill_grace_s,
             )
-            status = await asyncio.to_thread(self._store_outcome, plan, lease, outcome)
+            status = await self._db(self._store_outcome, plan, lease, outcome)
             log.info("plan %s: %s on Dask worker %s", plan.id, status, outcome.worker)
         except TimeoutError:
-            await asyncio.to_thread(
+            await self._db(
                 self.store.finish_failed,
                 plan.id,
                 lease,
@@ -378,13 +387,15 @@ class JobRunner:
             )
         except DaskUnavailableError as exc:
             # The link failed, not the plan: back to the queue, uncharged.
-            await asyncio.to_thread(self.store.requeue_running, plan.id, lease)
+            await self._db(self.store.requeue_running, plan.id, lease)
             log.warning("plan %s: re-queued, %s", plan.id, exc)
+        except TileGoneError as exc:  # deleted while its bytes were being sent
+            await self._db(self.store.finish_failed, plan.id, lease, TileGoneError.code, str(exc))
         except concurrent.futures.CancelledError:
             # We stopped it (a cancel, or a lease that moved on): nothing of it to keep.
-            await asyncio.to_thread(self.store.requeue_running, plan.id, lease)
+            await self._db(self.store.requeue_running, plan.id, lease)
         except (KilledWorker, DataLostError):
-            status_after = await asyncio.to_thread(
+            status_after = await self._db(
                 self.store.worker_lost,
                 plan.id,
                 lease,
@@ -398,7 +409,7 @@ class JobRunner:
             log.warning("plan %s: Dask workers died; plan is now %s", plan.id, status_after)
         except Exception:
             log.exception("plan %s: unexpected failure in the runner", plan.id)
-            await asyncio.to_thread(
+            await self._db(
                 self.store.finish_failed, plan.id, lease, "internal", "the job runner failed"
             )
         finally:
@@ -463,7 +474,7 @@ class JobRunner:
                 log.info("plan %s: %s", plan.id, status)
             except TimeoutError:
                 # The worker ignored its deadline (stuck in one long call): fail, then kill.
-                await asyncio.to_thread(
+                await self._db(
                     self.store.finish_failed,
                     plan.id,
                     lease,
@@ -473,7 +484,7 @@ class JobRunner:
                 slot.kill()
                 killed = True
             except BrokenProcessPool:
-                status_after = await asyncio.to_thread(
+                status_after = await self._db(
                     self.store.worker_lost,
                     plan.id,
                     lease,
@@ -488,7 +499,7 @@ class JobRunner:
                 self.notify()
             except Exception:
                 log.exception("plan %s: unexpected failure in the runner", plan.id)
-                await asyncio.to_thread(
+                await self._db(
                     self.store.finish_failed, plan.id, lease, "internal", "the job runner failed"
                 )
         finally:

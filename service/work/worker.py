@@ -107,6 +107,7 @@ class LeaseLost(Exception):
 
 _STORES: dict[str, Store] = {}
 _MODELS: OrderedDict[str, TerrainModel] = OrderedDict()
+_MODELS_LOCK = threading.Lock()  # a Dask worker runs attempts in several threads at once
 
 
 def _worker_init(api_pid: int) -> None:
@@ -223,9 +224,11 @@ def _model(
     mesh_params = schemas.mesh_params(create.mesh, tile)
     feature_params = schemas.feature_params(create.features)
     key = StageKeys.of(tile.id, mesh_params, feature_params).fields
-    model = _MODELS.get(key)
+    with _MODELS_LOCK:
+        model = _MODELS.get(key)
+        if model is not None:
+            _MODELS.move_to_end(key)
     if model is not None:
-        _MODELS.move_to_end(key)
         for stage in ("mesh", "features", "fields", "sight", "visibility"):
             progress(stage, "cached", 1.0)
         return model
@@ -239,9 +242,10 @@ def _model(
         should_stop=should_stop,
     )
     if keep > 0:
-        _MODELS[key] = model
-        while len(_MODELS) > keep:
-            _MODELS.popitem(last=False)
+        with _MODELS_LOCK:
+            _MODELS[key] = model
+            while len(_MODELS) > keep:
+                _MODELS.popitem(last=False)
     return model
 
 
@@ -288,7 +292,8 @@ def attempt(store: PlanStore, job: JobSpec, *, limit_memory: bool) -> str:
             return "lost"
         return fail("timeout", f"{exc}: the plan's time limit is {job.timeout_s:g} s")
     except MemoryError:
-        _MODELS.clear()
+        with _MODELS_LOCK:
+            _MODELS.clear()
         gc.collect()
         limit_mb = job.memory_limit_bytes // 2**20
         return fail("memory_limit", f"the plan needed more than its memory limit of {limit_mb} MiB")
@@ -444,7 +449,8 @@ def guarded_features(store: PlanStore, spec: FeatureSpec, *, limit_memory: bool)
     except PlanningTimeout as exc:
         raise TimeoutError(str(exc)) from None
     except MemoryError:
-        _MODELS.clear()
+        with _MODELS_LOCK:
+            _MODELS.clear()
         raise RemotePlannerError(
             "memory_limit", "the request needed more than its memory limit"
         ) from None
@@ -466,7 +472,8 @@ def features_text(store: PlanStore, spec: FeatureSpec, *, limit_memory: bool) ->
         mesh_params = schemas.mesh_params(schemas.MeshParamsIn(**spec.mesh), tile)
         feature_params = schemas.feature_params(schemas.FeatureParamsIn(**spec.features))
         keys = StageKeys.of(tile.id, mesh_params, feature_params)
-        cached = _MODELS.get(keys.fields)
+        with _MODELS_LOCK:
+            cached = _MODELS.get(keys.fields)
         if cached is not None:
             mesh, features = cached.mesh, cached.features
         else:

@@ -317,14 +317,15 @@ def test_time_limit_cancel_and_features_on_dask(
     demo = upload(client, Grid.demo().npz(), name="jacksboro.npz", vertical_datum=DATUM)
     plan = wait_for(client, client.post("/v1/plans", json=plan_body(demo)).headers["location"])
     assert plan["status"] == "failed" and plan["error"]["code"] == "timeout", plan
-    assert "0.5 s" in plan["error"]["detail"]
+    # The worker's own deadline stopped it (the runner's, a grace later, did not need to).
+    assert "the plan's time limit is 0.5 s" in plan["error"]["detail"], plan["error"]
 
     crop = upload(client, CROP.npz(), name="crop.npz", vertical_datum=DATUM)
-    before = len(recorder.finished("run_features_remote"))
+    before = len(recorder.finished("ridgevalley-features-"))
     response = client.get(f"/v1/tiles/{crop['id']}/features", params={"min_height_m": 5})
     assert response.status_code == 200, response.text
     assert response.json()["type"] == "FeatureCollection"
-    assert len(recorder.finished("run_features_remote")) == before + 1
+    assert len(recorder.finished("ridgevalley-features-")) == before + 1
 
 
 def test_cancel_stops_a_plan_running_on_dask(
@@ -358,6 +359,93 @@ def test_cancel_stops_a_plan_running_on_dask(
         time.sleep(0.1)
     assert not states and busy == 0, (states, busy)
     assert client.get(location).json()["status"] == "failed"
+    # ... and on the workers' side too: no thread is still computing it.
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        executing = executing_tasks(local.scheduler_address)
+        if not any(executing.values()):
+            break
+        time.sleep(0.2)
+    assert not any(executing.values()), executing
+
+
+def executing_tasks(address: str) -> dict[str, int]:
+    """Worker address -> tasks its threads are running now (the worker's own count)."""
+
+    def count(dask_worker: Any) -> int:
+        return int(dask_worker.state.executing_count)
+
+    with distributed.Client(address, set_as_default=False) as c:
+        return dict(c.run(count))
+
+
+def wait_running_on_a_worker(client: TestClient, location: str, recorder: Recorder) -> None:
+    prefix = f"ridgevalley-plan-{location.rsplit('/', 1)[1]}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        plan = client.get(location).json()
+        running = [s for s in plan["progress"].get("stages", []) if s["state"] == "running"]
+        if recorder.ran(prefix) and running and running[0]["name"] in ("features", "fields"):
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"the plan never got going on a worker: {plan}")
+
+
+def test_the_only_worker_killed_mid_plan_and_the_plan_waits_for_its_restart(
+    tmp_path: Path, client_for: Any
+) -> None:
+    # One worker: the tile's only copy dies with it, and the resubmission finds no
+    # worker until the nanny has restarted one. Neither is the plan's fault.
+    with dask.config.set(NO_TRIM), distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0",
+    ) as single:  # fmt: skip
+        recorder = Recorder(single.scheduler)
+        single.scheduler.add_plugin(recorder)
+        client = client_for(dask_settings(tmp_path, single.scheduler_address))
+        health_when(client, "connected")
+        tile = upload(client, Grid.demo().npz(), name="jacksboro.npz", vertical_datum=DATUM)
+        location = client.post("/v1/plans", json=plan_body(tile)).headers["location"]
+        wait_running_on_a_worker(client, location, recorder)
+        (pid,) = worker_pids(single.scheduler_address).values()
+        os.kill(pid, signal.SIGKILL)
+        plan = wait_for(client, location, timeout_s=180)
+        assert plan["status"] == "done", plan
+        assert plan["attempts"] == 1  # not charged for the worker's death
+
+
+def test_scheduler_lost_mid_plan_the_plan_waits_and_runs_on_the_next(
+    tmp_path: Path, client_for: Any
+) -> None:
+    port = free_port()
+    with dask.config.set(NO_TRIM):
+        first = distributed.LocalCluster(
+            scheduler_port=port, n_workers=1, threads_per_worker=1, processes=True,
+            dashboard_address=":0",
+        )  # fmt: skip
+    try:
+        recorder = Recorder(first.scheduler)
+        first.scheduler.add_plugin(recorder)
+        client = client_for(dask_settings(tmp_path, f"tcp://127.0.0.1:{port}"))
+        health_when(client, "connected")
+        tile = upload(client, Grid.demo().npz(), name="jacksboro.npz", vertical_datum=DATUM)
+        location = client.post("/v1/plans", json=plan_body(tile)).headers["location"]
+        wait_running_on_a_worker(client, location, recorder)
+    finally:
+        first.close()
+    # Not the plan's fault: back in the queue, uncharged, while health says why.
+    executor = health_when(client, "unreachable")
+    assert executor["detail"], executor
+    deadline = time.monotonic() + 30
+    while (plan := client.get(location).json())["status"] != "queued":
+        assert time.monotonic() < deadline, plan
+        time.sleep(0.1)
+    with dask.config.set(NO_TRIM), distributed.LocalCluster(
+        scheduler_port=port, n_workers=1, threads_per_worker=1, processes=True,
+        dashboard_address=":0",
+    ):  # fmt: skip
+        plan = wait_for(client, location, timeout_s=180)
+        assert plan["status"] == "done", plan
+        assert plan["attempts"] == 1, plan
 
 
 @pytest.mark.parametrize(
@@ -367,6 +455,15 @@ def test_cancel_stops_a_plan_running_on_dask(
         ({"dask_scheduler": "tls://10.0.0.7:8786"}, "needs dask_tls_ca_file"),
         ({"dask_scheduler": "10.0.0.7:8786"}, "bad dask_scheduler"),
         ({"dask_tls_ca_file": "ca.pem"}, "dask_scheduler is not"),
+        (
+            {
+                "dask_scheduler": "tls://10.0.0.7:8786",
+                "dask_tls_ca_file": "no-ca.pem",
+                "dask_tls_cert_file": "no-cert.pem",
+                "dask_tls_key_file": "no-key.pem",
+            },
+            "not found: no-ca.pem, no-cert.pem, no-key.pem",
+        ),
     ],
 )
 def test_insecure_or_bad_scheduler_settings_are_refused(
