@@ -518,9 +518,20 @@ class DaskExecutor:
         worker died with the data's only copy; an attempt stopped through
         :meth:`stop` re-raises the cancellation.
         """
+        lost = 0  # times a worker died with this task's data
         for attempt in range(DATA_LOST_RETRIES + 1):
-            held = await self._tile_data(client, tile)
-            rows = await self._rows(client, held, tile.id, keys)
+            try:
+                held = await self._tile_data(client, tile)
+                rows = await self._rows(client, held, tile.id, keys)
+            except DaskUnavailableError as exc:
+                if lost and self.connected:
+                    # A worker died running it and none can take the data again (the
+                    # only one is restarting, perhaps to die of this plan once more):
+                    # charged as a death, so that a plan that kills workers ends.
+                    raise DataLostError(
+                        f"a worker died running {what} and no worker could take it again"
+                    ) from exc
+                raise
             future = client.submit(
                 fn, job, held.data, rows, key=f"{key}-{attempt}", pure=False, retries=0
             )
@@ -539,6 +550,7 @@ class DaskExecutor:
                 ):
                     raise DaskUnavailableError(f"lost the Dask scheduler: {exc}") from None
                 self._data_lost(tile.id, held, what)
+                lost += 1
             except asyncio.CancelledError:
                 # The runner's deadline, or the service closing: stop it there too.
                 if lease is not None:

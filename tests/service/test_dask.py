@@ -410,7 +410,32 @@ def test_the_only_worker_killed_mid_plan_and_the_plan_waits_for_its_restart(
         os.kill(pid, signal.SIGKILL)
         plan = wait_for(client, location, timeout_s=180)
         assert plan["status"] == "done", plan
-        assert plan["attempts"] == 1  # not charged for the worker's death
+        # Resubmitted to the restarted worker (uncharged), or, if the data could not be
+        # sent again meanwhile, charged one attempt for the death (as a local worker's)
+        # and planned again once the nanny had a worker up.
+        assert plan["attempts"] in (1, 2), plan
+
+
+def test_a_plan_over_the_workers_memory_limit_ends_worker_lost(
+    tmp_path: Path, client_for: Any
+) -> None:
+    # The demo plan peaks near 640 MiB in a worker; this one's nanny ends it at 95 % of
+    # 400 MiB (imported, a worker holds about 200 MiB).
+    with dask.config.set(NO_TRIM), distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, memory_limit="400MiB",
+        dashboard_address=":0",
+    ) as small:  # fmt: skip
+        client = client_for(dask_settings(tmp_path, small.scheduler_address, max_attempts=1))
+        executor = health_when(client, "connected")
+        assert executor["worker_memory_limit_bytes"] == 400 * 2**20
+        tile = upload(client, Grid.demo().npz(), name="jacksboro.npz", vertical_datum=DATUM)
+        plan = wait_for(
+            client, client.post("/v1/plans", json=plan_body(tile)).headers["location"],
+            timeout_s=180,
+        )  # fmt: skip
+        assert plan["status"] == "failed", plan
+        assert plan["error"]["code"] == "worker_lost", plan["error"]
+        assert "memory limit" in plan["error"]["detail"]
 
 
 def test_scheduler_lost_mid_plan_the_plan_waits_and_runs_on_the_next(
