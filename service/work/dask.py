@@ -453,6 +453,22 @@ class DaskExecutor:
             raise DaskUnavailableError(self.detail or "lost the Dask scheduler")
         return result.result()
 
+    async def _scheduler_answers(self, client: Client) -> bool:
+        """Return True if the scheduler still answers a moment later (only workers went).
+
+        A cluster shutting down loses its workers first; a moment later its scheduler
+        is gone too, and that is no reason to charge the plan.
+        """
+        await asyncio.sleep(RECONNECT_S)
+        scheduler = client.scheduler
+        if not self.connected or client.status != "running" or scheduler is None:
+            return False
+        try:
+            await asyncio.wait_for(scheduler.identity(), self.settings.dask_connect_timeout_s)
+        except Exception:
+            return False
+        return True
+
     def _client(self) -> Client:
         if self.client is None or not self.connected:
             raise DaskUnavailableError(self.detail or "the Dask scheduler is not connected")
@@ -524,7 +540,7 @@ class DaskExecutor:
                 held = await self._tile_data(client, tile)
                 rows = await self._rows(client, held, tile.id, keys)
             except DaskUnavailableError as exc:
-                if lost and self.connected:
+                if lost and await self._scheduler_answers(client):
                     # A worker died running it and none can take the data again (the
                     # only one is restarting, perhaps to die of this plan once more):
                     # charged as a death, so that a plan that kills workers ends.

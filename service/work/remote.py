@@ -180,8 +180,12 @@ def run_plan_remote(job: RemoteJob, data: bytes, rows: dict[str, CacheRow]) -> R
 
     def on_progress(doc: dict[str, Any]) -> bool:
         message = {"plan_id": job.plan.id, "lease": lease, "progress": doc}
-        worker.log_event(PROGRESS_TOPIC, message)
-        return not stop.is_set()  # type: ignore[no-untyped-call]
+        try:
+            worker.log_event(PROGRESS_TOPIC, message)
+            stopped = stop.is_set()  # type: ignore[no-untyped-call]
+        except Exception:  # the link to the scheduler is going: not this plan's fault
+            stopped = False
+        return not stopped
 
     store = RemoteStore(tile=job.tile, data=data, rows=rows, plan=job.plan, on_progress=on_progress)
     status = attempt(store, job.spec, limit_memory=False)

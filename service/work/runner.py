@@ -395,16 +395,8 @@ class JobRunner:
             # We stopped it (a cancel, or a lease that moved on): nothing of it to keep.
             await self._db(self.store.requeue_running, plan.id, lease)
         except (KilledWorker, DataLostError):
-            status_after = await self._db(
-                self.store.worker_lost,
-                plan.id,
-                lease,
-                max_attempts=s.max_attempts,
-                code="worker_lost",
-                detail=(
-                    f"Dask workers died {s.max_attempts} time(s) over while planning it "
-                    "(killed, or over their memory limit); giving up"
-                ),
+            status_after = await self._worker_died(
+                plan.id, lease, "Dask workers died", "killed, or over their memory limit"
             )
             log.warning("plan %s: Dask workers died; plan is now %s", plan.id, status_after)
         except Exception:
@@ -417,6 +409,14 @@ class JobRunner:
             self._remote.pop(plan.id, None)
             self._wake.set()  # a thread of the cluster is free again
             await dask.forget(lease)
+
+    async def _worker_died(self, plan_id: str, lease: str, who: str, how: str) -> str | None:
+        """Charge the attempt a worker death; re-queue or fail the plan; return its status."""
+        tries = self.settings.max_attempts
+        return await self._db(
+            self.store.worker_lost, plan_id, lease, max_attempts=tries, code="worker_lost",
+            detail=f"{who} {tries} time(s) over while planning it ({how}); giving up",
+        )  # fmt: skip
 
     def _store_outcome(self, plan: PlanRecord, lease: str, outcome: RemoteOutcome) -> str:
         """Write a remote attempt's result or failure under `lease` (in a thread)."""
@@ -484,16 +484,8 @@ class JobRunner:
                 slot.kill()
                 killed = True
             except BrokenProcessPool:
-                status_after = await self._db(
-                    self.store.worker_lost,
-                    plan.id,
-                    lease,
-                    max_attempts=s.max_attempts,
-                    code="worker_lost",
-                    detail=(
-                        f"the worker process died {s.max_attempts} time(s) while planning "
-                        "(killed, or out of memory); giving up"
-                    ),
+                status_after = await self._worker_died(
+                    plan.id, lease, "the worker process died", "killed, or out of memory"
                 )
                 log.warning("plan %s: worker process died; plan is now %s", plan.id, status_after)
                 self.notify()

@@ -470,6 +470,8 @@ def test_scheduler_lost_mid_plan_the_plan_waits_and_runs_on_the_next(
     ):  # fmt: skip
         plan = wait_for(client, location, timeout_s=180)
         assert plan["status"] == "done", plan
+        # Uncharged: a closing cluster loses its workers a moment before its scheduler,
+        # and the runner looks again before it blames the plan.
         assert plan["attempts"] == 1, plan
 
 
