@@ -485,6 +485,10 @@ class DaskExecutor:
             No connection, or it was lost while the attempt ran (the plan is not at fault).
         distributed.KilledWorker
             Workers kept dying while running it (``allowed-failures`` of the scheduler).
+        DataLostError
+            Workers kept dying with its data, or none could take the data again.
+        concurrent.futures.CancelledError
+            It was stopped through :meth:`stop`.
         """
         client = self._client()
         keys = await self._db(plan_cache_keys, plan, tile)
