@@ -136,7 +136,10 @@ class Settings(BaseSettings):
 
     plan_timeout_s: float = Field(default=120.0, gt=0, description="wall time per plan attempt")
     plan_memory_mb: int = Field(
-        default=4096, ge=256, description="address-space limit of a worker during one plan"
+        default=4096,
+        ge=256,
+        description="resident-memory limit of a worker during one plan (watched on Linux, "
+        "the worker killed past it; elsewhere an address-space limit)",
     )
     max_attempts: int = Field(
         default=3, ge=1, le=20, description="tries of a plan whose worker process died"

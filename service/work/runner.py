@@ -43,10 +43,12 @@ from service.work.dask import DaskExecutor, DaskUnavailableError, DataLostError
 from service.work.remote import RemoteOutcome
 from service.work.tiles import TileGoneError
 from service.work.worker import (
+    RESIDENT_WATCH,
     FeatureSpec,
     JobSpec,
     WorkerLimits,
     _worker_init,
+    resident_bytes,
     run_features,
     run_plan,
 )
@@ -80,6 +82,7 @@ class Slot:
         self.plan_id: str | None = None
         self.cancelled = False  # its plan was cancelled, maybe before its worker existed
         self.closed = False
+        self.over_memory: int | None = None  # resident bytes it was killed at, if it was
 
     @staticmethod
     def _new() -> ProcessPoolExecutor:
@@ -410,6 +413,18 @@ class JobRunner:
             self._wake.set()  # a thread of the cluster is free again
             await dask.forget(lease)
 
+    def _over_memory(self, plan_id: str, lease: str, resident: int) -> None:
+        """Fail a plan whose worker the watchdog killed, naming its stage (in a thread)."""
+        plan = self.store.get_plan(plan_id)
+        stage = (plan.progress or {}).get("stage") if plan is not None else None
+        limit_mb = self.settings.plan_memory_mb
+        self.store.finish_failed(
+            plan_id, lease, "memory_limit",
+            f"the plan used {resident / 2**20:.0f} MiB of memory (resident)"
+            f"{f' in its {stage} stage' if stage else ''}, over its limit of {limit_mb} MiB "
+            "(plan_memory_mb); try a coarser mesh (mesh.simplify_m) or a smaller tile",
+        )  # fmt: skip
+
     async def _worker_died(self, plan_id: str, lease: str, who: str, how: str) -> str | None:
         """Charge the attempt a worker death; re-queue or fail the plan; return its status."""
         tries = self.settings.max_attempts
@@ -461,12 +476,15 @@ class JobRunner:
         slot.plan_id = plan.id
         self._running[plan.id] = lease
         killed = False
+        watch: asyncio.Task[None] | None = None
         try:
             future: Future[str] = await asyncio.to_thread(
                 _submit, slot, run_plan, self._spec(plan, lease)
             )
             if slot.cancelled:  # cancelled while its worker was starting: no pid to kill then
                 slot.kill()
+            if RESIDENT_WATCH:
+                watch = asyncio.create_task(_watch_memory(slot, s.plan_memory_mb * 2**20))
             try:
                 status = await asyncio.wait_for(
                     asyncio.wrap_future(future), s.plan_timeout_s + s.hard_kill_grace_s
@@ -484,6 +502,9 @@ class JobRunner:
                 slot.kill()
                 killed = True
             except BrokenProcessPool:
+                if slot.over_memory is not None:
+                    await self._db(self._over_memory, plan.id, lease, slot.over_memory)
+                    return
                 status_after = await self._worker_died(
                     plan.id, lease, "the worker process died", "killed, or out of memory"
                 )
@@ -495,9 +516,12 @@ class JobRunner:
                     self.store.finish_failed, plan.id, lease, "internal", "the job runner failed"
                 )
         finally:
+            if watch is not None:
+                watch.cancel()
             self._running.pop(plan.id, None)
             slot.plan_id = None
             slot.cancelled = False
+            slot.over_memory = None
             if killed or _broken(slot):
                 slot.reset()
             self._free.put_nowait(slot)
@@ -534,6 +558,26 @@ async def _take(free: asyncio.Queue[Slot], timeout_s: float, what: str) -> Slot:
             f"{what} stayed busy for {timeout_s:g} s; try again later",
             retry_after_s=max(1, round(timeout_s / 4)),
         ) from None
+
+
+MEMORY_POLL_S = 0.05
+"""How often the watchdog reads a planning worker's resident memory."""
+
+
+async def _watch_memory(slot: Slot, limit_bytes: int) -> None:
+    """Kill the slot's worker once its resident memory passes `limit_bytes`.
+
+    Resident memory is what the plan really uses, unlike an address-space limit, which
+    counts what thread pools and allocators only reserve.
+    """
+    while True:
+        for pid in slot.pids():
+            resident = resident_bytes(pid)
+            if resident is not None and resident > limit_bytes:
+                slot.over_memory = resident
+                slot.kill()
+                return
+        await asyncio.sleep(MEMORY_POLL_S)
 
 
 def _broken(slot: Slot) -> bool:

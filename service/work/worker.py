@@ -15,6 +15,7 @@ the same tile skips the mesh, the features and the fields.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import gc
 import json
@@ -151,6 +152,25 @@ def _store(path: str, busy_timeout_s: float) -> Store:
     return store
 
 
+ADDRESS_SPACE_FACTOR = 4
+"""A watched plan's address space is capped at this many times its resident limit: a
+backstop against an allocation too fast for the watchdog, well above what thread pools
+and allocators reserve without touching."""
+
+
+def resident_bytes(pid: int) -> int | None:
+    """Return the resident memory of process `pid` in bytes (None: no ``/proc`` here)."""
+    try:
+        with open(f"/proc/{pid}/statm", "rb") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+RESIDENT_WATCH = resident_bytes(os.getpid()) is not None
+"""True where the runner can watch a worker's resident memory (Linux ``/proc``)."""
+
+
 @contextlib.contextmanager
 def memory_limit(limit_bytes: int) -> Any:
     """Limit this process's address space to `limit_bytes` for the block (soft RLIMIT_AS)."""
@@ -257,6 +277,13 @@ def run_plan(job: JobSpec) -> str:
     time limit, ``memory_limit`` for the memory limit, ``internal`` for bugs). Returns
     ``"lost"`` when the lease was taken away meanwhile.
     """
+    if RESIDENT_WATCH:
+        # The runner watches this process's resident memory against the limit (and kills
+        # it past the limit); the address space gets only a far backstop, since thread
+        # pools and allocators reserve much more than they touch.
+        job = dataclasses.replace(
+            job, memory_limit_bytes=job.memory_limit_bytes * ADDRESS_SPACE_FACTOR
+        )
     return attempt(_store(job.database_path, job.busy_timeout_s), job, limit_memory=True)
 
 

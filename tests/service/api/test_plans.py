@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+import re
 import sqlite3
 from typing import Any
 
 import pytest
 from starlette.testclient import TestClient
 
-from tests.service.conftest import local_lonlat, make_settings, upload, wait_for
+from service.main import create_app
+from service.work.worker import RESIDENT_WATCH
+from tests.service.conftest import LOCAL, local_lonlat, make_settings, upload, wait_for
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -192,14 +195,32 @@ def test_time_limit_stops_the_plan(tmp_path, client_for, demo_bytes) -> None:
 
 
 def test_memory_limit_stops_the_plan(tmp_path, client_for, demo_bytes) -> None:
-    # A worker has ~0.45 GB of address space mapped before planning (numpy, scipy, PROJ).
-    client = client_for(make_settings(tmp_path, plan_memory_mb=600))
-    tile = upload(client, demo_bytes, name="jacksboro.npz")
+    # An imported worker holds about 200 MiB; the demo plan peaks above 600 MiB resident.
+    # The tile is uploaded first under the default limit (decoding shares the setting).
+    with TestClient(create_app(make_settings(tmp_path)), base_url=LOCAL) as first:
+        tile = upload(first, demo_bytes, name="jacksboro.npz")
+    client = client_for(make_settings(tmp_path, plan_memory_mb=400))
     plan = wait_for(client, client.post("/v1/plans", json=plan_body(tile)).headers["location"])
     assert plan["status"] == "failed"
     assert plan["error"]["code"] == "memory_limit"
-    assert "600 MiB" in plan["error"]["detail"]
+    detail = plan["error"]["detail"]
+    assert "over its limit of 400 MiB" in detail
+    if RESIDENT_WATCH:  # the watchdog measured it, and says where
+        used = int(
+            re.search(r"used (\d+) MiB of memory \(resident\) in its (\w+) stage", detail)[1]
+        )
+        assert used > 400, detail
+    assert plan["attempts"] == 1  # not retried: it would only die again
     assert client.get("/v1/health").json()["status"] == "ok"
+
+
+def test_a_plan_within_its_resident_limit_is_not_stopped(tmp_path, client_for, demo_bytes) -> None:
+    # 1200 MiB resident passes the demo plan; as an address-space limit it would not
+    # (a worker maps about 0.45 GB before planning, and thread pools reserve more).
+    client = client_for(make_settings(tmp_path, plan_memory_mb=1200))
+    tile = upload(client, demo_bytes, name="jacksboro.npz")
+    plan = wait_for(client, client.post("/v1/plans", json=plan_body(tile)).headers["location"])
+    assert plan["status"] == "done", plan.get("error")
 
 
 def test_delete_refused_while_plans_run(client: TestClient, demo_bytes, settings) -> None:
