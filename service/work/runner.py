@@ -311,20 +311,14 @@ class JobRunner:
         while True:
             slot = await self._free.get()
             lease = secrets.token_hex(16)
-            try:
-                plan = await self._db(self.store.claim_next, lease)
-            except Exception:
-                log.exception("claiming a plan failed")
-                plan = None
+            plan = await self._claim(lease)
             if plan is None:
                 self._free.put_nowait(slot)
                 self._wake.clear()
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._wake.wait(), self.settings.poll_interval_s)
                 continue
-            task = asyncio.create_task(self._run(slot, plan, lease))
-            self._tasks.add(task)
-            task.add_done_callback(self._tasks.discard)
+            self._spawn(self._run(slot, plan, lease))
 
     async def _dispatch_dask(self) -> None:
         """Claim plans while the cluster has free threads (or a local slot, as fallback)."""
@@ -381,13 +375,7 @@ class JobRunner:
             status = await self._db(self._store_outcome, plan, lease, outcome)
             log.info("plan %s: %s on Dask worker %s", plan.id, status, outcome.worker)
         except TimeoutError:
-            await self._db(
-                self.store.finish_failed,
-                plan.id,
-                lease,
-                "timeout",
-                f"the plan overran its time limit of {s.plan_timeout_s:g} s and was stopped",
-            )
+            await self._db(self._overran, plan.id, lease)
         except DaskUnavailableError as exc:
             # The link failed, not the plan: back to the queue, uncharged.
             await self._db(self.store.requeue_running, plan.id, lease)
@@ -412,6 +400,14 @@ class JobRunner:
             self._remote.pop(plan.id, None)
             self._wake.set()  # a thread of the cluster is free again
             await dask.forget(lease)
+
+    def _overran(self, plan_id: str, lease: str) -> None:
+        """Fail a plan whose attempt outlived its deadline and grace (in a thread)."""
+        limit_s = self.settings.plan_timeout_s
+        self.store.finish_failed(
+            plan_id, lease, "timeout",
+            f"the plan overran its time limit of {limit_s:g} s and was stopped",
+        )  # fmt: skip
 
     def _over_memory(self, plan_id: str, lease: str, resident: int) -> None:
         """Fail a plan whose worker the watchdog killed, naming its stage (in a thread)."""
@@ -492,13 +488,7 @@ class JobRunner:
                 log.info("plan %s: %s", plan.id, status)
             except TimeoutError:
                 # The worker ignored its deadline (stuck in one long call): fail, then kill.
-                await self._db(
-                    self.store.finish_failed,
-                    plan.id,
-                    lease,
-                    "timeout",
-                    f"the plan overran its time limit of {s.plan_timeout_s:g} s and was stopped",
-                )
+                await self._db(self._overran, plan.id, lease)
                 slot.kill()
                 killed = True
             except BrokenProcessPool:
