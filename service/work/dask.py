@@ -64,7 +64,7 @@ TRIM_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
 """glibc's trim threshold; the Dask nanny sets it to 64 KiB in every worker by default,
 which turns off glibc's adaptive mmap threshold: each large numpy temporary is then a
 fresh mapping, page-faulted in and unmapped again (measured: 55x the page faults of a
-plain process, the demo plan 1.6x slower)."""
+plain process, the demo plan 1.5x to 1.9x slower)."""
 
 ROWS_HELD_BYTES = 2 * 2**30
 """Cached stage rows kept on the cluster between plans, at most (least recently used go)."""
