@@ -36,14 +36,15 @@ from planner.pipeline_types import (
     PlanRequest,
 )
 from planner.tactics import TACTICS, Tactic, TacticSpec, tactic_spec
-from planner.terrain import describe, read_terrain
-from planner.types import Curvature, FeatureLines, GeoReference, Mesh, Terrain
+from planner.terrain import DEFAULT_WINDOW_CELLS, TerrainWindow, describe, read_terrain
+from planner.types import Curvature, FeatureLines, GeoReference, Mesh, RasterWindow, Terrain
 
 ALGORITHM_VERSION = "5"
 """Bump whenever meshing or feature extraction changes its output (cache keys use it)."""
 
 __all__ = [
     "ALGORITHM_VERSION",
+    "DEFAULT_WINDOW_CELLS",
     "TACTICS",
     "CRSMismatchError",
     "CorruptFileError",
@@ -71,12 +72,14 @@ __all__ = [
     "PlannerError",
     "PlanningTimeout",
     "PointOffTerrainError",
+    "RasterWindow",
     "SearchParams",
     "Tactic",
     "TacticSpec",
     "Terrain",
     "TerrainModel",
     "TerrainTooLargeError",
+    "TerrainWindow",
     "UnknownFormatError",
     "build_mesh",
     "describe",

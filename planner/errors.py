@@ -68,10 +68,12 @@ class TerrainTooLargeError(InvalidTerrainError):
 
     code = "terrain_too_large"
 
-    def __init__(self, cells: int, max_cells: int) -> None:
-        super().__init__(f"raster has {cells:,} cells, more than the limit of {max_cells:,}")
+    def __init__(self, cells: int, max_cells: int, *, advice: str = "") -> None:
+        message = f"raster has {cells:,} cells, more than the limit of {max_cells:,}"
+        super().__init__(f"{message}; {advice}" if advice else message)
         self.cells = cells
         self.max_cells = max_cells
+        self.advice = advice
 
 
 class PointOffTerrainError(InvalidInputError):
@@ -79,9 +81,12 @@ class PointOffTerrainError(InvalidInputError):
 
     code = "point_off_terrain"
 
-    def __init__(self, which: str, x_m: float, y_m: float, *, where: str = "") -> None:
+    def __init__(
+        self, which: str, x_m: float | None = None, y_m: float | None = None, *, where: str = ""
+    ) -> None:
         where = where or "outside the terrain (or in a no-data hole)"
-        super().__init__(f"{which} ({x_m:.1f} m, {y_m:.1f} m) lies {where}")
+        at = "" if x_m is None or y_m is None else f" ({x_m:.1f} m, {y_m:.1f} m)"
+        super().__init__(f"{which}{at} lies {where}")
         self.which = which
 
 

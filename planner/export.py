@@ -47,7 +47,9 @@ def plan_report(path: PlannedPath, model: TerrainModel, request: PlanRequest) ->
     serves at ``/v1/plans/{id}/report``: the tactic and requested method,
     :meth:`PlannedPath.summary` (method, fallback, the path's figures against the
     baselines, exposure), the lengths (m) derived from the feature scale, the scale
-    and how it was chosen, the mesh's mean edge length (m) and the line counts.
+    and how it was chosen, the mesh's mean edge length (m) and the line counts; and,
+    when only a window of a larger raster was read, ``terrain_window`` (its size, offset
+    and margin, as :func:`planner.describe` gives it).
     """
     report: dict[str, Any] = finite_json(
         {
@@ -63,6 +65,15 @@ def plan_report(path: PlannedPath, model: TerrainModel, request: PlanRequest) ->
             "feature_lines": feature_line_summary(model.features),
         }
     )
+    part = model.mesh.georef.window if model.mesh.georef is not None else None
+    if part is not None:
+        report["terrain_window"] = {
+            "source_size": {"rows": part.source_rows, "cols": part.source_cols},
+            "size": {"rows": part.rows, "cols": part.cols},
+            "row_off": part.row_off,
+            "col_off": part.col_off,
+            "margin_m": round(part.margin_m, 1),
+        }
     return report
 
 

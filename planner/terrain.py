@@ -18,7 +18,7 @@ import io
 import logging
 import re
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import PurePath
 from typing import Any
 
@@ -31,6 +31,7 @@ from planner.errors import (
     MissingCRSError,
     NoDataError,
     NonFiniteError,
+    PointOffTerrainError,
     TerrainTooLargeError,
     UnknownFormatError,
 )
@@ -42,6 +43,7 @@ from planner.types import (
     GeoReference,
     IndexArray,
     Mesh,
+    RasterWindow,
     Terrain,
     fill_nodata,
 )
@@ -51,10 +53,48 @@ log = logging.getLogger(__name__)
 DEFAULT_MAX_CELLS = 25_000_000
 """Default limit on raster cells (or mesh vertices): 5000 x 5000."""
 
+DEFAULT_WINDOW_CELLS = 4_000_000
+"""Rasters with more cells than this are read only around the mission (a 2000 x 2000 tile)."""
+
+MIN_WINDOW_MARGIN_M = 3000.0
+"""Least distance a window keeps around the mission's points, metres."""
+
 SRTM_DATUM = "EGM96 geoid"  # SRTM heights are orthometric, referred to the EGM96 geoid
 
 RASTER_SUFFIXES = {".tif": "GTiff", ".tiff": "GTiff", ".hgt": "SRTMHGT", ".asc": "AAIGrid"}
 MESH_SUFFIXES = {".ply", ".obj", ".off", ".stl"}
+
+
+@dataclass(frozen=True)
+class TerrainWindow:
+    """Read only the part of a large raster that a mission needs.
+
+    A 1" SRTM tile (3601 x 3601, 13 M cells) covers about 110 x 110 km; a mission
+    between two points a few kilometres apart needs a small part of it, and planning the
+    whole tile would take minutes and gigabytes. The window is the bounding box of the
+    points grown by `margin_m` on every side, clipped to the raster.
+
+    Attributes
+    ----------
+    points : tuple of (x, y)
+        The mission's points (start, goal, observers) in `crs`.
+    crs : str or None
+        CRS of `points`: ``"EPSG:4326"`` (lon, lat degrees; the default), any CRS
+        :func:`planner.geo.parse_crs` reads, or None for the raster's own CRS.
+    lonlat_points : tuple of (lon, lat)
+        More points in WGS84 degrees (e.g. observers read from GeoJSON).
+    margin_m : float or None
+        Distance kept around the points, metres; None: half the largest distance
+        between them, at least :data:`MIN_WINDOW_MARGIN_M`, so a route may bow out.
+    above_cells : int
+        Only rasters with more cells than this are windowed; smaller ones are read whole.
+    """
+
+    points: tuple[tuple[float, float], ...] = ()
+    crs: str | None = "EPSG:4326"
+    lonlat_points: tuple[tuple[float, float], ...] = ()
+    margin_m: float | None = None
+    above_cells: int = DEFAULT_WINDOW_CELLS
 
 
 def read_terrain(
@@ -65,6 +105,7 @@ def read_terrain(
     prj: str | None = None,
     vertical_datum: str | None = None,
     max_cells: int = DEFAULT_MAX_CELLS,
+    window: TerrainWindow | None = None,
 ) -> Terrain | Mesh:
     """Decode a DEM raster or a terrain mesh into the local ENU frame.
 
@@ -84,7 +125,11 @@ def read_terrain(
         What the heights are measured from, overriding what the source says.
     max_cells : int
         Largest accepted raster (cells, checked from the header before any pixel is
-        read) or mesh (vertices).
+        read) or mesh (vertices). With `window`, the limit applies to the window.
+    window : TerrainWindow, optional
+        Read a raster larger than ``window.above_cells`` only around the mission's
+        points; ``georef.window`` then says which cells were read. Meshes and ``.npz``
+        grids are always read whole.
 
     Returns
     -------
@@ -113,6 +158,7 @@ def read_terrain(
             prj=prj,
             vertical_datum=vertical_datum,
             max_cells=max_cells,
+            window=window,
         )
     raise UnknownFormatError(
         f"{name or 'data'} is not a terrain format ridgevalley reads "
@@ -153,6 +199,7 @@ def _read_raster(
     prj: str | None,
     vertical_datum: str | None,
     max_cells: int,
+    window: TerrainWindow | None,
 ) -> Terrain:
     import rasterio
     from rasterio.errors import RasterioError
@@ -170,8 +217,8 @@ def _read_raster(
                 memfile.open(driver=[driver] if driver else None) as ds,
             ):
                 cells = ds.width * ds.height
-                if cells > max_cells:
-                    raise TerrainTooLargeError(cells, max_cells)
+                if cells > max_cells and window is None:
+                    raise TerrainTooLargeError(cells, max_cells, advice=_CROP_ADVICE)
                 if ds.count < 1:
                     raise CorruptFileError(f"{label} has no raster band")
                 if ds.count > 1:  # a DEM has one band; many bands are imagery (or a ruse)
@@ -179,8 +226,34 @@ def _read_raster(
                         f"{label} has {ds.count} bands; a DEM has one (heights)"
                     )
                 source_crs = _raster_crs(ds.crs, crs=crs, prj=prj, label=label)
-                band = ds.read(1, masked=True)
-                transform = ds.transform
+                part = None
+                if window is not None and cells > window.above_cells:
+                    part = _window_cells(ds, source_crs, window)
+                    cells = part.rows * part.cols
+                if cells > max_cells:
+                    raise TerrainTooLargeError(
+                        cells,
+                        max_cells,
+                        advice=_CROP_ADVICE if part is None else _window_advice(part),
+                    )
+                if part is None:
+                    band = ds.read(1, masked=True)
+                    transform = ds.transform
+                else:
+                    box = rasterio.windows.Window(part.col_off, part.row_off, part.cols, part.rows)
+                    band = ds.read(1, masked=True, window=box)
+                    # The window's own geotransform, its origin moved to the first cell
+                    # (by hand: rasterio's window_transform multiplies affines with `*`,
+                    # which affine >= 3.1 deprecates).
+                    a, b, c, d, e, f = ds.transform[:6]
+                    transform = type(ds.transform)(
+                        a,
+                        b,
+                        c + a * part.col_off + b * part.row_off,
+                        d,
+                        e,
+                        f + d * part.col_off + e * part.row_off,
+                    )
                 nodata = ds.nodata
                 fmt = ds.driver
         except RasterioError as exc:
@@ -201,8 +274,101 @@ def _read_raster(
     h, w = values.shape
     edge_cols, edge_rows = _outline_of_cells(h, w)
     edge_x, edge_y = _apply(transform, edge_cols, edge_rows)
-    return _georeferenced_terrain(
+    terrain = _georeferenced_terrain(
         values, valid, xs, ys, source_crs, datum, fmt, label, edges=(edge_x, edge_y)
+    )
+    if part is None or terrain.georef is None:
+        return terrain
+    georef = replace(terrain.georef, window=part, notes=(*terrain.georef.notes, part.summary))
+    return replace(terrain, georef=georef)
+
+
+_CROP_ADVICE = (
+    "crop it to the mission's area (gdal_translate -projwin WEST NORTH EAST SOUTH in.tif "
+    "out.tif) or resample it (gdalwarp -tr), or raise the limit"
+)
+
+
+_MESH_ADVICE = "decimate the mesh to fewer vertices, or raise the limit"
+
+
+def _window_advice(part: RasterWindow) -> str:
+    return (
+        f"that is the window of {part.rows:,} x {part.cols:,} cells around the mission's "
+        f"points with a margin of {part.margin_m:,.0f} m; bring the points closer, give a "
+        "smaller margin, resample the raster (gdalwarp -tr) or raise the limit"
+    )
+
+
+def _window_cells(ds: Any, source_crs: CRS, window: TerrainWindow) -> RasterWindow:
+    """Return the cells of `ds` within the window's margin around its points (two or more).
+
+    The margin is applied on the ellipsoid (geodesic offsets north, south, east and west
+    of every point); the lon/lat box that holds them goes to the raster's CRS through
+    rasterio's densified bounds transform, so a box in UTM or a polar CRS is not cut short.
+    """
+    import rasterio.warp
+    import rasterio.windows
+    from pyproj import Geod
+
+    lon_parts: list[FloatArray] = []
+    lat_parts: list[FloatArray] = []
+    if window.points:
+        pts = np.asarray(window.points, dtype=np.float64).reshape(-1, 2)
+        points_crs = source_crs if window.crs is None else parse_crs(window.crs)
+        lon, lat = lonlat_of(points_crs, pts[:, 0], pts[:, 1])
+        lon_parts.append(lon)
+        lat_parts.append(lat)
+    if window.lonlat_points:
+        extra = np.asarray(window.lonlat_points, dtype=np.float64).reshape(-1, 2)
+        lon_parts.append(extra[:, 0])
+        lat_parts.append(extra[:, 1])
+    lon = np.concatenate(lon_parts) if lon_parts else np.empty(0)
+    lat = np.concatenate(lat_parts) if lat_parts else np.empty(0)
+    ok = np.isfinite(lon) & np.isfinite(lat) & (np.abs(lat) <= 90)
+    lon, lat = lon[ok], lat[ok]
+    if len(lon) == 0:
+        raise PointOffTerrainError(
+            "no mission point (start, goal or observer)",
+            where="on the Earth, so the part of the raster to read is unknown",
+        )
+    geod = Geod(ellps="WGS84")
+    margin = window.margin_m
+    if margin is None:
+        i, j = np.triu_indices(len(lon), k=1)
+        spread = geod.inv(lon[i], lat[i], lon[j], lat[j])[2] if len(i) else np.zeros(1)
+        margin = max(MIN_WINDOW_MARGIN_M, 0.5 * float(np.max(spread)))
+    n = len(lon)
+    az = np.tile([0.0, 90.0, 180.0, 270.0], n)
+    far_lon, far_lat, _ = geod.fwd(
+        np.repeat(lon, 4), np.repeat(np.clip(lat, -89.9, 89.9), 4), az, np.full(4 * n, margin)
+    )
+    far_lon = np.asarray(far_lon)
+    # Geodesic offsets wrap at the antimeridian; unwrap them next to their point.
+    far_lon = np.repeat(lon, 4) + (far_lon - np.repeat(lon, 4) + 180.0) % 360.0 - 180.0
+    west, east = float(far_lon.min()), float(far_lon.max())
+    south, north = float(np.min(far_lat)), float(np.max(far_lat))
+    dst = rasterio.crs.CRS.from_wkt(source_crs.to_wkt())
+    left, bottom, right, top = rasterio.warp.transform_bounds(
+        "EPSG:4326", dst, west, south, east, north, densify_pts=21
+    )
+    box = rasterio.windows.from_bounds(left, bottom, right, top, transform=ds.transform)
+    col0 = max(0, int(np.floor(box.col_off)))
+    row0 = max(0, int(np.floor(box.row_off)))
+    col1 = min(ds.width, int(np.ceil(box.col_off + box.width)))
+    row1 = min(ds.height, int(np.ceil(box.row_off + box.height)))
+    if col1 - col0 < 2 or row1 - row0 < 2:
+        raise PointOffTerrainError(
+            f"the mission's points and {margin:,.0f} m around them", where="outside the raster"
+        )
+    return RasterWindow(
+        source_rows=ds.height,
+        source_cols=ds.width,
+        row_off=row0,
+        col_off=col0,
+        rows=row1 - row0,
+        cols=col1 - col0,
+        margin_m=float(margin),
     )
 
 
@@ -357,7 +523,7 @@ def _npz_fields(data: bytes, max_cells: int) -> dict[str, np.ndarray]:
                                 f"the .npz elevation must be 2-D, got shape {shape}"
                             )
                         if cells > max_cells:
-                            raise TerrainTooLargeError(cells, max_cells)
+                            raise TerrainTooLargeError(cells, max_cells, advice=_CROP_ADVICE)
                     elif cells != 1:  # a scalar, or a one-element array
                         raise CorruptFileError(f"the .npz {key} must be a scalar, got {shape}")
                     if info.file_size > cells * dtype.itemsize + 65_536:
@@ -400,7 +566,7 @@ def _read_npz(
     if elevation.ndim != 2:
         raise CorruptFileError(f"the .npz elevation must be 2-D, got shape {elevation.shape}")
     if elevation.size > max_cells:
-        raise TerrainTooLargeError(elevation.size, max_cells)
+        raise TerrainTooLargeError(elevation.size, max_cells, advice=_CROP_ADVICE)
     h, w = elevation.shape
     west, east = sorted((float(fields["xmin"]), float(fields["xmax"])))
     south, north = sorted((float(fields["ymin"]), float(fields["ymax"])))
@@ -443,7 +609,7 @@ def _read_mesh(
     header_crs = _ply_header_crs(data) if suffix == ".ply" else None
     declared = _ply_vertex_count(data) if suffix == ".ply" else None
     if declared is not None and declared > max_cells:
-        raise TerrainTooLargeError(declared, max_cells)
+        raise TerrainTooLargeError(declared, max_cells, advice=_MESH_ADVICE)
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=suffix[1:], process=False, force="mesh")
         if not isinstance(loaded, trimesh.Trimesh):
@@ -459,7 +625,7 @@ def _read_mesh(
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
         raise CorruptFileError(f"{label} has no triangles")
     if len(vertices) > max_cells:
-        raise TerrainTooLargeError(len(vertices), max_cells)
+        raise TerrainTooLargeError(len(vertices), max_cells, advice=_MESH_ADVICE)
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise CorruptFileError(f"{label} has faces that point at vertices that do not exist")
     if not np.isfinite(vertices).all():
@@ -633,7 +799,9 @@ def describe(terrain: Terrain | Mesh) -> dict[str, Any]:
         ``format``, ``crs``, ``vertical_datum``, ``size`` ({rows, cols} or {vertices,
         faces}), ``resolution_m``, ``bounds_lonlat`` ({west, south, east, north}, degrees),
         ``elevation_m`` ({min, max, mean} over valid data), ``nodata_fraction``,
-        ``local_frame`` (PROJ string of the local ENU frame), ``notes``.
+        ``local_frame`` (PROJ string of the local ENU frame), ``notes``, and ``window``
+        (the part of a larger raster that was read: ``source_size``, ``size``,
+        ``row_off``, ``col_off``, ``margin_m``; None when the whole file was read).
     """
     georef = terrain.georef
     if isinstance(terrain, Terrain):
@@ -667,7 +835,17 @@ def describe(terrain: Terrain | Mesh) -> dict[str, Any]:
         "nodata_fraction": round(nodata, 6),
         "local_frame": georef.frame.proj4 if georef else None,
         "notes": list(georef.notes) if georef else [],
+        "window": None,
     }
+    if georef is not None and georef.window is not None:
+        part = georef.window
+        out["window"] = {
+            "source_size": {"rows": part.source_rows, "cols": part.source_cols},
+            "size": {"rows": part.rows, "cols": part.cols},
+            "row_off": part.row_off,
+            "col_off": part.col_off,
+            "margin_m": round(part.margin_m, 1),
+        }
     if georef is not None and georef.bounds_lonlat is not None:
         west, south, east, north = georef.bounds_lonlat
         out["bounds_lonlat"] = {

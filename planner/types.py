@@ -107,6 +107,9 @@ class GeoReference:
         edges, or a mesh's vertices.
     notes : tuple of str
         What the reader changed or assumed, for humans (e.g. mesh cleaning counts).
+    window : RasterWindow or None
+        The part of a larger raster that was read (see :class:`planner.TerrainWindow`);
+        None when the whole file was read.
     """
 
     frame: LocalFrame
@@ -115,6 +118,41 @@ class GeoReference:
     source_format: str
     bounds_lonlat: tuple[float, float, float, float] | None = None
     notes: tuple[str, ...] = ()
+    window: RasterWindow | None = None
+
+
+@dataclass(frozen=True)
+class RasterWindow:
+    """Which cells of a larger raster a terrain holds.
+
+    Attributes
+    ----------
+    source_rows, source_cols : int
+        Size of the whole raster in the file (cells).
+    row_off, col_off : int
+        Offset of the window's first row and column in that raster (cells, from the top left).
+    rows, cols : int
+        Size of the window (cells).
+    margin_m : float
+        Distance kept around the mission's points, metres.
+    """
+
+    source_rows: int
+    source_cols: int
+    row_off: int
+    col_off: int
+    rows: int
+    cols: int
+    margin_m: float
+
+    @property
+    def summary(self) -> str:
+        """Which cells were read and why, for humans."""
+        return (
+            f"read {self.rows:,} x {self.cols:,} cells (rows {self.row_off:,}+, columns "
+            f"{self.col_off:,}+) of the {self.source_rows:,} x {self.source_cols:,} raster: "
+            f"the mission's points and {self.margin_m:,.0f} m around them"
+        )
 
 
 @dataclass(frozen=True, eq=False)  # eq=False: array equality is element-wise

@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from planner import Mesh, Terrain, read_terrain
+from planner import Mesh, Terrain, TerrainWindow, read_terrain
 from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath, PlanRequest
 from planner.terrain import DEFAULT_MAX_CELLS
@@ -69,10 +69,12 @@ def load_terrain(
     crs: str | None = None,
     vertical_datum: str | None = None,
     max_cells: int = DEFAULT_MAX_CELLS,
+    window: TerrainWindow | None = None,
 ) -> Terrain | Mesh:
     """Read a terrain file; ``"demo"`` names the embedded Jacksboro DEM.
 
-    An ESRI ASCII grid's ``.prj`` sidecar (same stem) is read when it exists.
+    An ESRI ASCII grid's ``.prj`` sidecar (same stem) is read when it exists. `window`
+    reads only the mission's part of a large raster (see :class:`planner.TerrainWindow`).
     """
     if str(path) == "demo":
         path = DemoDEM.path()
@@ -93,6 +95,7 @@ def load_terrain(
         prj=prj,
         vertical_datum=vertical_datum,
         max_cells=max_cells,
+        window=window,
     )
 
 

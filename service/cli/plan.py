@@ -16,7 +16,7 @@ from mavlink import (
     get_profile,
     mission_datum,
 )
-from planner import Mesh, Terrain
+from planner import Mesh, Terrain, TerrainWindow
 from planner.export import plan_geojson, plan_report
 from planner.geo import parse_crs
 from planner.motion import GroundMotion
@@ -30,6 +30,7 @@ from planner.params import (
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import MAX_OBSERVERS, Method, Objective, PlannedPath, PlanRequest
 from planner.tactics import DEFAULT_TACTIC, Tactic, tactic_help
+from planner.terrain import DEFAULT_WINDOW_CELLS, MIN_WINDOW_MARGIN_M
 from planner.visibility import Observer, RouteExposure
 from service.cli.files import atomic_write, load_terrain, read_bytes, write_preview
 from service.cli.mission import (
@@ -277,7 +278,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
     progress = TerminalProgress(quiet=args.quiet)
     progress("reading terrain", 0.0)
     terrain = load_terrain(
-        args.terrain, crs=args.crs, vertical_datum=args.vertical_datum, max_cells=args.max_cells
+        args.terrain,
+        crs=args.crs,
+        vertical_datum=args.vertical_datum,
+        max_cells=args.max_cells,
+        window=plan_window(args),
     )
     start = to_local(terrain, parse_point(args.start), args.points_crs)
     goal = to_local(terrain, parse_point(args.goal), args.points_crs)
@@ -333,8 +338,62 @@ def cmd_plan(args: argparse.Namespace) -> int:
         preview=Path(args.preview) if args.preview else None,
         title=f"{request.tactic.value} path on {Path(args.terrain).name}",
     )
-    print_summary(path, outputs, out)
+    window = terrain.georef.window if terrain.georef is not None else None
+    print_summary(path, outputs, out, window_note=window.summary if window else None)
     return 0
+
+
+def plan_window(args: argparse.Namespace) -> TerrainWindow | None:
+    """Return the part of a large raster to read: around start, goal and observers.
+
+    None with ``--whole-raster``. Malformed points are left out here; they get their own
+    error once the terrain is read.
+    """
+    if args.whole_raster:
+        return None
+    if args.window_margin_m is not None and not args.window_margin_m >= 0:
+        raise PlanInputError(f"--window-margin-m must be 0 or more, got {args.window_margin_m}")
+    texts = [args.start, args.goal, *(args.observer or [])]
+    points = []
+    for text in texts:
+        try:
+            points.append(parse_point(",".join(text.split(",")[:2])))
+        except PlanInputError:
+            continue
+    lonlat: list[tuple[float, float]] = []
+    if args.observers:
+        lonlat = _geojson_points(Path(args.observers))
+    crs = {"lonlat": "EPSG:4326", "terrain": None}.get(args.points_crs, args.points_crs)
+    return TerrainWindow(
+        points=tuple(points),
+        crs=crs,
+        lonlat_points=tuple(lonlat),
+        margin_m=args.window_margin_m,
+    )
+
+
+def _geojson_points(path: Path) -> list[tuple[float, float]]:
+    """Return the (lon, lat) of every Point and MultiPoint in a GeoJSON file."""
+    try:
+        document = json.loads(read_bytes(path))
+    except json.JSONDecodeError:
+        return []  # read_observers says what is wrong with it
+    features = document.get("features", [document]) if isinstance(document, dict) else []
+    out: list[tuple[float, float]] = []
+    for feature in features:
+        geometry = feature.get("geometry", feature) if isinstance(feature, dict) else None
+        if not isinstance(geometry, dict):
+            continue
+        coords: Any = geometry.get("coordinates")
+        kind = geometry.get("type")
+        points = [coords] if kind == "Point" else coords if kind == "MultiPoint" else []
+        for point in points if isinstance(points, list) else []:
+            if isinstance(point, list) and len(point) >= 2:
+                try:
+                    out.append((float(point[0]), float(point[1])))
+                except (TypeError, ValueError):
+                    continue
+    return out
 
 
 def exposure_params(args: argparse.Namespace) -> ExposureParams:
@@ -362,9 +421,16 @@ def _metres(value: float | None) -> str:
     return "none (no such line)" if value is None else f"{value:.0f} m"
 
 
-def print_summary(path: PlannedPath, outputs: PlanOutputs, out: Path) -> None:
-    """Tell the user what was planned and where the files are."""
+def print_summary(
+    path: PlannedPath, outputs: PlanOutputs, out: Path, *, window_note: str | None = None
+) -> None:
+    """Tell the user what was planned and where the files are.
+
+    `window_note` says which part of a large raster was read (the reader's note).
+    """
     r = path.report
+    if window_note is not None:
+        print(f"terrain: {window_note} (--whole-raster plans on all of it)")
     how = (
         "the paper's potential descent"
         + (
@@ -649,6 +715,19 @@ def register(subparsers: Any, add_terrain_options: Any) -> None:
         "--points-crs",
         default="lonlat",
         help="CRS of --start/--goal: lonlat (default), terrain, or EPSG:...",
+    )
+    plan.add_argument(
+        "--window-margin-m",
+        type=float,
+        default=None,
+        help=f"a raster over {DEFAULT_WINDOW_CELLS:,} cells is read only around start, goal "
+        "and observers, this far beyond them, metres (default: half their spread, at "
+        f"least {MIN_WINDOW_MARGIN_M:,.0f})",
+    )
+    plan.add_argument(
+        "--whole-raster",
+        action="store_true",
+        help="read and plan on the whole raster however large (up to --max-cells)",
     )
     add_plan_options(plan)
     plan.add_argument("-o", "--output", required=True, help="output folder")

@@ -17,7 +17,14 @@ from collections.abc import Callable
 from pathlib import PurePath
 from typing import Any
 
-from planner import Mesh, MissingCRSError, PlannerError, Terrain, read_terrain
+from planner import (
+    Mesh,
+    MissingCRSError,
+    PlannerError,
+    Terrain,
+    TerrainTooLargeError,
+    read_terrain,
+)
 from planner.terrain import describe
 from service.storage.store import PlanStore, Store, TileRecord
 
@@ -109,9 +116,19 @@ def describe_bytes(
     MissingCRSError
         The terrain has no georeference and the options give none.
     PlannerError
-        Any reader error (its own code: ``corrupt_file``, ``unsupported_crs``, ...).
+        Any reader error (its own code: ``corrupt_file``, ``unsupported_crs``, ...);
+        ``terrain_too_large`` names this server's setting and the CLI's windowing.
     """
-    terrain = read_with(data, options, max_cells=max_cells)
+    try:
+        terrain = read_with(data, options, max_cells=max_cells)
+    except TerrainTooLargeError as exc:
+        # The service plans whole tiles (their stages are cached for every plan on them);
+        # the operator's ways around are a crop, the server's limit, or the CLI's window.
+        advice = (
+            f"{exc.advice} (RIDGEVALLEY_MAX_DEM_CELLS on this server); `ridgevalley plan` "
+            "reads only the part of a large raster around the mission's points"
+        )
+        raise TerrainTooLargeError(exc.cells, exc.max_cells, advice=advice) from None
     if terrain.georef is None:
         raise MissingCRSError("the terrain has no georeference; give crs")
     metadata = describe(terrain)

@@ -468,3 +468,163 @@ def test_a_ply_header_that_lies_about_its_size_is_named() -> None:
     body = b"0 0 0\n10 0 1\n0 10 2\n3 0 1 2\n"
     with pytest.raises(CorruptFileError, match="declares 3000000 vertices but holds"):
         read_terrain(header + body, name="liar.ply", crs="EPSG:32611", max_cells=4_000_000)
+
+
+# -- windows of large rasters (issue 14, item 4) -----------------------------------
+
+
+def _ridges(rows: int, cols: int) -> np.ndarray:
+    """Distinct int16 heights (no two rows or columns alike), metres."""
+    r, c = np.mgrid[0:rows, 0:cols]
+    return (200 + 3 * r + 7 * c % 500 + 40 * np.sin(r / 17.0) * np.cos(c / 23.0)).astype(np.int16)
+
+
+def _cells_lonlat(terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
+    assert terrain.georef is not None
+    return terrain.georef.frame.to_lonlat(terrain.x_m, terrain.y_m)
+
+
+@pytest.mark.parametrize(
+    ("crs", "transform", "points", "points_crs"),
+    [
+        # 1" cells near the equator, points in lon/lat.
+        (
+            "EPSG:4326",
+            from_origin(10.0, 0.2, 1 / 3600, 1 / 3600),
+            ((10.05, 0.15), (10.07, 0.14)),
+            "EPSG:4326",
+        ),
+        # 30 m UTM cells, points in the raster's own CRS.
+        (
+            "EPSG:32611",
+            from_origin(380_000, 3_800_000, 30.0, 30.0),
+            ((388_000, 3_792_000), (390_500, 3_790_000)),
+            None,
+        ),
+    ],
+)
+def test_a_window_holds_exactly_the_raster_cells_around_the_points(
+    crs, transform, points, points_crs
+):
+    from pyproj import Geod
+
+    from planner.terrain import TerrainWindow
+
+    z = _ridges(720, 720)
+    data = geotiff(z, crs=crs, transform=transform)
+    whole = read_terrain(data, name="big.tif")
+    part = read_terrain(
+        data,
+        name="big.tif",
+        window=TerrainWindow(points=points, crs=points_crs, margin_m=2000.0, above_cells=100_000),
+    )
+    assert isinstance(whole, Terrain) and isinstance(part, Terrain)
+    assert whole.georef is not None and whole.georef.window is None
+    assert part.georef is not None and part.georef.window is not None
+    w = part.georef.window
+    assert (w.source_rows, w.source_cols) == (720, 720)
+    assert part.elevation_m.shape == (w.rows, w.cols)
+    assert w.rows * w.cols < 720 * 720 / 4
+    # The same cells: heights and the place of every cell centre.
+    rows = slice(w.row_off, w.row_off + w.rows)
+    cols = slice(w.col_off, w.col_off + w.cols)
+    np.testing.assert_array_equal(part.elevation_m, whole.elevation_m[rows, cols])
+    lon_p, lat_p = _cells_lonlat(part)
+    lon_w, lat_w = _cells_lonlat(whole)
+    np.testing.assert_allclose(lon_p, lon_w[rows, cols], atol=1e-9)
+    np.testing.assert_allclose(lat_p, lat_w[rows, cols], atol=1e-9)
+    # Every point keeps the margin to each side of the window (less a cell's rounding).
+    geod = Geod(ellps="WGS84")
+    west, east = lon_p.min(), lon_p.max()
+    south, north = lat_p.min(), lat_p.max()
+    if points_crs is None:
+        from planner.geo import lonlat_of, parse_crs
+
+        plon, plat = lonlat_of(parse_crs(crs), *np.asarray(points).T)
+    else:
+        plon, plat = np.asarray(points).T
+    cell_m = 31.0
+    for lon, lat in zip(plon, plat, strict=True):
+        assert geod.inv(lon, lat, west, lat)[2] >= 2000.0 - cell_m
+        assert geod.inv(lon, lat, east, lat)[2] >= 2000.0 - cell_m
+        assert geod.inv(lon, lat, lon, south)[2] >= 2000.0 - cell_m
+        assert geod.inv(lon, lat, lon, north)[2] >= 2000.0 - cell_m
+    # ... and not much more than that (the window is not the whole raster).
+    assert (
+        geod.inv(plon.min(), plat.mean(), west, plat.mean())[2] <= 2000.0 + 5 * cell_m
+    )  # a UTM grid is turned against lon/lat
+    assert "of the 720 x 720 raster" in part.georef.notes[-1]
+    assert describe(part)["window"] == {
+        "source_size": {"rows": 720, "cols": 720},
+        "size": {"rows": w.rows, "cols": w.cols},
+        "row_off": w.row_off,
+        "col_off": w.col_off,
+        "margin_m": 2000.0,
+    }
+
+
+def test_the_default_margin_grows_with_the_points_spread():
+    from planner.terrain import MIN_WINDOW_MARGIN_M, TerrainWindow
+
+    z = _ridges(1800, 1800)
+    data = geotiff(z, crs="EPSG:4326", transform=from_origin(10.0, 0.5, 1 / 3600, 1 / 3600))
+    near = TerrainWindow(points=((10.2, 0.3), (10.21, 0.3)), above_cells=100_000)
+    far = TerrainWindow(points=((10.1, 0.3), (10.3, 0.3)), above_cells=100_000)
+    a = read_terrain(data, name="big.tif", window=near)
+    b = read_terrain(data, name="big.tif", window=far)
+    assert a.georef is not None and a.georef.window is not None
+    assert b.georef is not None and b.georef.window is not None
+    assert a.georef.window.margin_m == MIN_WINDOW_MARGIN_M  # 1.1 km apart
+    # 22.3 km apart: half of it around them.
+    assert b.georef.window.margin_m == pytest.approx(0.5 * 22_264, rel=0.01)
+    # A point from GeoJSON (lonlat_points) widens the window too.
+    wide = read_terrain(
+        data,
+        name="big.tif",
+        window=TerrainWindow(
+            points=near.points, lonlat_points=((10.2, 0.45),), above_cells=100_000
+        ),
+    )
+    assert wide.georef is not None and wide.georef.window is not None
+    assert wide.georef.window.rows > a.georef.window.rows + 400
+
+
+def test_small_rasters_are_read_whole_and_big_windows_are_still_refused():
+    from planner.errors import PointOffTerrainError
+    from planner.terrain import TerrainWindow
+
+    z = _ridges(600, 600)
+    data = geotiff(z, crs="EPSG:4326", transform=from_origin(10.0, 0.2, 1 / 3600, 1 / 3600))
+    points = ((10.05, 0.15), (10.07, 0.14))
+    # Under above_cells: the whole raster, no window.
+    whole = read_terrain(data, name="t.tif", window=TerrainWindow(points=points))
+    assert whole.georef is not None and whole.georef.window is None
+    assert whole.elevation_m.shape == (600, 600)
+    # Over max_cells without a window: refused with the ways around it.
+    with pytest.raises(TerrainTooLargeError, match="gdal_translate -projwin") as caught:
+        read_terrain(data, name="t.tif", max_cells=100_000)
+    assert caught.value.cells == 360_000
+    # The whole raster is over max_cells, but the window is not: it is read.
+    window = TerrainWindow(points=points, margin_m=500.0, above_cells=100_000)
+    part = read_terrain(data, name="t.tif", max_cells=100_000, window=window)
+    assert part.georef is not None and part.georef.window is not None
+    assert part.elevation_m.size <= 100_000
+    # A window that is still too large says so, and what to change.
+    with pytest.raises(TerrainTooLargeError, match=r"window of .* margin of 5,000 m") as caught:
+        read_terrain(
+            data,
+            name="t.tif",
+            max_cells=50_000,
+            window=TerrainWindow(points=points, margin_m=5000.0, above_cells=100_000),
+        )
+    assert caught.value.code == "terrain_too_large"
+    assert caught.value.cells < 360_000
+    # Points far outside the raster: no window to read.
+    with pytest.raises(PointOffTerrainError, match="outside the raster"):
+        read_terrain(
+            data,
+            name="t.tif",
+            window=TerrainWindow(points=((40.0, 10.0), (40.1, 10.0)), above_cells=100_000),
+        )
+    with pytest.raises(PointOffTerrainError, match="no mission point"):
+        read_terrain(data, name="t.tif", window=TerrainWindow(points=(), above_cells=100_000))

@@ -293,3 +293,83 @@ def test_demo_reports_exposure_to_seeded_observers_and_avoids_given_ones(tmp_pat
     assert "observer 1" in off.stderr
     bad = run("demo", "-o", str(tmp_path / "bad"), "-q", "--observer", "-84.3,36.6,abc")
     assert bad.returncode == 2 and bad.stderr.startswith("error [invalid_input]")
+
+
+def test_plan_reads_only_the_missions_part_of_a_large_raster(tmp_path):
+    """A 2100 x 2100 1" tile (4.4 M cells, over the window threshold) plans on a window.
+
+    The whole tile read at a 4 M-cell limit is refused up front with the ways around it.
+    """
+    import rasterio
+    from affine import Affine
+
+    rows, cols = np.indices((2100, 2100))
+    # parallel ridges 1.5 km apart, gently tilted: ridge-and-valley terrain
+    z = 300 + 60 * np.sin(2 * np.pi * cols / 50.0 + rows / 400.0) + 0.05 * rows
+    dem = tmp_path / "big.tif"
+    transform = Affine(1 / 3600, 0, -84.5, 0, -1 / 3600, 36.8)
+    profile = {"driver": "GTiff", "height": 2100, "width": 2100, "count": 1, "dtype": "int16"}
+    profile |= {"crs": "EPSG:4326", "transform": transform, "compress": "deflate"}
+    with rasterio.open(dem, "w", **profile) as ds:
+        ds.write(z.astype("int16"), 1)
+    out = tmp_path / "out"
+    points = ["--start", "-84.30,36.60", "--goal", "-84.27,36.62"]
+    plan = run("plan", str(dem), *points, "--vehicle", "ardupilot-copter", "-o", str(out), "-q")
+    assert plan.returncode == 0, plan.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert "terrain: read " in plan.stdout and "of the 2,100 x 2,100 raster" in plan.stdout
+    window = report["terrain_window"]
+    assert window["source_size"] == {"rows": 2100, "cols": 2100}
+    assert window["margin_m"] == 3000.0  # the least margin: the points are 3.5 km apart
+    size = window["size"]
+    assert size["rows"] * size["cols"] < 2100 * 2100 / 10
+    # the path lies inside the window's cells
+    path = json.loads((out / "path.geojson").read_text())
+    line = next(f for f in path["features"] if f["geometry"]["type"] == "LineString")
+    lon, lat = np.asarray(line["geometry"]["coordinates"])[:, :2].T
+    west = -84.5 + window["col_off"] / 3600
+    north = 36.8 - window["row_off"] / 3600
+    assert west <= lon.min() and lon.max() <= west + size["cols"] / 3600
+    assert north - size["rows"] / 3600 <= lat.min() and lat.max() <= north
+    # the whole raster at the service's limit: refused before any pixel is read
+    whole = run(
+        "plan", str(dem), *points, "--vehicle", "ardupilot-copter", "-o", str(tmp_path / "w"),
+        "--whole-raster", "--max-cells", "4000000", "-q",
+    )  # fmt: skip
+    assert whole.returncode == 2
+    assert whole.stderr.startswith("error [terrain_too_large]")
+    assert "gdal_translate -projwin" in whole.stderr
+    bad = run("plan", str(dem), *points, "--window-margin-m", "-5", "-o", str(tmp_path / "b"), "-q")
+    assert bad.returncode == 2 and bad.stderr.startswith("error [invalid_input]")
+
+
+def test_the_window_covers_observers_from_the_command_line_and_from_geojson(tmp_path):
+    import argparse
+
+    from service.cli.plan import plan_window
+
+    observers = tmp_path / "observers.geojson"
+    features = [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [-84.1, 36.7, 2.0]}},
+        {"type": "Feature", "geometry": {"type": "MultiPoint", "coordinates": [[-84.0, 36.5]]}},
+        {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 0]]]}},
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": "junk"}},
+        {"type": "Feature", "geometry": None},
+    ]
+    observers.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    args = argparse.Namespace(
+        whole_raster=False,
+        window_margin_m=500.0,
+        start="-84.3,36.6",
+        goal="-84.2,36.62",
+        observer=["-84.25,36.65,10,5000", "not a point"],
+        observers=str(observers),
+        points_crs="lonlat",
+    )
+    window = plan_window(args)
+    assert window is not None
+    assert window.points == ((-84.3, 36.6), (-84.2, 36.62), (-84.25, 36.65))
+    assert window.lonlat_points == ((-84.1, 36.7), (-84.0, 36.5))
+    assert window.crs == "EPSG:4326" and window.margin_m == 500.0
+    assert plan_window(argparse.Namespace(**{**vars(args), "points_crs": "terrain"})).crs is None
+    assert plan_window(argparse.Namespace(**{**vars(args), "whole_raster": True})) is None

@@ -100,6 +100,19 @@ def test_raster_too_large_from_its_header(tmp_path, client_for) -> None:
     problem = response.json()
     assert problem["code"] == "terrain_too_large"
     assert "2,000,000" in problem["detail"]
+    # A 1" SRTM tile at the default limit: refused at once, naming the limit and the ways
+    # around it (a crop, the server's setting, the CLI's window), never planned for minutes.
+    (tmp_path / "default").mkdir()
+    client = client_for(make_settings(tmp_path / "default"))
+    srtm_1s = tif_header_only(3601, 3601)
+    response = client.post("/v1/tiles", content=srtm_1s, params={"name": "N36W085.tif"})
+    assert response.status_code == 422
+    problem = response.json()
+    assert problem["code"] == "terrain_too_large"
+    assert "12,967,201 cells, more than the limit of 4,000,000" in problem["detail"]
+    assert "gdal_translate -projwin" in problem["detail"]
+    assert "RIDGEVALLEY_MAX_DEM_CELLS" in problem["detail"]
+    assert "`ridgevalley plan` reads only the part" in problem["detail"]
 
 
 def test_garbage_is_a_problem_not_a_crash(client: TestClient) -> None:
