@@ -67,13 +67,7 @@ def plan_report(path: PlannedPath, model: TerrainModel, request: PlanRequest) ->
     )
     part = model.mesh.georef.window if model.mesh.georef is not None else None
     if part is not None:
-        report["terrain_window"] = {
-            "source_size": {"rows": part.source_rows, "cols": part.source_cols},
-            "size": {"rows": part.rows, "cols": part.cols},
-            "row_off": part.row_off,
-            "col_off": part.col_off,
-            "margin_m": round(part.margin_m, 1),
-        }
+        report["terrain_window"] = part.as_json()
     return report
 
 

@@ -838,14 +838,7 @@ def describe(terrain: Terrain | Mesh) -> dict[str, Any]:
         "window": None,
     }
     if georef is not None and georef.window is not None:
-        part = georef.window
-        out["window"] = {
-            "source_size": {"rows": part.source_rows, "cols": part.source_cols},
-            "size": {"rows": part.rows, "cols": part.cols},
-            "row_off": part.row_off,
-            "col_off": part.col_off,
-            "margin_m": round(part.margin_m, 1),
-        }
+        out["window"] = georef.window.as_json()
     if georef is not None and georef.bounds_lonlat is not None:
         west, south, east, north = georef.bounds_lonlat
         out["bounds_lonlat"] = {

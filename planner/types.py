@@ -145,6 +145,16 @@ class RasterWindow:
     cols: int
     margin_m: float
 
+    def as_json(self) -> dict[str, Any]:
+        """Return the window as reports give it: ``source_size``, ``size``, offsets, margin."""
+        return {
+            "source_size": {"rows": self.source_rows, "cols": self.source_cols},
+            "size": {"rows": self.rows, "cols": self.cols},
+            "row_off": self.row_off,
+            "col_off": self.col_off,
+            "margin_m": round(self.margin_m, 1),
+        }
+
     @property
     def summary(self) -> str:
         """Which cells were read and why, for humans."""
