@@ -68,12 +68,14 @@ class TerrainTooLargeError(InvalidTerrainError):
 
     code = "terrain_too_large"
 
-    def __init__(self, cells: int, max_cells: int, *, advice: str = "") -> None:
-        message = f"raster has {cells:,} cells, more than the limit of {max_cells:,}"
+    def __init__(self, cells: int, max_cells: int, *, advice: str = "", mesh: bool = False) -> None:
+        what = "mesh has {:,} vertices" if mesh else "raster has {:,} cells"
+        message = f"{what.format(cells)}, more than the limit of {max_cells:,}"
         super().__init__(f"{message}; {advice}" if advice else message)
         self.cells = cells
         self.max_cells = max_cells
         self.advice = advice
+        self.mesh = mesh
 
 
 class PointOffTerrainError(InvalidInputError):

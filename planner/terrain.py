@@ -71,28 +71,35 @@ class TerrainWindow:
 
     A 1" SRTM tile (3601 x 3601, 13 M cells) covers about 110 x 110 km; a mission
     between two points a few kilometres apart needs a small part of it, and planning the
-    whole tile would take minutes and gigabytes. The window is the bounding box of the
-    points grown by `margin_m` on every side, clipped to the raster.
+    whole tile would take minutes and gigabytes. The window is the smallest block of
+    cells that holds the start and goal with `margin_m` around them on every side, and
+    the observers (the terrain between them and the route decides what they see), plus
+    one cell, clipped to the raster.
 
     Attributes
     ----------
     points : tuple of (x, y)
-        The mission's points (start, goal, observers) in `crs`.
+        Start and goal (any points the route must reach) in `crs`; the margin is kept
+        around them.
     crs : str or None
-        CRS of `points`: ``"EPSG:4326"`` (lon, lat degrees; the default), any CRS
-        :func:`planner.geo.parse_crs` reads, or None for the raster's own CRS.
-    lonlat_points : tuple of (lon, lat)
-        More points in WGS84 degrees (e.g. observers read from GeoJSON).
+        CRS of `points` and `observers`: ``"EPSG:4326"`` (lon, lat degrees; the
+        default), any CRS :func:`planner.geo.parse_crs` reads, or None for the raster's
+        own CRS.
+    observers : tuple of (x, y)
+        Observers in `crs`: inside the window, without a margin of their own.
+    lonlat_observers : tuple of (lon, lat)
+        More observers in WGS84 degrees (e.g. read from GeoJSON).
     margin_m : float or None
-        Distance kept around the points, metres; None: half the largest distance
-        between them, at least :data:`MIN_WINDOW_MARGIN_M`, so a route may bow out.
+        Distance kept around `points`, metres; None: half the distance between them, at
+        least :data:`MIN_WINDOW_MARGIN_M`, so a route may bow out.
     above_cells : int
         Only rasters with more cells than this are windowed; smaller ones are read whole.
     """
 
     points: tuple[tuple[float, float], ...] = ()
     crs: str | None = "EPSG:4326"
-    lonlat_points: tuple[tuple[float, float], ...] = ()
+    observers: tuple[tuple[float, float], ...] = ()
+    lonlat_observers: tuple[tuple[float, float], ...] = ()
     margin_m: float | None = None
     above_cells: int = DEFAULT_WINDOW_CELLS
 
@@ -230,6 +237,7 @@ def _read_raster(
                 if window is not None and cells > window.above_cells:
                     part = _window_cells(ds, source_crs, window)
                     cells = part.rows * part.cols
+                    label = f"the part of {label} around the mission's points"
                 if cells > max_cells:
                     raise TerrainTooLargeError(
                         cells,
@@ -301,33 +309,21 @@ def _window_advice(part: RasterWindow) -> str:
 
 
 def _window_cells(ds: Any, source_crs: CRS, window: TerrainWindow) -> RasterWindow:
-    """Return the cells of `ds` within the window's margin around its points (two or more).
+    """Return the cells of `ds` that the window asks for (see :class:`TerrainWindow`).
 
-    The margin is applied on the ellipsoid (geodesic offsets north, south, east and west
-    of every point); the lon/lat box that holds them goes to the raster's CRS through
-    rasterio's densified bounds transform, so a box in UTM or a polar CRS is not cut short.
+    The margin is laid off on the ellipsoid (16 geodesic offsets round each of start and
+    goal); those offsets, the points and the observers go to the raster's CRS and then to
+    pixels through the inverse geotransform, so a projected, rotated or south-up raster,
+    or one across the antimeridian, gets the cells that hold them.
     """
-    import rasterio.warp
-    import rasterio.windows
-    from pyproj import Geod
+    from pyproj import Geod, Transformer
 
-    lon_parts: list[FloatArray] = []
-    lat_parts: list[FloatArray] = []
-    if window.points:
-        pts = np.asarray(window.points, dtype=np.float64).reshape(-1, 2)
-        points_crs = source_crs if window.crs is None else parse_crs(window.crs)
-        lon, lat = lonlat_of(points_crs, pts[:, 0], pts[:, 1])
-        lon_parts.append(lon)
-        lat_parts.append(lat)
-    if window.lonlat_points:
-        extra = np.asarray(window.lonlat_points, dtype=np.float64).reshape(-1, 2)
-        lon_parts.append(extra[:, 0])
-        lat_parts.append(extra[:, 1])
-    lon = np.concatenate(lon_parts) if lon_parts else np.empty(0)
-    lat = np.concatenate(lat_parts) if lat_parts else np.empty(0)
-    ok = np.isfinite(lon) & np.isfinite(lat) & (np.abs(lat) <= 90)
-    lon, lat = lon[ok], lat[ok]
-    if len(lon) == 0:
+    points_crs = source_crs if window.crs is None else parse_crs(window.crs)
+    lon, lat = _lonlat_points(window.points, points_crs)
+    seen_lon, seen_lat = _lonlat_points(window.observers, points_crs)
+    extra = np.asarray(window.lonlat_observers, dtype=np.float64).reshape(-1, 2)
+    seen_lon, seen_lat = np.append(seen_lon, extra[:, 0]), np.append(seen_lat, extra[:, 1])
+    if len(lon) + len(seen_lon) == 0:
         raise PointOffTerrainError(
             "no mission point (start, goal or observer)",
             where="on the Earth, so the part of the raster to read is unknown",
@@ -336,27 +332,37 @@ def _window_cells(ds: Any, source_crs: CRS, window: TerrainWindow) -> RasterWind
     margin = window.margin_m
     if margin is None:
         i, j = np.triu_indices(len(lon), k=1)
-        spread = geod.inv(lon[i], lat[i], lon[j], lat[j])[2] if len(i) else np.zeros(1)
-        margin = max(MIN_WINDOW_MARGIN_M, 0.5 * float(np.max(spread)))
+        spread = float(np.max(geod.inv(lon[i], lat[i], lon[j], lat[j])[2])) if len(i) else 0.0
+        margin = max(MIN_WINDOW_MARGIN_M, 0.5 * spread)
     n = len(lon)
-    az = np.tile([0.0, 90.0, 180.0, 270.0], n)
     far_lon, far_lat, _ = geod.fwd(
-        np.repeat(lon, 4), np.repeat(np.clip(lat, -89.9, 89.9), 4), az, np.full(4 * n, margin)
+        np.repeat(lon, 16),
+        np.repeat(np.clip(lat, -89.9, 89.9), 16),
+        np.tile(np.arange(16) * 22.5, n),
+        np.full(16 * n, margin),
     )
-    far_lon = np.asarray(far_lon)
-    # Geodesic offsets wrap at the antimeridian; unwrap them next to their point.
-    far_lon = np.repeat(lon, 4) + (far_lon - np.repeat(lon, 4) + 180.0) % 360.0 - 180.0
-    west, east = float(far_lon.min()), float(far_lon.max())
-    south, north = float(np.min(far_lat)), float(np.max(far_lat))
-    dst = rasterio.crs.CRS.from_wkt(source_crs.to_wkt())
-    left, bottom, right, top = rasterio.warp.transform_bounds(
-        "EPSG:4326", dst, west, south, east, north, densify_pts=21
-    )
-    box = rasterio.windows.from_bounds(left, bottom, right, top, transform=ds.transform)
-    col0 = max(0, int(np.floor(box.col_off)))
-    row0 = max(0, int(np.floor(box.row_off)))
-    col1 = min(ds.width, int(np.ceil(box.col_off + box.width)))
-    row1 = min(ds.height, int(np.ceil(box.row_off + box.height)))
+    all_lon = np.concatenate([lon, np.asarray(far_lon), seen_lon])
+    all_lat = np.concatenate([lat, np.asarray(far_lat), seen_lat])
+    dst = Transformer.from_crs("EPSG:4326", source_crs, always_xy=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # inf for points the CRS cannot hold
+        x, y = (np.asarray(v, dtype=np.float64) for v in dst.transform(all_lon, all_lat))
+    if source_crs.is_geographic:  # longitudes next to the raster's own (it may pass 180)
+        centre = float(_apply(ds.transform, np.array(ds.width / 2), np.array(ds.height / 2))[0])
+        x = centre + (x - centre + 180.0) % 360.0 - 180.0
+    cols, rows = _apply(~ds.transform, x, y)
+    ok = np.isfinite(cols) & np.isfinite(rows)
+    if not ok.any():
+        raise PointOffTerrainError(
+            "the mission's points", where=f"outside the raster's CRS ({crs_label(source_crs)})"
+        )
+    cols, rows = cols[ok], rows[ok]
+    # cells floor(min) .. floor(max), one more on each side: a point in a border cell
+    # stays inside the mesh of the cell centres
+    col0 = max(0, int(np.floor(cols.min())) - 1)
+    row0 = max(0, int(np.floor(rows.min())) - 1)
+    col1 = min(ds.width, int(np.floor(cols.max())) + 2)
+    row1 = min(ds.height, int(np.floor(rows.max())) + 2)
     if col1 - col0 < 2 or row1 - row0 < 2:
         raise PointOffTerrainError(
             f"the mission's points and {margin:,.0f} m around them", where="outside the raster"
@@ -370,6 +376,16 @@ def _window_cells(ds: Any, source_crs: CRS, window: TerrainWindow) -> RasterWind
         cols=col1 - col0,
         margin_m=float(margin),
     )
+
+
+def _lonlat_points(
+    points: tuple[tuple[float, float], ...], crs: CRS
+) -> tuple[FloatArray, FloatArray]:
+    """Return the finite (lon, lat) of `points` given in `crs`, degrees."""
+    xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    lon, lat = lonlat_of(crs, xy[:, 0], xy[:, 1])
+    ok = np.isfinite(lon) & np.isfinite(lat) & (np.abs(lat) <= 90)
+    return lon[ok], lat[ok]
 
 
 def _apply(transform: Any, cols: FloatArray, rows: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -609,7 +625,7 @@ def _read_mesh(
     header_crs = _ply_header_crs(data) if suffix == ".ply" else None
     declared = _ply_vertex_count(data) if suffix == ".ply" else None
     if declared is not None and declared > max_cells:
-        raise TerrainTooLargeError(declared, max_cells, advice=_MESH_ADVICE)
+        raise TerrainTooLargeError(declared, max_cells, advice=_MESH_ADVICE, mesh=True)
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=suffix[1:], process=False, force="mesh")
         if not isinstance(loaded, trimesh.Trimesh):
@@ -625,7 +641,7 @@ def _read_mesh(
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
         raise CorruptFileError(f"{label} has no triangles")
     if len(vertices) > max_cells:
-        raise TerrainTooLargeError(len(vertices), max_cells, advice=_MESH_ADVICE)
+        raise TerrainTooLargeError(len(vertices), max_cells, advice=_MESH_ADVICE, mesh=True)
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise CorruptFileError(f"{label} has faces that point at vertices that do not exist")
     if not np.isfinite(vertices).all():

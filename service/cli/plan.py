@@ -122,6 +122,15 @@ def read_no_go(path: Path, terrain: Terrain | Mesh) -> tuple[np.ndarray, ...]:
 
 def parse_observer(text: str, terrain: Terrain | Mesh, points_crs: str, index: int) -> Observer:
     """Parse ``--observer X,Y[,EYE_M[,RANGE_M]]`` (position as --start) into an Observer."""
+    values = observer_values(text)
+    xy = to_local(terrain, (values[0], values[1]), points_crs)
+    eye = values[2] if len(values) > 2 else ExposureParams().random_eye_m
+    reach = values[3] if len(values) > 3 else None
+    return _observer(xy, eye, reach, f"observer {index}", f"--observer {text}")
+
+
+def observer_values(text: str) -> list[float]:
+    """Return the 2 to 4 finite numbers of ``--observer X,Y[,EYE_M[,RANGE_M]]``."""
     parts = text.replace(" ", "").split(",")
     if not 2 <= len(parts) <= 4:
         raise PlanInputError(
@@ -133,10 +142,7 @@ def parse_observer(text: str, terrain: Terrain | Mesh, points_crs: str, index: i
         raise PlanInputError(f"--observer: {text!r} is not numbers") from None
     if not all(np.isfinite(values)):
         raise PlanInputError(f"--observer: values must be finite, got {text!r}")
-    xy = to_local(terrain, (values[0], values[1]), points_crs)
-    eye = values[2] if len(values) > 2 else ExposureParams().random_eye_m
-    reach = values[3] if len(values) > 3 else None
-    return _observer(xy, eye, reach, f"observer {index}", f"--observer {text}")
+    return values
 
 
 def _observer(
@@ -344,43 +350,45 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def plan_window(args: argparse.Namespace) -> TerrainWindow | None:
-    """Return the part of a large raster to read: around start, goal and observers.
+    """Return the part of a large raster to read: around start and goal, with observers.
 
-    None with ``--whole-raster``. Malformed points are left out here; they get their own
-    error once the terrain is read.
+    None with ``--whole-raster``. Rasters over 4 M cells, or over ``--max-cells`` when
+    it is lower, are windowed; any raster is when ``--window-margin-m`` is given.
+    Malformed points are refused here (``invalid_input``), before anything is read.
     """
     if args.whole_raster:
         return None
     if args.window_margin_m is not None and not args.window_margin_m >= 0:
         raise PlanInputError(f"--window-margin-m must be 0 or more, got {args.window_margin_m}")
-    texts = [args.start, args.goal, *(args.observer or [])]
-    points = []
-    for text in texts:
-        try:
-            points.append(parse_point(",".join(text.split(",")[:2])))
-        except PlanInputError:
-            continue
-    lonlat: list[tuple[float, float]] = []
-    if args.observers:
-        lonlat = _geojson_points(Path(args.observers))
+    ends = (parse_point(args.start), parse_point(args.goal))
+    observers = tuple(
+        (values[0], values[1]) for values in map(observer_values, args.observer or [])
+    )
+    lonlat = _geojson_points(Path(args.observers)) if args.observers else []
     crs = {"lonlat": "EPSG:4326", "terrain": None}.get(args.points_crs, args.points_crs)
+    above = 0 if args.window_margin_m is not None else min(DEFAULT_WINDOW_CELLS, args.max_cells)
     return TerrainWindow(
-        points=tuple(points),
+        points=ends,
         crs=crs,
-        lonlat_points=tuple(lonlat),
+        observers=observers,
+        lonlat_observers=tuple(lonlat),
         margin_m=args.window_margin_m,
+        above_cells=above,
     )
 
 
 def _geojson_points(path: Path) -> list[tuple[float, float]]:
-    """Return the (lon, lat) of every Point and MultiPoint in a GeoJSON file."""
+    """Return the (lon, lat) of every Point and MultiPoint in a GeoJSON file.
+
+    Anything else is skipped: :func:`read_observers` says what is wrong with the file.
+    """
     try:
         document = json.loads(read_bytes(path))
-    except json.JSONDecodeError:
-        return []  # read_observers says what is wrong with it
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return []
     features = document.get("features", [document]) if isinstance(document, dict) else []
     out: list[tuple[float, float]] = []
-    for feature in features:
+    for feature in features if isinstance(features, list) else []:
         geometry = feature.get("geometry", feature) if isinstance(feature, dict) else None
         if not isinstance(geometry, dict):
             continue
@@ -720,9 +728,10 @@ def register(subparsers: Any, add_terrain_options: Any) -> None:
         "--window-margin-m",
         type=float,
         default=None,
-        help=f"a raster over {DEFAULT_WINDOW_CELLS:,} cells is read only around start, goal "
-        "and observers, this far beyond them, metres (default: half their spread, at "
-        f"least {MIN_WINDOW_MARGIN_M:,.0f})",
+        help=f"a raster over {DEFAULT_WINDOW_CELLS:,} cells (or over --max-cells) is read "
+        "only around the mission: start and goal with this margin, metres (default: half "
+        f"their distance, at least {MIN_WINDOW_MARGIN_M:,.0f}), and the observers; given, "
+        "any raster is windowed",
     )
     plan.add_argument(
         "--whole-raster",

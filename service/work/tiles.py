@@ -124,11 +124,13 @@ def describe_bytes(
     except TerrainTooLargeError as exc:
         # The service plans whole tiles (their stages are cached for every plan on them);
         # the operator's ways around are a crop, the server's limit, or the CLI's window.
-        advice = (
-            f"{exc.advice} (RIDGEVALLEY_MAX_DEM_CELLS on this server); `ridgevalley plan` "
-            "reads only the part of a large raster around the mission's points"
-        )
-        raise TerrainTooLargeError(exc.cells, exc.max_cells, advice=advice) from None
+        advice = f"{exc.advice} (RIDGEVALLEY_MAX_DEM_CELLS on this server)"
+        if not exc.mesh:
+            advice += (
+                "; `ridgevalley plan` reads only the part of a large raster around the "
+                "mission's points"
+            )
+        raise TerrainTooLargeError(exc.cells, exc.max_cells, advice=advice, mesh=exc.mesh) from None
     if terrain.georef is None:
         raise MissingCRSError("the terrain has no georeference; give crs")
     metadata = describe(terrain)

@@ -494,6 +494,13 @@ def _cells_lonlat(terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
             ((10.05, 0.15), (10.07, 0.14)),
             "EPSG:4326",
         ),
+        # 30 m UTM cells, points in lon/lat.
+        (
+            "EPSG:32611",
+            from_origin(380_000, 3_800_000, 30.0, 30.0),
+            ((-118.2165, 34.2631), (-118.1891, 34.2454)),
+            "EPSG:4326",
+        ),
         # 30 m UTM cells, points in the raster's own CRS.
         (
             "EPSG:32611",
@@ -543,7 +550,7 @@ def test_a_window_holds_exactly_the_raster_cells_around_the_points(
         plon, plat = lonlat_of(parse_crs(crs), *np.asarray(points).T)
     else:
         plon, plat = np.asarray(points).T
-    cell_m = 31.0
+    cell_m = 15.5  # half a cell: the window may round the margin by no more
     for lon, lat in zip(plon, plat, strict=True):
         assert geod.inv(lon, lat, west, lat)[2] >= 2000.0 - cell_m
         assert geod.inv(lon, lat, east, lat)[2] >= 2000.0 - cell_m
@@ -577,16 +584,17 @@ def test_the_default_margin_grows_with_the_points_spread():
     assert a.georef.window.margin_m == MIN_WINDOW_MARGIN_M  # 1.1 km apart
     # 22.3 km apart: half of it around them.
     assert b.georef.window.margin_m == pytest.approx(0.5 * 22_264, rel=0.01)
-    # A point from GeoJSON (lonlat_points) widens the window too.
+    # An observer (here from GeoJSON) widens the window to hold it, the margin kept.
     wide = read_terrain(
         data,
         name="big.tif",
         window=TerrainWindow(
-            points=near.points, lonlat_points=((10.2, 0.45),), above_cells=100_000
+            points=near.points, lonlat_observers=((10.2, 0.45),), above_cells=100_000
         ),
     )
     assert wide.georef is not None and wide.georef.window is not None
     assert wide.georef.window.rows > a.georef.window.rows + 400
+    assert wide.georef.window.margin_m == MIN_WINDOW_MARGIN_M
 
 
 def test_small_rasters_are_read_whole_and_big_windows_are_still_refused():
@@ -628,3 +636,86 @@ def test_small_rasters_are_read_whole_and_big_windows_are_still_refused():
         )
     with pytest.raises(PointOffTerrainError, match="no mission point"):
         read_terrain(data, name="t.tif", window=TerrainWindow(points=(), above_cells=100_000))
+
+
+def _nearest(terrain: Terrain, lon: float, lat: float) -> tuple[float, float, float]:
+    """Return (lon, lat, height) of the cell centre nearest to (lon, lat)."""
+    lons, lats = _cells_lonlat(terrain)
+    k = int(np.argmin((lons - lon) ** 2 + (lats - lat) ** 2))
+    return float(lons.flat[k]), float(lats.flat[k]), float(terrain.elevation_m.flat[k])
+
+
+@pytest.mark.parametrize(
+    ("name", "transform", "flip", "points"),
+    [
+        # rows from south to north
+        (
+            "south-up",
+            Affine(1 / 3600, 0, 10.0, 0, 1 / 3600, 0.0),
+            True,
+            ((10.0503, 0.1502), (10.0701, 0.1404)),
+        ),
+        # a tile across the antimeridian (longitudes 179.9 to 180.1), points either side
+        (
+            "antimeridian",
+            from_origin(179.9, 0.2, 1 / 3600, 1 / 3600),
+            False,
+            ((179.9803, 0.1002), (-179.9799, 0.1204)),
+        ),
+    ],
+)
+def test_windows_of_south_up_rasters_and_across_the_antimeridian(name, transform, flip, points):
+    from planner.terrain import TerrainWindow
+
+    z = _ridges(720, 720)
+    data = geotiff(z[::-1].copy() if flip else z, crs="EPSG:4326", transform=transform)
+    whole = read_terrain(data, name=f"{name}.tif")
+    part = read_terrain(
+        data,
+        name=f"{name}.tif",
+        window=TerrainWindow(points=points, margin_m=1000.0, above_cells=100_000),
+    )
+    assert isinstance(whole, Terrain) and isinstance(part, Terrain)
+    assert part.georef is not None and part.georef.window is not None
+    assert part.elevation_m.size < whole.elevation_m.size / 5
+    for lon, lat in points:  # the same cell, with the same height, under each point
+        here, there = _nearest(part, lon, lat), _nearest(whole, lon, lat)
+        assert here == pytest.approx(there, abs=1e-9)
+        assert abs((here[0] - lon + 180) % 360 - 180) < 1 / 7200 + 1e-9
+        assert abs(here[1] - lat) < 1 / 7200 + 1e-9
+
+
+def test_a_window_without_margin_still_holds_its_points():
+    """Margin 0, two points on one row: the window keeps a cell round them, so both lie
+    inside the mesh of its cell centres."""
+    from planner.terrain import TerrainWindow
+
+    z = _ridges(300, 300)
+    data = geotiff(z, crs="EPSG:4326", transform=from_origin(10.0, 0.1, 1 / 3600, 1 / 3600))
+    # the outer half of a cell, and the same row
+    points = ((10.0 + 100.9 / 3600, 0.1 - 50.9 / 3600), (10.0 + 150.1 / 3600, 0.1 - 50.9 / 3600))
+    part = read_terrain(
+        data, name="t.tif", window=TerrainWindow(points=points, margin_m=0.0, above_cells=10_000)
+    )
+    assert isinstance(part, Terrain) and part.georef is not None
+    w = part.georef.window
+    assert w is not None and w.rows >= 3
+    lons, lats = _cells_lonlat(part)
+    for lon, lat in points:
+        assert lons.min() < lon < lons.max() and lats.min() < lat < lats.max()
+
+
+def test_a_window_with_no_data_says_it_is_the_window():
+    from planner.errors import NoDataError
+    from planner.terrain import TerrainWindow
+
+    z = _ridges(300, 300)
+    z[:, :150] = -32768  # the sea, west
+    data = geotiff(
+        z, crs="EPSG:4326", transform=from_origin(10.0, 0.1, 1 / 3600, 1 / 3600), nodata=-32768
+    )
+    window = TerrainWindow(
+        points=((10.01, 0.05), (10.02, 0.05)), margin_m=300.0, above_cells=10_000
+    )
+    with pytest.raises(NoDataError, match=r"the part of t\.tif around the mission's points"):
+        read_terrain(data, name="t.tif", window=window)

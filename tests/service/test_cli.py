@@ -346,7 +346,7 @@ def test_plan_reads_only_the_missions_part_of_a_large_raster(tmp_path):
 def test_the_window_covers_observers_from_the_command_line_and_from_geojson(tmp_path):
     import argparse
 
-    from service.cli.plan import plan_window
+    from service.cli.plan import PlanInputError, plan_window
 
     observers = tmp_path / "observers.geojson"
     features = [
@@ -362,14 +362,31 @@ def test_the_window_covers_observers_from_the_command_line_and_from_geojson(tmp_
         window_margin_m=500.0,
         start="-84.3,36.6",
         goal="-84.2,36.62",
-        observer=["-84.25,36.65,10,5000", "not a point"],
+        observer=["-84.25,36.65,10,5000"],
         observers=str(observers),
         points_crs="lonlat",
+        max_cells=25_000_000,
     )
     window = plan_window(args)
     assert window is not None
-    assert window.points == ((-84.3, 36.6), (-84.2, 36.62), (-84.25, 36.65))
-    assert window.lonlat_points == ((-84.1, 36.7), (-84.0, 36.5))
+    assert window.points == ((-84.3, 36.6), (-84.2, 36.62))
+    assert window.observers == ((-84.25, 36.65),)
+    assert window.lonlat_observers == ((-84.1, 36.7), (-84.0, 36.5))
     assert window.crs == "EPSG:4326" and window.margin_m == 500.0
+    assert window.above_cells == 0  # a margin given: any raster is windowed
+    default = plan_window(argparse.Namespace(**{**vars(args), "window_margin_m": None}))
+    assert default is not None and default.above_cells == 4_000_000
+    low = plan_window(
+        argparse.Namespace(**{**vars(args), "window_margin_m": None, "max_cells": 10**6})
+    )
+    assert low is not None and low.above_cells == 10**6  # a window rather than a refusal
+    # malformed points are refused before any terrain is read, whatever its size
+    for bad in ({"observer": ["not a point"]}, {"start": "84.3"}):
+        with pytest.raises(PlanInputError):
+            plan_window(argparse.Namespace(**{**vars(args), **bad}))
+    junk = tmp_path / "junk.geojson"
+    for text in ('{"features": null}', '{"features": 3}', "[1, 2]", "{"):
+        junk.write_text(text)
+        assert plan_window(argparse.Namespace(**{**vars(args), "observers": str(junk)})) is not None
     assert plan_window(argparse.Namespace(**{**vars(args), "points_crs": "terrain"})).crs is None
     assert plan_window(argparse.Namespace(**{**vars(args), "whole_raster": True})) is None

@@ -113,6 +113,15 @@ def test_raster_too_large_from_its_header(tmp_path, client_for) -> None:
     assert "gdal_translate -projwin" in problem["detail"]
     assert "RIDGEVALLEY_MAX_DEM_CELLS" in problem["detail"]
     assert "`ridgevalley plan` reads only the part" in problem["detail"]
+    # A mesh is counted in vertices, and no raster window helps it.
+    ply = b"ply\nformat ascii 1.0\nelement vertex 5000000\nproperty float x\nproperty float y\n"
+    ply += b"property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+    response = client.post("/v1/tiles", content=ply, params={"name": "big.ply"})
+    assert response.status_code == 422, response.text
+    problem = response.json()
+    assert problem["code"] == "terrain_too_large"
+    assert "mesh has 5,000,000 vertices" in problem["detail"]
+    assert "decimate" in problem["detail"] and "ridgevalley plan" not in problem["detail"]
 
 
 def test_garbage_is_a_problem_not_a_crash(client: TestClient) -> None:
