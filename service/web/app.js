@@ -264,6 +264,7 @@
   async function selectTile(id) {
     const token = ++state.loadToken;
     state.tile = state.tiles.find((t) => t.id === id) || null;
+    setURL(state.tile && state.tile.id, null);
     Object.assign(state, { image: null, bounds: null, lines: null, lineCount: 0, start: null,
                            goal: null, path: null, pathWorld: null, plan: null,
                            observers: [], exposedWorld: null });
@@ -448,26 +449,86 @@
       const response = await api("/v1/plans", {
         method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
       });
-      let current = await response.json();
-      while (current.status === "queued" || current.status === "running") {
-        showProgress(current);
-        await new Promise((r) => setTimeout(r, 500));
-        current = await (await api(`/v1/plans/${current.id}`)).json();
-      }
-      showProgress(current);
-      state.plan = current;
-      if (current.status === "done") {
-        showResult(current);
-        document.body.dataset.state = "done";
-        say("Planned.", "ok");
-      } else {
-        document.body.dataset.state = "failed";
-        const err = current.error || { code: "failed", detail: "" };
-        say(`The plan failed: ${err.detail} (${err.code})`, "error");
-      }
+      const current = await response.json();
+      setURL(state.tile.id, current.id);
+      await follow(current);
     } catch (e) {
       document.body.dataset.state = "failed";
       say("Planning failed: " + e.message, "error");
+    }
+    updatePoints();
+  }
+
+  // Poll a plan until it ends, showing its progress, then its result or its error.
+  async function follow(plan) {
+    let current = plan;
+    const tile = state.loadToken;
+    while (current.status === "queued" || current.status === "running") {
+      showProgress(current);
+      await new Promise((r) => setTimeout(r, 500));
+      current = await (await api(`/v1/plans/${current.id}`)).json();
+    }
+    if (tile !== state.loadToken) return;  // another tile was chosen meanwhile
+    showProgress(current);
+    state.plan = current;
+    if (current.status === "done") {
+      showResult(current);
+      document.body.dataset.state = "done";
+      say("Planned.", "ok");
+    } else {
+      document.body.dataset.state = "failed";
+      const err = current.error || { code: "failed", detail: "" };
+      say(`The plan failed: ${err.detail} (${err.code})`, "error");
+    }
+  }
+
+  // -- the URL keeps the tile and the plan: a reload or a shared link returns to them --
+
+  function setURL(tileId, planId) {
+    const params = new URLSearchParams();
+    if (tileId) params.set("tile", tileId);
+    if (planId) params.set("plan", planId);
+    const query = params.toString();
+    history.replaceState(null, "", location.pathname + (query ? "?" + query : ""));
+  }
+
+  // Show a stored plan of the selected tile: its points, options and result (or follow it).
+  async function restorePlan(planId) {
+    let current;
+    try {
+      current = await (await api(`/v1/plans/${encodeURIComponent(planId)}`)).json();
+    } catch (e) {
+      say(`Plan ${planId} is not available: ${e.message}`, "error");
+      return;
+    }
+    const request = current.request;
+    if (!state.tile || request.tile_id !== state.tile.id) {
+      say(`Plan ${planId} was made on another tile.`, "error");
+      return;
+    }
+    if (request.coordinates === "lonlat") {  // other frames: the path alone is shown
+      state.start = request.start;
+      state.goal = request.goal;
+      state.observers = (request.observers || []).map((o) => (
+        { lonlat: [o.lon, o.lat], eye_m: o.eye_m, range_m: o.range_m ?? null }));
+      renderObservers();
+    }
+    const tactic = document.querySelector(`input[name=tactic][value="${request.tactic}"]`);
+    if (tactic) tactic.checked = true;
+    if (request.profile && state.profiles[request.profile]) {
+      $("profile").value = request.profile;
+      syncObjective();
+      if (!$("objective").disabled) $("objective").value = request.objective;
+    }
+    setURL(state.tile.id, current.id);
+    document.body.dataset.state = "planning";
+    $("progress").hidden = false;
+    updatePoints();
+    try {
+      await follow(current);
+    } catch (e) {
+      document.body.dataset.state = "failed";
+      say("Could not follow the plan: " + e.message, "error");
     }
     updatePoints();
   }
@@ -718,7 +779,8 @@
   });
   $("plan-button").addEventListener("click", plan);
   $("token").addEventListener("change", () => {
-    localStorage.setItem("ridgevalley-token", $("token").value);
+    // kept for this browser tab's session only, never on disk past it
+    sessionStorage.setItem("ridgevalley-token", $("token").value);
     loadTiles().catch((e) => say(e.message, "error"));
   });
 
@@ -771,7 +833,8 @@
       const config = await (await fetch("/ui/config.json")).json();
       state.auth = config.auth;
       $("token-section").hidden = config.auth !== "token";
-      $("token").value = localStorage.getItem("ridgevalley-token") || "";
+      localStorage.removeItem("ridgevalley-token");  // where earlier versions kept it
+      $("token").value = sessionStorage.getItem("ridgevalley-token") || "";
       const select = $("profile");
       state.profiles = Object.fromEntries(config.profiles.map((p) => [p.name, p]));
       select.addEventListener("change", syncObjective);
@@ -793,10 +856,17 @@
       $("health").textContent = `service ${health.version} · algorithm ${health.algorithm_version} · ` +
         `${health.workers} workers` + (health.auth === "open" ? " · open development mode" : "");
     } catch (e) { /* health is informative only */ }
+    const wanted = new URLSearchParams(location.search);
     try {
-      await loadTiles();
+      await loadTiles(wanted.get("tile"));
     } catch (e) {
       say(e.status === 401 ? "Enter your operator token." : "Could not list tiles: " + e.message, "error");
+      return;
+    }
+    if (wanted.get("tile") && !state.tile) {
+      say(`Tile ${wanted.get("tile")} is not on this server (deleted?): choose another.`, "error");
+    } else if (wanted.get("plan") && state.tile) {
+      await restorePlan(wanted.get("plan"));
     }
   }
 

@@ -267,6 +267,32 @@ def test_plan_a_mission_through_the_page(
     page.screenshot(path=str(shot))
     if SCREENSHOT_COPY:
         shutil.copy(shot, SCREENSHOT_COPY)
+    # the URL keeps the tile and the plan: a reload (or the link, shared) returns to them
+    plan_id = page.evaluate("window.ridgevalley.state.plan.id")
+    tile_id = page.evaluate("window.ridgevalley.state.tile.id")
+    assert page.url.endswith(f"/?tile={tile_id}&plan={plan_id}")
+    points = page.evaluate("window.ridgevalley.state.path.length")
+    page.reload()
+    page.wait_for_function(
+        "['done', 'failed'].includes(document.body.dataset.state)", timeout=120_000
+    )
+    assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#message")
+    assert page.evaluate("window.ridgevalley.state.plan.id") == plan_id
+    assert page.input_value("#tile-select") == tile_id
+    assert page.evaluate("window.ridgevalley.state.path.length") == points
+    assert page.evaluate("window.ridgevalley.state.start") == pytest.approx(ROVER_START, abs=0.002)
+    assert page.evaluate("window.ridgevalley.state.observers.length") == 1
+    assert page.input_value("#profile") == "ardupilot-rover"
+    assert page.input_value("#objective") == "time"
+    assert "drive (by time)" in page.inner_text("#report")
+    # a link to a plan that is not there says so, on its tile
+    page.goto(f"{live_server}/?tile={tile_id}&plan=no-such-plan")
+    page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)
+    page.wait_for_function(
+        "document.getElementById('message').textContent.includes('no-such-plan')"
+    )
+    assert "not available" in page.inner_text("#message")
+
     assert not errors, errors
 
 
