@@ -112,6 +112,17 @@ class ElevationRange(BaseModel):
     mean: float
 
 
+class TileUpdate(_Wire):
+    """What an operator may change about a stored tile."""
+
+    name: str = Field(
+        min_length=1,
+        max_length=255,
+        pattern=r"\S",
+        description="display name (the tile is still read as it was uploaded)",
+    )
+
+
 class TilePublic(BaseModel):
     """A stored terrain tile and its metadata."""
 

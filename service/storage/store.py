@@ -433,6 +433,13 @@ class Store:
         row = self.read().execute("SELECT * FROM tiles WHERE id = ?", (tile_id,)).fetchone()
         return None if row is None else _tile(row)
 
+    def rename_tile(self, tile_id: str, name: str) -> TileRecord | None:
+        """Give a tile a new display name (how it is read stays as uploaded); None if absent."""
+        with self.write() as conn:
+            conn.execute("UPDATE tiles SET name = ? WHERE id = ?", (name, tile_id))
+            row = conn.execute("SELECT * FROM tiles WHERE id = ?", (tile_id,)).fetchone()
+        return None if row is None else _tile(row)
+
     def list_tiles(self, *, limit: int = 100, offset: int = 0) -> tuple[list[TileRecord], int]:
         """Return a page of tiles, newest first, and the total count."""
         with self.snapshot() as conn:

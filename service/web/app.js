@@ -238,6 +238,11 @@
 
   // -- tiles --------------------------------------------------------------------------
 
+  function tileLabel(t) {
+    const size = t.size.rows ? `${t.size.rows}×${t.size.cols}` : `${t.size.vertices} vertices`;
+    return `${t.name} (${size})`;
+  }
+
   async function loadTiles(selectId) {
     const response = await api("/v1/tiles?limit=1000");
     const body = await response.json();
@@ -251,8 +256,7 @@
     for (const t of state.tiles) {
       const o = document.createElement("option");
       o.value = t.id;
-      const size = t.size.rows ? `${t.size.rows}×${t.size.cols}` : `${t.size.vertices} vertices`;
-      o.textContent = `${t.name} (${size})`;
+      o.textContent = tileLabel(t);
       select.appendChild(o);
     }
     if (selectId) {
@@ -280,9 +284,12 @@
     if (!state.tile) {
       $("map-empty").hidden = false;
       $("tile-info").textContent = "";
+      $("tile-rename").hidden = true;
       return;
     }
     const t = state.tile;
+    $("tile-rename").hidden = false;
+    $("tile-name").value = t.name;
     const res = t.resolution_m || {};
     const resText = res.x ? `${res.x.toFixed(0)} m cells` : "";
     $("tile-info").textContent = `${t.format}, ${t.crs || "no CRS"}, ${resText} · ` +
@@ -314,6 +321,26 @@
       draw();
     } catch (e) {
       if (token === state.loadToken) say("Ridge and valley lines unavailable: " + e.message, "error");
+    }
+  }
+
+  // The display name only: the tile keeps its id and is still read as it was uploaded.
+  async function renameTile() {
+    const t = state.tile;
+    const name = $("tile-name").value.trim();
+    if (!t || !name || name === t.name) return;
+    try {
+      const response = await api(`/v1/tiles/${t.id}`, {
+        method: "PATCH", headers: { "Content-Type": "application/json" },
+        body: JSON.stringify({ name }),
+      });
+      const tile = await response.json();
+      Object.assign(t, tile);
+      const option = [...$("tile-select").options].find((o) => o.value === t.id);
+      if (option) option.textContent = tileLabel(t);
+      say(`Renamed to ${tile.name}.`, "ok");
+    } catch (e) {
+      say("Could not rename the tile: " + e.message, "error");
     }
   }
 
@@ -778,6 +805,8 @@
     e.target.value = "";
   });
   $("plan-button").addEventListener("click", plan);
+  $("tile-name-save").addEventListener("click", renameTile);
+  $("tile-name").addEventListener("keydown", (e) => { if (e.key === "Enter") renameTile(); });
   $("token").addEventListener("change", () => {
     // kept for this browser tab's session only, never on disk past it
     sessionStorage.setItem("ridgevalley-token", $("token").value);

@@ -13,6 +13,7 @@ package; skips with the reason otherwise.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import socket
@@ -285,6 +286,15 @@ def test_plan_a_mission_through_the_page(
     assert page.input_value("#profile") == "ardupilot-rover"
     assert page.input_value("#objective") == "time"
     assert "drive (by time)" in page.inner_text("#report")
+    # the tile keeps its uploaded file's name until renamed here, for every client
+    assert page.input_value("#tile-name") == DEM
+    page.click("#tile-rename summary")
+    page.fill("#tile-name", "Big Tujunga 30 m")
+    page.click("#tile-name-save")
+    page.wait_for_function("document.getElementById('message').textContent.includes('Renamed')")
+    assert "Big Tujunga 30 m (" in page.inner_text("#tile-select")
+    with urllib.request.urlopen(f"{live_server}/v1/tiles/{tile_id}", timeout=5) as r:
+        assert json.loads(r.read())["name"] == "Big Tujunga 30 m"
     # a link to a plan that is not there says so, on its tile
     page.goto(f"{live_server}/?tile={tile_id}&plan=no-such-plan")
     page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)

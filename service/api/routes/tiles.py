@@ -12,7 +12,14 @@ from starlette.datastructures import UploadFile
 
 from service.api.deps import JobsDep, OperatorDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
-from service.schemas import FeatureParamsIn, MeshParamsIn, TileList, TilePublic, tile_public
+from service.schemas import (
+    FeatureParamsIn,
+    MeshParamsIn,
+    TileList,
+    TilePublic,
+    TileUpdate,
+    tile_public,
+)
 from service.work.decode import UploadSpec, describe_upload
 from service.work.tiles import store_tile, tile_identity, upload_options
 from service.work.worker import FeatureSpec, WorkerLimits
@@ -72,11 +79,15 @@ async def upload(
     name: Annotated[
         str | None, Query(max_length=255, description="file name; its suffix picks the format")
     ] = None,
+    filename: Annotated[
+        str | None, Query(max_length=255, description="the same as `name` (either may be given)")
+    ] = None,
     crs: Annotated[str | None, Query(max_length=8000, description="horizontal CRS")] = None,
     vertical_datum: Annotated[str | None, Query(max_length=200)] = None,
 ) -> TilePublic:
     """Upload a DEM or terrain mesh; 201 when new, 200 with the existing tile for a duplicate."""
     prj: str | None = None
+    name = name or filename
     content_type = request.headers.get("content-type", "")
     if content_type.startswith("multipart/form-data"):
         form = await request.form(max_files=2, max_fields=10, max_part_size=1024 * 1024)
@@ -126,6 +137,15 @@ def list_tiles(
 def show(tile_id: str, store: StoreDep) -> TilePublic:
     """Show a tile's metadata: CRS, bounds, resolution, vertical datum, elevation range."""
     tile = store.get_tile(tile_id)
+    if tile is None:
+        raise NotFoundError("tile", tile_id)
+    return tile_public(tile)
+
+
+@router.patch("/{tile_id}", responses=problem_responses(404))
+def rename(tile_id: str, update: TileUpdate, store: StoreDep) -> TilePublic:
+    """Rename a tile (its display name; its id and how it is read stay as uploaded)."""
+    tile = store.rename_tile(tile_id, update.name.strip())
     if tile is None:
         raise NotFoundError("tile", tile_id)
     return tile_public(tile)

@@ -180,3 +180,28 @@ def test_query_limits_name_the_field(client: TestClient, crest_tif: bytes) -> No
     assert (
         client.get("/v1/tiles", params={"limit": 0}).json()["errors"][0]["field"] == "query.limit"
     )
+
+
+def test_a_tile_is_named_by_its_file_and_renamed(client: TestClient, crest_tif: bytes) -> None:
+    """`?filename=` names a raw upload as `?name=` does; PATCH renames it and nothing else."""
+    response = client.post(
+        "/v1/tiles", content=crest_tif, params={"filename": "srtm_bigtujunga30m_utm11.tif"}
+    )
+    assert response.status_code == 201, response.text
+    tile = response.json()
+    assert tile["name"] == "srtm_bigtujunga30m_utm11.tif"
+    renamed = client.patch(f"/v1/tiles/{tile['id']}", json={"name": "  Big Tujunga, 30 m "})
+    assert renamed.status_code == 200, renamed.text
+    assert renamed.json() == {**tile, "name": "Big Tujunga, 30 m"}
+    assert client.get(f"/v1/tiles/{tile['id']}").json()["name"] == "Big Tujunga, 30 m"
+    listed = client.get("/v1/tiles").json()["items"]
+    assert [t["name"] for t in listed] == ["Big Tujunga, 30 m"]
+    # the same bytes uploaded again under another name are the same tile, name kept
+    again = client.post("/v1/tiles", content=crest_tif, params={"name": "x.tif"})
+    assert again.status_code == 200 and again.json()["name"] == "Big Tujunga, 30 m"
+    for body in ({"name": ""}, {"name": "   "}, {"name": "x" * 256}, {"id": "other"}, {}):
+        refused = client.patch(f"/v1/tiles/{tile['id']}", json=body)
+        assert refused.status_code == 422, (body, refused.text)
+        assert refused.headers["content-type"].startswith("application/problem+json")
+    missing = client.patch("/v1/tiles/tile-00000000", json={"name": "a"})
+    assert missing.status_code == 404 and missing.json()["code"] == "not_found"
