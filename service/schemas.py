@@ -493,6 +493,11 @@ class ErrorPublic(BaseModel):
 
     code: str
     detail: str
+    connecting_slope_deg: float | None = Field(
+        default=None,
+        description="no_path under a slope limit: the limit (degrees, rounded up to a "
+        "tenth) at which the same request connects start and goal; null when none would",
+    )
 
 
 class MissionPublic(BaseModel):
@@ -950,7 +955,12 @@ def plan_public(plan: PlanRecord, result: PlanResult | None) -> PlanPublic:
         )
     error = None
     if plan.status == "failed":
-        error = ErrorPublic(code=plan.error_code or "internal", detail=plan.error_detail or "")
+        hint = plan.error_hint or {}
+        error = ErrorPublic(
+            code=plan.error_code or "internal",
+            detail=plan.error_detail or "",
+            connecting_slope_deg=hint.get("connecting_slope_deg"),
+        )
     links = {"self": f"/v1/plans/{plan.id}", "tile": f"/v1/tiles/{plan.tile_id}"}
     if plan.status == "done":
         links |= {

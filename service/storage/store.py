@@ -137,6 +137,7 @@ class PlanRecord:
     finished_at: float | None
     updated_at: float
     created_by: str | None
+    error_hint: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -201,6 +202,7 @@ class PlanStore(CacheStore, Protocol):
         code: str,
         detail: str,
         progress: dict[str, Any] | None = None,
+        hint: dict[str, Any] | None = None,
     ) -> bool: ...
 
 
@@ -235,6 +237,7 @@ def _plan(row: sqlite3.Row) -> PlanRecord:
         finished_at=row["finished_at"],
         updated_at=row["updated_at"],
         created_by=row["created_by"],
+        error_hint=json.loads(row["error_hint"]) if row["error_hint"] else None,
     )
 
 
@@ -526,7 +529,8 @@ class Store:
             elif row["status"] == "failed" and row["error_code"] in retry_codes:
                 conn.execute(
                     "UPDATE plans SET status = 'queued', attempts = 0, lease = NULL,"
-                    " worker_pid = NULL, error_code = NULL, error_detail = NULL, progress = '{}',"
+                    " worker_pid = NULL, error_code = NULL, error_detail = NULL, error_hint = NULL,"
+                    " progress = '{}',"
                     " started_at = NULL, finished_at = NULL, updated_at = ? WHERE id = ?",
                     (now, plan_id),
                 )
@@ -640,8 +644,12 @@ class Store:
         code: str,
         detail: str,
         progress: dict[str, Any] | None = None,
+        hint: dict[str, Any] | None = None,
     ) -> bool:
-        """Mark the plan failed with a stable code; False if the lease is no longer current."""
+        """Mark the plan failed with a stable code; False if the lease is no longer current.
+
+        `hint`: what the client may try next (e.g. ``{"connecting_slope_deg": 31.2}``).
+        """
         now = time.time()
         with self.write() as conn:
             if progress is not None:
@@ -651,9 +659,9 @@ class Store:
                 )
             cur = conn.execute(
                 "UPDATE plans SET status = 'failed', error_code = ?, error_detail = ?,"
-                " finished_at = ?, updated_at = ?, lease = NULL, worker_pid = NULL"
-                " WHERE id = ? AND lease = ? AND status = 'running'",
-                (code, detail, now, now, plan_id, lease),
+                " error_hint = ?, finished_at = ?, updated_at = ?, lease = NULL,"
+                " worker_pid = NULL WHERE id = ? AND lease = ? AND status = 'running'",
+                (code, detail, _dumps(hint) if hint else None, now, now, plan_id, lease),
             )
             return cur.rowcount == 1
 

@@ -458,12 +458,14 @@
       profile: $("profile").value,
       // aircraft have no ground speed model: their select is disabled, length applies
       objective: $("objective").disabled ? "length" : $("objective").value,
+      search: maxSlope() == null ? {} : { max_slope_deg: maxSlope() },
       observers: state.observers.map((o, i) => ({
         lon: o.lonlat[0], lat: o.lonlat[1], eye_m: o.eye_m, range_m: o.range_m,
         label: `observer ${i + 1}`,
       })),
     };
     document.body.dataset.state = "planning";
+    $("hint-action").hidden = true;
     updatePoints();
     $("result").hidden = true;
     $("progress").hidden = false;
@@ -484,6 +486,26 @@
       say("Planning failed: " + e.message, "error");
     }
     updatePoints();
+  }
+
+  // The slope limit typed in, or null for the profile's default (out of range: the
+  // API says so, naming the field).
+  function maxSlope() {
+    const text = $("max-slope").value.trim();
+    return text === "" ? null : Number(text);
+  }
+
+  // A failed plan's way forward: no_path names the slope limit that connects the points.
+  function offerHint(current) {
+    const button = $("hint-action");
+    const limit = current.error && current.error.connecting_slope_deg;
+    button.hidden = limit == null;
+    if (limit == null) return;
+    button.textContent = `Plan again with a ${limit}° limit`;
+    button.onclick = () => {
+      $("max-slope").value = String(limit);
+      plan();
+    };
   }
 
   // Poll a plan until it ends, showing its progress, then its result or its error.
@@ -507,6 +529,7 @@
       const err = current.error || { code: "failed", detail: "" };
       say(`The plan failed: ${err.detail} (${err.code})`, "error");
     }
+    offerHint(current);
   }
 
   // -- the URL keeps the tile and the plan: a reload or a shared link returns to them --
@@ -547,6 +570,8 @@
       syncObjective();
       if (!$("objective").disabled) $("objective").value = request.objective;
     }
+    const slope = request.search && request.search.max_slope_deg;
+    $("max-slope").value = slope == null ? "" : String(slope);
     setURL(state.tile.id, current.id);
     document.body.dataset.state = "planning";
     $("progress").hidden = false;
@@ -854,6 +879,9 @@
     const ground = !p || p.vehicle_class === "rover";
     $("objective").disabled = !ground;
     if (!ground) $("objective").value = "length";
+    const slope = p ? p.default_max_slope_deg : null;
+    $("max-slope-default").textContent = slope == null ? "" :
+      slope >= 90 ? "(default: no limit)" : `(default: ${slope}°)`;
   }
 
   async function start() {
@@ -880,6 +908,15 @@
     } catch (e) {
       say("Could not read the page configuration: " + e.message, "error");
     }
+    try {
+      // the slope control's range is the API's own (its OpenAPI document), not a copy
+      const doc = await (await fetch("/openapi.json")).json();
+      const field = doc.components.schemas.SearchParamsIn.properties.max_slope_deg;
+      const range = (field.anyOf || [field]).find((f) => f.type === "number") || field;
+      if (range.maximum != null) $("max-slope").max = String(range.maximum);
+      if (range.exclusiveMinimum != null) $("max-slope").min = String(range.exclusiveMinimum + 0.1);
+      $("max-slope").title = field.description || "";
+    } catch (e) { /* the HTML's own range stands */ }
     try {
       const health = await (await fetch("/v1/health")).json();
       $("health").textContent = `service ${health.version} · algorithm ${health.algorithm_version} · ` +

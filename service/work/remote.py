@@ -55,7 +55,7 @@ class RemoteOutcome:
     status: str
     """``"done"``, ``"failed"`` or ``"lost"`` (stopped: the runner cancelled it)."""
     result: PlanResult | None = None
-    failure: tuple[str, str] | None = None
+    failure: tuple[str, str, dict[str, Any] | None] | None = None
     """``(code, detail)`` of a failed plan."""
     progress: dict[str, Any] = field(default_factory=dict)
     cache_put: tuple[CacheRow, ...] = ()
@@ -93,7 +93,7 @@ class RemoteStore:
         self.put: dict[str, CacheRow] = {}
         self.deleted: set[str] = set()
         self.result: PlanResult | None = None
-        self.failure: tuple[str, str] | None = None
+        self.failure: tuple[str, str, dict[str, Any] | None] | None = None
         self.progress: dict[str, Any] = {}
         self.pid = 0
 
@@ -152,10 +152,11 @@ class RemoteStore:
         code: str,
         detail: str,
         progress: dict[str, Any] | None = None,
+        hint: dict[str, Any] | None = None,
     ) -> bool:
         if not self._mine(plan_id, lease):
             return False
-        self.failure = (code, detail)
+        self.failure = (code, detail, hint)
         if progress is not None:
             self.progress = progress
         return True

@@ -438,8 +438,8 @@ class JobRunner:
                 else "lost"
             )
         if outcome.status == "failed" and outcome.failure is not None:
-            code, detail = outcome.failure
-            ok = self.store.finish_failed(plan.id, lease, code, detail, outcome.progress)
+            code, detail, hint = outcome.failure
+            ok = self.store.finish_failed(plan.id, lease, code, detail, outcome.progress, hint)
             return "failed" if ok else "lost"
         # Stopped: by a cancel (the lease is gone, nothing to do) or a stop we sent for
         # a lease still current (give the plan back rather than leave it running).

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink import MissionError
-from planner import InvalidInputError, PlannerError, PlanningTimeout
+from planner import InvalidInputError, NoPathError, PlannerError, PlanningTimeout
 from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
@@ -305,9 +305,9 @@ def attempt(store: PlanStore, job: JobSpec, *, limit_memory: bool) -> str:
     def should_stop() -> bool:
         return tracker.lost or time.monotonic() > deadline
 
-    def fail(code: str, detail: str) -> str:
+    def fail(code: str, detail: str, hint: dict[str, Any] | None = None) -> str:
         tracker.fail_running()
-        ok = store.finish_failed(job.plan_id, job.lease, code, detail, tracker.doc)
+        ok = store.finish_failed(job.plan_id, job.lease, code, detail, tracker.doc, hint)
         return "failed" if ok else "lost"
 
     limit = memory_limit(job.memory_limit_bytes) if limit_memory else contextlib.nullcontext()
@@ -326,6 +326,9 @@ def attempt(store: PlanStore, job: JobSpec, *, limit_memory: bool) -> str:
         return fail("memory_limit", f"the plan needed more than its memory limit of {limit_mb} MiB")
     except LeaseLost:
         return "lost"
+    except NoPathError as exc:
+        slope = exc.connecting_slope_deg
+        return fail(exc.code, str(exc), None if slope is None else {"connecting_slope_deg": slope})
     except (PlannerError, MissionError) as exc:
         return fail(exc.code, str(exc))
     except Exception:  # a bug: keep the worker alive and say what happened

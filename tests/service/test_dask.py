@@ -165,6 +165,12 @@ def test_plans_through_the_api_run_on_dask_workers_and_match_the_local_pool(
     assert executor["advice"] is None  # the workers run without the nanny's trim setting
     assert executor["sent_bytes"] < 3 * len(CROP.npz()) + 50 * 2**20
 
+    # A planner failure comes back with its code and its structured hint.
+    steep = plan_body(tile, 0.5, method="global", search={"max_slope_deg": 1.0})
+    failed = wait_for(client, client.post("/v1/plans", json=steep).headers["location"])
+    assert failed["status"] == "failed" and failed["error"]["code"] == "no_path"
+    assert failed["error"]["connecting_slope_deg"] > 1.0
+
     # The same request on the local pool plans the same path.
     local_client = client_for(make_settings(tmp_path / "local"))
     local_tile = upload(local_client, CROP.npz(), name="crop.npz", vertical_datum=DATUM)

@@ -253,12 +253,27 @@ def test_plan_a_mission_through_the_page(
     assert page.evaluate("window.ridgevalley.state.start") == pytest.approx(ROVER_START, abs=0.002)
     assert page.evaluate("window.ridgevalley.state.goal") == pytest.approx(ROVER_GOAL, abs=0.002)
     page.select_option("#profile", "ardupilot-rover")
+    assert page.inner_text("#max-slope-default") == "(default: 25°)"
     page.select_option("#objective", "time")
+    # too tight a slope limit: no_path, and the page offers the limit that connects them
+    page.fill("#max-slope", "1")
     page.click("#plan-button")
     page.wait_for_function(
         "['done', 'failed'].includes(document.body.dataset.state)", timeout=240_000
     )
+    assert page.evaluate("document.body.dataset.state") == "failed"
+    assert "(no_path)" in page.inner_text("#message")
+    limit = page.evaluate("window.ridgevalley.state.plan.error.connecting_slope_deg")
+    assert 1.0 < limit <= 25.0
+    assert page.is_visible("#hint-action")
+    assert page.inner_text("#hint-action") == f"Plan again with a {limit:g}° limit"
+    page.click("#hint-action")
+    page.wait_for_function(
+        "['done', 'failed'].includes(document.body.dataset.state)", timeout=240_000
+    )
     assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#message")
+    assert page.evaluate("window.ridgevalley.state.plan.request.search.max_slope_deg") == limit
+    assert page.is_hidden("#hint-action")
     assert page.evaluate("window.ridgevalley.state.plan.request.objective") == "time"
     report = page.inner_text("#report")
     assert "drive (by time)" in report and "Wh" in report
@@ -285,6 +300,7 @@ def test_plan_a_mission_through_the_page(
     assert page.evaluate("window.ridgevalley.state.observers.length") == 1
     assert page.input_value("#profile") == "ardupilot-rover"
     assert page.input_value("#objective") == "time"
+    assert float(page.input_value("#max-slope")) == limit
     assert "drive (by time)" in page.inner_text("#report")
     # the tile keeps its uploaded file's name until renamed here, for every client
     assert page.input_value("#tile-name") == DEM

@@ -14,6 +14,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, JSONResponse
 
 from mavlink import PROFILES
+from planner.params import vehicle_max_slope_deg
 from service.api.errors import NotFoundError
 from service.schemas import tactics_public
 
@@ -66,6 +67,10 @@ def config(request: Request) -> JSONResponse:
                     "name": name,
                     "description": profile.description,
                     "vehicle_class": profile.vehicle_class,
+                    # what the API applies when a plan gives no max_slope_deg
+                    "default_max_slope_deg": vehicle_max_slope_deg(
+                        None, aircraft=profile.is_aircraft
+                    ),
                 }
                 for name, profile in PROFILES.items()
             ],

@@ -177,6 +177,15 @@ def test_planner_failures_carry_the_planner_code(shared_client: TestClient, demo
     assert "vehicle's limits" in plan["error"]["detail"]
     assert plan["result"] is None
     assert plan["attempts"] == 1  # a planner failure is an answer, not retried
+    # the hint, structured: the limit at which the same request connects start and goal
+    limit = plan["error"]["connecting_slope_deg"]
+    assert isinstance(limit, float) and 1.0 < limit <= 90.0
+    assert f"of {limit:g} degrees" in plan["error"]["detail"]
+    body["search"]["max_slope_deg"] = limit
+    again = wait_for(shared_client, shared_client.post("/v1/plans", json=body).headers["location"])
+    assert again["status"] == "done", again["error"]
+    assert again["result"]["report"]["max_slope_deg"] <= limit + 1e-6
+    assert again["error"] is None
     mission = shared_client.get(f"/v1/plans/{plan['id']}/mission")
     assert mission.status_code == 409 and mission.json()["code"] == "plan_not_done"
 
