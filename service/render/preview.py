@@ -875,6 +875,10 @@ class TerrainImage:
     width_px, height_px : int
     elevation_range_m : (float, float)
         Range of the colour ramp, metres.
+    slope_png : bytes
+        The ground's slope on the same pixels, an 8-bit grey PNG: each pixel's steepest
+        slope in whole degrees, rounded up (0-90; 255 where there is no terrain), so a
+        page can show the ground steeper than any limit without asking again.
     """
 
     png: bytes
@@ -882,6 +886,7 @@ class TerrainImage:
     width_px: int
     height_px: int
     elevation_range_m: tuple[float, float]
+    slope_png: bytes = b""
 
 
 def terrain_image(terrain: Terrain | Mesh, *, max_px: int = 1024) -> TerrainImage:
@@ -926,10 +931,28 @@ def terrain_image(terrain: Terrain | Mesh, *, max_px: int = 1024) -> TerrainImag
     image = Image.fromarray(np.round(rgba * 255).astype(np.uint8), mode="RGBA")
     buffer = io.BytesIO()
     image.save(buffer, format="PNG", optimize=False, compress_level=6)
+    # the same pixels in metres: 111,320 m a degree of latitude, cos(lat) of that across
+    px_x_m = (east - west) / w_px * 111_320.0 * coslat
+    slope = Image.fromarray(slope_degrees_u8(z, dx_m=px_x_m, dy_m=metres_per_px), mode="L")
+    slope_buffer = io.BytesIO()
+    slope.save(slope_buffer, format="PNG", optimize=False, compress_level=6)
     return TerrainImage(
         png=buffer.getvalue(),
         bounds_lonlat=(west, south, east, north),
         width_px=w_px,
         height_px=h_px,
         elevation_range_m=(lo, hi),
+        slope_png=slope_buffer.getvalue(),
     )
+
+
+def slope_degrees_u8(z_m: np.ndarray, *, dx_m: float, dy_m: float) -> np.ndarray:
+    """Return the slope of heights `z_m` (H, W) in whole degrees rounded up, (H, W) uint8.
+
+    Central differences over pixels `dx_m` x `dy_m` metres apart (one-sided at the
+    edges); 255 where a height or a neighbour is missing (NaN).
+    """
+    gy, gx = np.gradient(np.asarray(z_m, dtype=np.float64), dy_m, dx_m)
+    slope = np.degrees(np.arctan(np.hypot(gx, gy)))
+    out = np.where(np.isfinite(slope), np.ceil(np.clip(slope - 1e-9, 0.0, 90.0)), 255.0)
+    return out.astype(np.uint8)

@@ -36,6 +36,10 @@
     view: { scale: 1, ox: 0, oy: 0 },
     loadToken: 0,
     tactics: {},         // TacticPublic by name, from /ui/config.json
+    slopeUrl: null,      // the tile's slope PNG (whole degrees per hillshade pixel)
+    slope: null,         // its ImageData, once loaded
+    steep: null,         // canvas: the pixels steeper than the limit, tinted
+    steepShare: 0,       // share of the terrain's pixels steeper than the limit
   };
 
   // -- API ----------------------------------------------------------------------------
@@ -124,6 +128,10 @@
     if (state.image) {
       ctx.imageSmoothingEnabled = true;
       ctx.drawImage(state.image, 0, 0, w, h);
+    }
+    if (state.steep && $("show-steep").checked) {
+      ctx.imageSmoothingEnabled = false;  // a pixel is steep or not
+      ctx.drawImage(state.steep, 0, 0, w, h);
     }
     const px = 1 / scale; // one CSS pixel in world units
     ctx.lineCap = "round";
@@ -271,7 +279,8 @@
     setURL(state.tile && state.tile.id, null);
     Object.assign(state, { image: null, bounds: null, lines: null, lineCount: 0, start: null,
                            goal: null, path: null, pathWorld: null, plan: null,
-                           observers: [], exposedWorld: null });
+                           observers: [], exposedWorld: null, slopeUrl: null, slope: null,
+                           steep: null, steepShare: 0 });
     renderObservers();
     document.body.dataset.tileLoaded = "0";
     document.body.dataset.features = "0";
@@ -302,11 +311,13 @@
       const image = await loadImage(blob);
       if (token !== state.loadToken) return;
       state.bounds = info.bounds_lonlat;
+      state.slopeUrl = info.slope_image;
       state.k = Math.cos(((state.bounds.south + state.bounds.north) / 2) * Math.PI / 180);
       state.image = image;
       $("map-empty").hidden = true;
       document.body.dataset.tileLoaded = "1";
       fit();
+      updateSteep();
     } catch (e) {
       $("map-empty").textContent = "Could not render the tile: " + e.message;
       return;
@@ -488,6 +499,57 @@
     updatePoints();
   }
 
+  // -- the slope layer: ground steeper than the limit, tinted over the hillshade --------
+
+  function slopeLimit() {
+    const p = state.profiles[$("profile").value];
+    return maxSlope() ?? (p ? p.default_max_slope_deg : 90);
+  }
+
+  async function updateSteep() {
+    if (!$("show-steep").checked || !state.slopeUrl) {
+      draw();
+      return;
+    }
+    const token = state.loadToken;
+    if (!state.slope) {
+      try {
+        const image = await loadImage(await (await api(state.slopeUrl)).blob());
+        if (token !== state.loadToken) return;
+        const off = document.createElement("canvas");
+        off.width = image.width;
+        off.height = image.height;
+        const c = off.getContext("2d", { willReadFrequently: true });
+        c.drawImage(image, 0, 0);
+        state.slope = c.getImageData(0, 0, image.width, image.height);
+      } catch (e) {
+        say("Could not load the slope layer: " + e.message, "error");
+        return;
+      }
+    }
+    const limit = slopeLimit();
+    const src = state.slope;
+    const out = new ImageData(src.width, src.height);
+    let steep = 0, ground = 0;
+    for (let i = 0; i < src.data.length; i += 4) {
+      const degrees = src.data[i];
+      if (degrees === 255) continue;  // no terrain
+      ground += 1;
+      if (degrees > limit) {
+        steep += 1;
+        out.data[i] = 230; out.data[i + 1] = 0; out.data[i + 2] = 160; out.data[i + 3] = 150;
+      }
+    }
+    const canvasOut = document.createElement("canvas");
+    canvasOut.width = src.width;
+    canvasOut.height = src.height;
+    canvasOut.getContext("2d").putImageData(out, 0, 0);
+    state.steep = canvasOut;
+    state.steepShare = ground ? steep / ground : 0;
+    $("show-steep").title = `${(100 * state.steepShare).toFixed(1)} % of the tile is steeper than ${limit}°`;
+    draw();
+  }
+
   // The slope limit typed in, or null for the profile's default (out of range: the
   // API says so, naming the field).
   function maxSlope() {
@@ -504,6 +566,7 @@
     button.textContent = `Plan again with a ${limit}° limit`;
     button.onclick = () => {
       $("max-slope").value = String(limit);
+      updateSteep();
       plan();
     };
   }
@@ -572,6 +635,7 @@
     }
     const slope = request.search && request.search.max_slope_deg;
     $("max-slope").value = slope == null ? "" : String(slope);
+    updateSteep();
     setURL(state.tile.id, current.id);
     document.body.dataset.state = "planning";
     $("progress").hidden = false;
@@ -830,6 +894,9 @@
     e.target.value = "";
   });
   $("plan-button").addEventListener("click", plan);
+  $("show-steep").addEventListener("change", updateSteep);
+  $("max-slope").addEventListener("input", updateSteep);
+  $("profile").addEventListener("change", updateSteep);
   $("tile-name-save").addEventListener("click", renameTile);
   $("tile-name").addEventListener("keydown", (e) => { if (e.key === "Enter") renameTile(); });
   $("token").addEventListener("change", () => {

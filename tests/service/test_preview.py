@@ -292,6 +292,30 @@ def test_tile_hillshade_and_its_sidecar(client: TestClient, tile: dict[str, Any]
     assert client.get("/v1/tiles/nope/hillshade.png").status_code == 404
 
 
+def test_tile_slope_picture_of_a_plane_gives_its_slope(client: TestClient) -> None:
+    """A plane rising 20.5 degrees to the east: every pixel reads 21 (whole degrees, up)."""
+    from affine import Affine
+
+    from tests.planner.test_terrain import geotiff
+    from tests.service.conftest import upload
+
+    rows, cols = np.indices((120, 160))
+    z = 500.0 + np.tan(np.radians(20.5)) * 30.0 * cols + 0.0 * rows
+    data = geotiff(
+        z.astype(np.float32), crs="EPSG:32611", transform=Affine(30, 0, 390_000, 0, -30, 3_800_000)
+    )
+    tile = upload(client, data, name="plane.tif")
+    doc = client.get(f"/v1/tiles/{tile['id']}/hillshade.json").json()
+    response = client.get(doc["slope_image"])
+    assert response.status_code == 200 and response.headers["content-type"] == "image/png"
+    slope = np.asarray(Image.open(io.BytesIO(response.content)))
+    assert slope.shape == (doc["height_px"], doc["width_px"]) and slope.dtype == np.uint8
+    inside = slope[slope != 255]  # the lon/lat image's corners lie off the UTM tile
+    assert inside.size > 0.8 * slope.size
+    assert np.mean(inside == 21) > 0.97, np.unique(inside, return_counts=True)
+    assert client.get("/v1/tiles/nope/slope.png").status_code == 404
+
+
 def test_page_and_its_files_are_served(client: TestClient) -> None:
     page = client.get("/")
     assert page.status_code == 200

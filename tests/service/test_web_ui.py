@@ -255,6 +255,28 @@ def test_plan_a_mission_through_the_page(
     page.select_option("#profile", "ardupilot-rover")
     assert page.inner_text("#max-slope-default") == "(default: 25°)"
     page.select_option("#objective", "time")
+    # the slope layer shows the ground steeper than the limit in force
+    page.check("#show-steep")
+    page.wait_for_function("window.ridgevalley.state.steep !== null")
+    at_default = page.evaluate("window.ridgevalley.state.steepShare")  # 25 degrees
+    page.fill("#max-slope", "10")
+    gentle = page.evaluate("window.ridgevalley.state.steepShare")
+    page.fill("#max-slope", "60")
+    steep = page.evaluate("window.ridgevalley.state.steepShare")
+    assert gentle > at_default > steep and 0.0 < at_default < 1.0, (gentle, at_default, steep)
+    count_tinted = """() => {
+            const ctx = document.getElementById('map').getContext('2d');
+            const d = ctx.getImageData(0, 0, ctx.canvas.width, ctx.canvas.height).data;
+            let n = 0;
+            for (let i = 0; i < d.length; i += 4) {
+                if (d[i] > 150 && d[i + 1] < 90 && d[i + 2] > 100) n++;
+            }
+            return n;
+        }"""
+    tinted = page.evaluate(count_tinted)
+    assert tinted > 0  # the steep ground is drawn on the map
+    page.uncheck("#show-steep")
+    assert page.evaluate(count_tinted) < tinted / 10  # and only while asked for
     # too tight a slope limit: no_path, and the page offers the limit that connects them
     page.fill("#max-slope", "1")
     page.click("#plan-button")

@@ -133,6 +133,9 @@ class HillshadePublic(BaseModel):
     """Where a tile's hillshade image lies: a regular lon/lat grid, north up."""
 
     image: str = Field(description="URL of the PNG")
+    slope_image: str = Field(
+        description="URL of the slope PNG on the same pixels (whole degrees; 255: no terrain)"
+    )
     bounds_lonlat: schemas.Bounds = Field(
         description="pixel edges: pixel (i, j) of an (h, w) image covers lon "
         "west + (j .. j+1) (east - west) / w and lat north - (i .. i+1) (north - south) / h"
@@ -161,7 +164,7 @@ async def _image_of(
             raise NotFoundError("tile", tile.id) from None
         raise
     assert isinstance(image, TerrainImage)
-    cache.put(key, image, len(image.png))
+    cache.put(key, image, len(image.png) + len(image.slope_png))
     return image
 
 
@@ -192,6 +195,36 @@ async def tile_hillshade(
     )
 
 
+@router.get(
+    "/tiles/{tile_id}/slope.png",
+    response_class=Response,
+    responses={**_PNG_RESPONSE, **problem_responses(404, 503, 504)},
+)
+async def tile_slope(
+    tile_id: str,
+    store: StoreDep,
+    settings: SettingsDep,
+    jobs: JobsDep,
+    cache: PictureCacheDep,
+) -> Response:
+    """Return the ground's slope on the hillshade's pixels: an 8-bit grey PNG.
+
+    Each pixel is its steepest slope in whole degrees, rounded up (0-90; 255: no
+    terrain), from the heights the hillshade shows, so ``value > limit`` marks the
+    ground steeper than a slope limit. Same bounds as ``hillshade.json``. (The planner's
+    own limit applies to its mesh's triangles, at the tile's resolution.)
+    """
+    image = await _image_of(tile_id, store, settings, jobs, cache)
+    return Response(
+        content=image.slope_png,
+        media_type=PNG,
+        headers={
+            "X-Bounds-Lonlat": ",".join(f"{v:.9f}" for v in image.bounds_lonlat),
+            "Cache-Control": "private, max-age=3600",
+        },
+    )
+
+
 @router.get("/tiles/{tile_id}/hillshade.json", responses=problem_responses(404, 503, 504))
 async def tile_hillshade_info(
     tile_id: str,
@@ -205,6 +238,7 @@ async def tile_hillshade_info(
     west, south, east, north = image.bounds_lonlat
     return HillshadePublic(
         image=f"/v1/tiles/{tile_id}/hillshade.png",
+        slope_image=f"/v1/tiles/{tile_id}/slope.png",
         bounds_lonlat=schemas.Bounds(west=west, south=south, east=east, north=north),
         width_px=image.width_px,
         height_px=image.height_px,
