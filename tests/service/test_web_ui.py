@@ -368,3 +368,34 @@ def test_api_docs_render_with_no_network_but_this_server(
     assert "ridgevalley" in page.inner_text(".information-container")
     assert not foreign, foreign
     assert not errors, errors
+
+
+def test_every_control_has_a_name_and_tab_reaches_the_main_flow_in_order(
+    live_server: str, browser_page: Any
+) -> None:
+    """Accessibility: each control has an accessible name (label, aria-label or text), and
+    the controls of the main flow are reachable with Tab in the page's order."""
+    page = browser_page
+    page.goto(live_server + "/")
+    page.wait_for_function("document.querySelectorAll('#profile option').length > 0")
+    unnamed = page.evaluate(
+        """() => [...document.querySelectorAll('input, select, button, textarea')]
+            .filter((el) => {
+                const labelled = (el.labels && el.labels.length > 0)
+                    || el.getAttribute('aria-label') || el.getAttribute('aria-labelledby')
+                    || (el.tagName === 'BUTTON' && el.textContent.trim());
+                return !labelled;
+            })
+            .map((el) => el.outerHTML.slice(0, 120))"""
+    )
+    assert unnamed == []
+    # Tab walks through the main flow's controls in order
+    wanted = ["tile-select", "tile-file", "pick-start", "pick-goal", "profile", "objective"]
+    seen: list[str] = []
+    page.focus("body")
+    for _ in range(60):
+        page.keyboard.press("Tab")
+        focused = page.evaluate("document.activeElement && document.activeElement.id")
+        if focused in wanted and focused not in seen:
+            seen.append(focused)
+    assert seen == wanted, seen
