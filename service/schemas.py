@@ -346,6 +346,23 @@ class ObserverIn(_Wire):
         return float(want[0]), float(want[1])
 
 
+class ViewshedQuery(_Wire):
+    """One observer whose view the page shades (``GET /v1/tiles/{id}/viewshed.png``)."""
+
+    lon: float = Field(ge=-180, le=180, description="WGS84 longitude, degrees")
+    lat: float = Field(ge=-90, le=90, description="WGS84 latitude, degrees")
+    # the same limits as a plan's observers (ObserverIn)
+    eye_m: float = Field(
+        default=_EXPOSURE.random_eye_m, ge=0, le=10_000, description="eye height above ground"
+    )
+    range_m: float | None = Field(
+        default=None, gt=0, le=1_000_000, description="how far they see; null: unlimited"
+    )
+    vehicle_height_m: float = Field(
+        default=_EXPOSURE.target_m, ge=0, le=10_000, description="what the observer must see"
+    )
+
+
 class ExposureIn(_Wire):
     """How exposure is measured and weighed (see ``planner.params.ExposureParams``)."""
 

@@ -42,7 +42,7 @@ from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath, PlanRequest
 from planner.tactics import tactic_spec
 from planner.types import FloatArray, Mesh, Terrain, fill_nodata
-from planner.visibility import RouteExposure
+from planner.visibility import Observer, RouteExposure, SightOptions
 
 # Colours: ridges red and valleys blue as in the paper's figures; the path in its tactic's
 # colour (planner.tactics) with a black casing, so it reads on the ramp and on white.
@@ -889,6 +889,83 @@ class TerrainImage:
     slope_png: bytes = b""
 
 
+@dataclass(frozen=True)
+class _LonLatPixels:
+    """The pixel centres of a tile's pictures: a regular lon/lat grid, north up."""
+
+    bounds: tuple[float, float, float, float]  # west, south, east, north: pixel edges
+    coslat: float  # cos of the middle latitude
+    w_px: int
+    h_px: int
+    lon: FloatArray  # (w_px,) pixel-centre longitudes, degrees
+    lat: FloatArray  # (h_px,) pixel-centre latitudes, degrees, north first
+    local_x: FloatArray  # (h_px * w_px,) local ENU of every pixel centre, row by row
+    local_y: FloatArray
+
+    @classmethod
+    def of(cls, terrain: Terrain | Mesh, max_px: int) -> _LonLatPixels:
+        if terrain.georef is None or terrain.georef.bounds_lonlat is None:
+            raise ValueError("the terrain has no georeference")
+        west, south, east, north = terrain.georef.bounds_lonlat
+        coslat = math.cos(math.radians(0.5 * (south + north)))
+        span_x, span_y = (east - west) * coslat, north - south
+        scale = max_px / max(span_x, span_y)
+        w_px, h_px = max(2, round(span_x * scale)), max(2, round(span_y * scale))
+        lon = west + (np.arange(w_px) + 0.5) * (east - west) / w_px
+        lat = north - (np.arange(h_px) + 0.5) * (north - south) / h_px
+        glon, glat = np.meshgrid(lon, lat)
+        gx, gy = terrain.georef.frame.from_lonlat(glon.ravel(), glat.ravel())
+        return cls((west, south, east, north), coslat, w_px, h_px, lon, lat, gx, gy)
+
+
+def viewshed_image(
+    terrain: Terrain | Mesh,
+    observer: Observer,
+    options: SightOptions,
+    *,
+    max_px: int = 1024,
+) -> bytes:
+    """Return what `observer` sees, on the hillshade's pixels: an 8-bit grey PNG.
+
+    255 where a target of ``options.target_m`` on the ground is in sight, 0 where it is
+    hidden or there is no terrain. Computed by :func:`planner.visibility.viewshed` on the
+    raw heights sight lines run over (the raster's cells, or a mesh's grid), each pixel
+    reading the cell it falls in: the same viewshed a plan's exposure uses.
+
+    Raises
+    ------
+    ValueError
+        If the terrain has no georeference.
+    planner.errors.PointOffTerrainError
+        If the observer stands off the terrain or on no-data.
+    """
+    from PIL import Image
+
+    from planner.errors import PointOffTerrainError
+    from planner.visibility import SightGrid, viewshed
+
+    pixels = _LonLatPixels.of(terrain, max_px)
+    grid = (
+        SightGrid.from_terrain(terrain)
+        if isinstance(terrain, Terrain)
+        else SightGrid.from_mesh(terrain)
+    )
+    if not grid.inside(grid.index_of(np.asarray([observer.xy_m])))[0]:
+        raise PointOffTerrainError(
+            "the observer", *observer.xy_m, where="off the terrain (or on no-data)"
+        )
+    seen = viewshed(grid, observer, options)
+    rc = grid.index_of(np.column_stack([pixels.local_x, pixels.local_y]))
+    h, w = grid.shape
+    r = np.clip(np.rint(rc[:, 0]), 0, h - 1).astype(np.int64)
+    c = np.clip(np.rint(rc[:, 1]), 0, w - 1).astype(np.int64)
+    lit = grid.inside(rc) & seen[r, c]
+    picture = np.where(lit, 255, 0).astype(np.uint8).reshape(pixels.h_px, pixels.w_px)
+    buffer = io.BytesIO()
+    Image.fromarray(picture, mode="L").save(buffer, format="PNG", compress_level=6)
+    return buffer.getvalue()
+
+
 def terrain_image(terrain: Terrain | Mesh, *, max_px: int = 1024) -> TerrainImage:
     """Render the tile's hillshade on a lon/lat grid (equirectangular, north up).
 
@@ -902,18 +979,10 @@ def terrain_image(terrain: Terrain | Mesh, *, max_px: int = 1024) -> TerrainImag
     """
     from PIL import Image
 
-    if terrain.georef is None or terrain.georef.bounds_lonlat is None:
-        raise ValueError("the terrain has no georeference")
-    frame = terrain.georef.frame
-    west, south, east, north = terrain.georef.bounds_lonlat
-    coslat = math.cos(math.radians(0.5 * (south + north)))
-    span_x, span_y = (east - west) * coslat, north - south
-    scale = max_px / max(span_x, span_y)
-    w_px, h_px = max(2, round(span_x * scale)), max(2, round(span_y * scale))
-    lon = west + (np.arange(w_px) + 0.5) * (east - west) / w_px
-    lat = north - (np.arange(h_px) + 0.5) * (north - south) / h_px
-    glon, glat = np.meshgrid(lon, lat)
-    gx, gy = frame.from_lonlat(glon.ravel(), glat.ravel())
+    pixels = _LonLatPixels.of(terrain, max_px)
+    west, south, east, north = pixels.bounds
+    coslat, w_px, h_px, lon, lat = pixels.coslat, pixels.w_px, pixels.h_px, pixels.lon, pixels.lat
+    gx, gy = pixels.local_x, pixels.local_y
     raster = _SourceRaster.of(terrain)
     if raster is not None:
         ratio = (north - south) * 111_320.0 / h_px / raster.cell_m

@@ -40,6 +40,8 @@
     slope: null,         // its ImageData, once loaded
     steep: null,         // canvas: the pixels steeper than the limit, tinted
     steepShare: 0,       // share of the terrain's pixels steeper than the limit
+    viewsheds: new Map(),  // observer key -> {canvas, seen: share of pixels in sight}
+    viewshedsShown: 0,   // how many observers' viewsheds are drawn now
   };
 
   // -- API ----------------------------------------------------------------------------
@@ -132,6 +134,13 @@
     if (state.steep && $("show-steep").checked) {
       ctx.imageSmoothingEnabled = false;  // a pixel is steep or not
       ctx.drawImage(state.steep, 0, 0, w, h);
+    }
+    if ($("show-viewsheds").checked) {
+      ctx.imageSmoothingEnabled = false;
+      for (const o of state.observers) {
+        const shade = state.viewsheds.get(viewshedKey(o));
+        if (shade) ctx.drawImage(shade.canvas, 0, 0, w, h);
+      }
     }
     const px = 1 / scale; // one CSS pixel in world units
     ctx.lineCap = "round";
@@ -280,7 +289,8 @@
     Object.assign(state, { image: null, bounds: null, lines: null, lineCount: 0, start: null,
                            goal: null, path: null, pathWorld: null, plan: null,
                            observers: [], exposedWorld: null, slopeUrl: null, slope: null,
-                           steep: null, steepShare: 0 });
+                           steep: null, steepShare: 0, viewshedsShown: 0 });
+    state.viewsheds = new Map();
     renderObservers();
     document.body.dataset.tileLoaded = "0";
     document.body.dataset.features = "0";
@@ -418,13 +428,14 @@
       const eye = document.createElement("input");
       eye.type = "number"; eye.min = "0"; eye.max = "10000"; eye.step = "0.5"; eye.value = o.eye_m;
       eye.setAttribute("aria-label", `observer ${i + 1} eye height, metres`);
-      eye.addEventListener("change", () => { o.eye_m = Number(eye.value) || 0; });
+      eye.addEventListener("change", () => { o.eye_m = Number(eye.value) || 0; updateViewsheds(); });
       const range = document.createElement("input");
       range.type = "number"; range.min = "0.01"; range.step = "0.5"; range.placeholder = "∞";
       range.value = o.range_m == null ? "" : o.range_m / 1000;
       range.setAttribute("aria-label", `observer ${i + 1} range, km (empty: unlimited)`);
       range.addEventListener("change", () => {
         o.range_m = range.value === "" ? null : 1000 * Number(range.value);
+        updateViewsheds();
       });
       const remove = document.createElement("button");
       remove.type = "button"; remove.textContent = "×";
@@ -437,6 +448,7 @@
       item.append(eye, " m · range ", range, " km ", remove);
       list.appendChild(item);
     });
+    updateViewsheds();
   }
 
   function setPoint(lonlat) {
@@ -497,6 +509,56 @@
       say("Planning failed: " + e.message, "error");
     }
     updatePoints();
+  }
+
+  // -- viewsheds: what each observer sees, shaded over the hillshade ---------------------
+
+  function viewshedKey(o) {
+    return [o.lonlat[0], o.lonlat[1], o.eye_m, o.range_m].join(",");
+  }
+
+  // Fetch the viewsheds not yet held (one request each, cached by the server too), then draw.
+  async function updateViewsheds() {
+    const token = state.loadToken;
+    if ($("show-viewsheds").checked && state.tile) {
+      for (const o of state.observers) {
+        const key = viewshedKey(o);
+        if (state.viewsheds.has(key)) continue;
+        const params = new URLSearchParams({ lon: o.lonlat[0], lat: o.lonlat[1], eye_m: o.eye_m });
+        if (o.range_m != null) params.set("range_m", o.range_m);
+        try {
+          const url = `/v1/tiles/${state.tile.id}/viewshed.png?${params}`;
+          const image = await loadImage(await (await api(url)).blob());
+          if (token !== state.loadToken) return;
+          state.viewsheds.set(key, tinted(image, [255, 140, 0, 70]));
+        } catch (e) {
+          say("Could not shade the observer's view: " + e.message, "error");
+        }
+      }
+    }
+    state.viewshedsShown = $("show-viewsheds").checked ?
+      state.observers.filter((o) => state.viewsheds.has(viewshedKey(o))).length : 0;
+    draw();
+  }
+
+  // A grey mask (255: in sight) as a canvas tinted `rgba` where lit, clear elsewhere.
+  function tinted(image, rgba) {
+    const off = document.createElement("canvas");
+    off.width = image.width;
+    off.height = image.height;
+    const c = off.getContext("2d", { willReadFrequently: true });
+    c.drawImage(image, 0, 0);
+    const src = c.getImageData(0, 0, image.width, image.height);
+    const out = new ImageData(image.width, image.height);
+    let lit = 0;
+    for (let i = 0; i < src.data.length; i += 4) {
+      if (src.data[i] < 128) continue;
+      lit += 1;
+      out.data.set(rgba, i);
+    }
+    c.clearRect(0, 0, image.width, image.height);
+    c.putImageData(out, 0, 0);
+    return { canvas: off, seen: lit / (image.width * image.height) };
   }
 
   // -- the slope layer: ground steeper than the limit, tinted over the hillshade --------
@@ -895,6 +957,7 @@
   });
   $("plan-button").addEventListener("click", plan);
   $("show-steep").addEventListener("change", updateSteep);
+  $("show-viewsheds").addEventListener("change", updateViewsheds);
   $("max-slope").addEventListener("input", updateSteep);
   $("profile").addEventListener("change", updateSteep);
   $("tile-name-save").addEventListener("click", renameTile);

@@ -8,13 +8,17 @@ per-job memory limit and a time limit, one at a time, so the event loop only wai
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
-from planner import MissingCRSError, PlannerError
-from service.render.preview import TerrainImage, terrain_image
+from planner import Mesh, MissingCRSError, PlannerError, Terrain
+from planner.visibility import Observer, SightOptions
+from service.render.preview import TerrainImage, terrain_image, viewshed_image
 from service.work.tiles import TileGoneError, decode_tile, describe_bytes
 from service.work.worker import RemotePlannerError, WorkerLimits, _store, memory_limit
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -62,6 +66,41 @@ def render_hillshade(spec: HillshadeSpec) -> TerrainImage:
         ``tile_not_found`` if the tile is gone, ``missing_crs`` without a georeference,
         ``terrain_too_large`` over the memory limit, or the reader's own code.
     """
+    return _on_tile(spec, terrain_image)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ViewshedSpec(HillshadeSpec):
+    """What one observer on a stored tile sees, for the page."""
+
+    lon_deg: float
+    lat_deg: float
+    eye_m: float
+    range_m: float | None
+    target_m: float
+
+
+def render_viewshed(spec: ViewshedSpec) -> bytes:
+    """Decode a stored tile and draw one observer's viewshed on its pictures' pixels.
+
+    Raises
+    ------
+    RemotePlannerError
+        As :func:`render_hillshade`, and ``point_off_terrain`` for an observer off it.
+    """
+
+    def draw(terrain: Terrain | Mesh) -> bytes:
+        if terrain.georef is None:
+            raise ValueError("the terrain has no georeference")
+        x, y = terrain.georef.frame.from_lonlat([spec.lon_deg], [spec.lat_deg])
+        observer = Observer((float(x[0]), float(y[0])), eye_m=spec.eye_m, range_m=spec.range_m)
+        return viewshed_image(terrain, observer, SightOptions(target_m=spec.target_m))
+
+    return _on_tile(spec, draw)
+
+
+def _on_tile(spec: HillshadeSpec, draw: Callable[[Terrain | Mesh], _T]) -> _T:
+    """Decode the stored tile of `spec` under its memory limit and return `draw` of it."""
     try:
         store = _store(spec.database_path, spec.busy_timeout_s)
         tile = store.get_tile(spec.tile_id)
@@ -70,8 +109,10 @@ def render_hillshade(spec: HillshadeSpec) -> TerrainImage:
         with memory_limit(spec.memory_limit_bytes):
             terrain = decode_tile(store, tile, max_cells=spec.max_dem_cells)
             try:
-                return terrain_image(terrain)
+                return draw(terrain)
             except ValueError as exc:  # no georeference: nowhere to put it on a map
+                if isinstance(exc, PlannerError):
+                    raise
                 raise MissingCRSError(str(exc)) from None
     except MemoryError:
         raise RemotePlannerError(

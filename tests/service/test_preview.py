@@ -316,6 +316,41 @@ def test_tile_slope_picture_of_a_plane_gives_its_slope(client: TestClient) -> No
     assert client.get("/v1/tiles/nope/slope.png").status_code == 404
 
 
+def test_an_observers_viewshed_stops_at_a_wall(client: TestClient) -> None:
+    """Flat ground with a 200 m wall north-south: an observer west of it sees the west."""
+    from affine import Affine
+
+    from tests.planner.test_terrain import geotiff
+    from tests.service.conftest import local_lonlat, upload
+
+    _, cols = np.indices((120, 160))
+    z = np.where(np.abs(cols - 80) <= 2, 300.0, 100.0).astype(np.float32)
+    data = geotiff(z, crs="EPSG:32611", transform=Affine(30, 0, 390_000, 0, -30, 3_800_000))
+    tile = upload(client, data, name="wall.tif")
+    doc = client.get(f"/v1/tiles/{tile['id']}/hillshade.json").json()
+    lon, lat = local_lonlat(tile, 0.25, 0.5)
+    url = f"/v1/tiles/{tile['id']}/viewshed.png"
+    response = client.get(url, params={"lon": lon, "lat": lat, "eye_m": 2})
+    assert response.status_code == 200, response.text
+    seen = np.asarray(Image.open(io.BytesIO(response.content))) == 255
+    assert seen.shape == (doc["height_px"], doc["width_px"])
+    h, w = seen.shape
+    middle = slice(int(0.3 * h), int(0.7 * h))
+    west = seen[middle, int(0.05 * w) : int(0.4 * w)]
+    east = seen[middle, int(0.6 * w) : int(0.95 * w)]
+    assert west.mean() > 0.99 and east.mean() < 0.01, (west.mean(), east.mean())
+    # a short range sees only round the observer
+    near = client.get(url, params={"lon": lon, "lat": lat, "range_m": 300})
+    near_seen = np.asarray(Image.open(io.BytesIO(near.content))) == 255
+    assert 0 < near_seen.sum() < 0.2 * seen.sum()
+    # an observer off the tile, or out of bounds, is a problem document
+    off = client.get(url, params={"lon": lon + 1.0, "lat": lat})
+    assert off.status_code == 422 and off.json()["code"] == "point_off_terrain"
+    bad = client.get(url, params={"lon": lon, "lat": lat, "eye_m": -1})
+    assert bad.status_code == 422 and "eye_m" in bad.text
+    assert client.get("/v1/tiles/nope/viewshed.png", params={"lon": 0, "lat": 0}).status_code == 404
+
+
 def test_page_and_its_files_are_served(client: TestClient) -> None:
     page = client.get("/")
     assert page.status_code == 200

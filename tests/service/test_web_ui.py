@@ -188,6 +188,16 @@ def test_plan_a_mission_through_the_page(
     page.dispatch_event(
         "#observer-list input[aria-label='observer 1 eye height, metres']", "change"
     )
+    # the observer's viewshed is shaded on the map, at the eye height given
+    page.wait_for_function("window.ridgevalley.state.viewshedsShown === 1", timeout=60_000)
+    keys = page.evaluate("[...window.ridgevalley.state.viewsheds.keys()]")
+    assert keys[-1].endswith(",5,")  # lon,lat,eye 5 m,range unlimited (empty)
+    share = page.evaluate("[...window.ridgevalley.state.viewsheds.values()].at(-1).seen")
+    assert 0.0 < share < 0.9
+    page.uncheck("#show-viewsheds")
+    assert page.evaluate("window.ridgevalley.state.viewshedsShown") == 0
+    page.check("#show-viewsheds")
+    page.wait_for_function("window.ridgevalley.state.viewshedsShown === 1")
 
     page.check("input[name=tactic][value=covert]")
     assert page.is_enabled("#objective")  # the default rover profile may plan by time

@@ -18,7 +18,7 @@ import threading
 from collections import OrderedDict
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Request, Response
+from fastapi import APIRouter, Depends, Query, Request, Response
 from pydantic import BaseModel, Field
 
 from service import schemas
@@ -26,7 +26,7 @@ from service.api.deps import JobsDep, SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
 from service.render.preview import TerrainImage
 from service.storage.store import Store
-from service.work.decode import HillshadeSpec, render_hillshade
+from service.work.decode import HillshadeSpec, ViewshedSpec, render_hillshade, render_viewshed
 from service.work.preview import PreviewSpec, render_plan_preview
 from service.work.runner import JobRunner
 from service.work.worker import RemotePlannerError, WorkerLimits
@@ -223,6 +223,46 @@ async def tile_slope(
             "Cache-Control": "private, max-age=3600",
         },
     )
+
+
+@router.get(
+    "/tiles/{tile_id}/viewshed.png",
+    response_class=Response,
+    responses={**_PNG_RESPONSE, **problem_responses(404, 422, 503, 504)},
+)
+async def tile_viewshed(
+    tile_id: str,
+    query: Annotated[schemas.ViewshedQuery, Query()],
+    store: StoreDep,
+    settings: SettingsDep,
+    jobs: JobsDep,
+    cache: PictureCacheDep,
+) -> Response:
+    """Return what one observer sees, on the hillshade's pixels: an 8-bit grey PNG.
+
+    255 where a vehicle of ``vehicle_height_m`` would be in sight, 0 where it is hidden
+    or there is no terrain: the viewshed a plan's exposure uses, over the raw heights.
+    Same bounds as ``hillshade.json``. An observer off the tile: 422 ``point_off_terrain``.
+    """
+    tile = store.get_tile(tile_id)
+    if tile is None:
+        raise NotFoundError("tile", tile_id)
+    key = "viewshed:" + tile.id + ":" + query.model_dump_json()
+    png = cache.get(key)
+    if not isinstance(png, bytes):
+        spec = ViewshedSpec(
+            tile_id=tile.id, lon_deg=query.lon, lat_deg=query.lat, eye_m=query.eye_m,
+            range_m=query.range_m, target_m=query.vehicle_height_m, **WorkerLimits.of(settings),
+        )  # fmt: skip
+        try:
+            png = await jobs.decode(render_viewshed, spec, timeout_s=settings.decode_timeout_s)
+        except RemotePlannerError as exc:
+            if exc.code == "tile_not_found":
+                raise NotFoundError("tile", tile.id) from None
+            raise
+        assert isinstance(png, bytes)
+        cache.put(key, png, len(png))
+    return Response(content=png, media_type=PNG, headers={"Cache-Control": "private, max-age=3600"})
 
 
 @router.get("/tiles/{tile_id}/hillshade.json", responses=problem_responses(404, 503, 504))
