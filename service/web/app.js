@@ -878,10 +878,40 @@
   // -- events -------------------------------------------------------------------------
 
   let drag = null;
+  // What a press at canvas position (x, y) grabs: an observer, the start or the goal
+  // within 10 px (the topmost drawn: observers), else null (the press pans the map).
+  function grabbed(x, y) {
+    if (!state.bounds || document.body.dataset.state === "planning") return null;
+    const near = (lonlat) => {
+      if (!lonlat) return false;
+      const [sx, sy] = toScreen(lonlat[0], lonlat[1]);
+      return Math.hypot(sx - x, sy - y) <= 10;
+    };
+    for (let i = state.observers.length - 1; i >= 0; i--) {
+      if (near(state.observers[i].lonlat)) return { kind: "observer", index: i };
+    }
+    if (near(state.goal)) return { kind: "goal" };
+    if (near(state.start)) return { kind: "start" };
+    return null;
+  }
+
   canvas.addEventListener("pointerdown", (e) => {
-    drag = { x: e.clientX, y: e.clientY, ox: state.view.ox, oy: state.view.oy, moved: false };
+    const rect = canvas.getBoundingClientRect();
+    drag = { x: e.clientX, y: e.clientY, ox: state.view.ox, oy: state.view.oy, moved: false,
+             grab: grabbed(e.clientX - rect.left, e.clientY - rect.top) };
     canvas.setPointerCapture(e.pointerId);
   });
+
+  // Move what is held to the pointer (never off the tile).
+  function moveGrabbed(grab, lonlat) {
+    if (!inside(lonlat)) return;
+    if (grab.kind === "observer") {
+      state.observers[grab.index] = Object.assign({}, state.observers[grab.index], { lonlat });
+    } else {
+      state[grab.kind] = lonlat;
+    }
+    draw();
+  }
   canvas.addEventListener("pointermove", (e) => {
     const rect = canvas.getBoundingClientRect();
     if (state.bounds) {
@@ -892,7 +922,9 @@
     const dx = e.clientX - drag.x;
     const dy = e.clientY - drag.y;
     if (Math.hypot(dx, dy) > 4) drag.moved = true;
-    if (drag.moved) {
+    if (drag.moved && drag.grab) {
+      moveGrabbed(drag.grab, fromScreen(e.clientX - rect.left, e.clientY - rect.top));
+    } else if (drag.moved) {
       canvas.classList.add("dragging");
       state.view.ox = drag.ox + dx;
       state.view.oy = drag.oy + dy;
@@ -902,6 +934,11 @@
   let lastWasClick = false;  // the last press ended where it began (not a drag)
   canvas.addEventListener("pointerup", () => {
     lastWasClick = Boolean(drag && !drag.moved);
+    if (drag && drag.moved && drag.grab) {
+      if (drag.grab.kind === "observer") renderObservers();  // its list and its viewshed
+      updatePoints();
+      say(`Moved the ${drag.grab.kind === "observer" ? `observer ${drag.grab.index + 1}` : drag.grab.kind}.`);
+    }
     drag = null;
     canvas.classList.remove("dragging");
   });
@@ -1070,6 +1107,7 @@
   window.ridgevalley = {
     state,
     toScreen: (lon, lat) => toScreen(lon, lat),
+    fromScreen: (x, y) => fromScreen(x, y),
     pathScreenPoints: () => (state.path || []).map((c) => toScreen(c[0], c[1])),
   };
 

@@ -198,6 +198,20 @@ def test_plan_a_mission_through_the_page(
     assert page.evaluate("window.ridgevalley.state.viewshedsShown") == 0
     page.check("#show-viewsheds")
     page.wait_for_function("window.ridgevalley.state.viewshedsShown === 1")
+    # the observer can be dragged (its viewshed follows), and dragged back
+    ox, oy = box["x"] + x, box["y"] + y
+    for (ax, ay), (bx, by) in (((ox, oy), (ox + 60, oy + 40)), ((ox + 60, oy + 40), (ox, oy))):
+        page.mouse.move(ax, ay)
+        page.mouse.down()
+        page.mouse.move(bx, by, steps=8)
+        page.mouse.up()
+        moved = page.evaluate("window.ridgevalley.state.observers[0].lonlat")
+        there = page.evaluate(f"window.ridgevalley.fromScreen({bx - box['x']}, {by - box['y']})")
+        assert moved == pytest.approx(there, abs=1e-6)  # sub-pixel mouse rounding
+        page.wait_for_function("window.ridgevalley.state.viewshedsShown === 1")
+    assert page.evaluate("window.ridgevalley.state.viewsheds.size") == 2  # the first view kept
+    assert page.evaluate("window.ridgevalley.state.observers.length") == 1
+    assert page.evaluate("window.ridgevalley.state.start") == pytest.approx(START_LONLAT, abs=0.002)
 
     page.check("input[name=tactic][value=covert]")
     assert page.is_enabled("#objective")  # the default rover profile may plan by time
