@@ -730,6 +730,21 @@ class UploadCreate(_Wire):
     )
 
 
+class ReadBackItemPublic(BaseModel):
+    """One mission item as the vehicle gave it back after the upload."""
+
+    seq: int
+    command: str = Field(description="MAV_CMD name (its number when ridgevalley has no name)")
+    frame: str = Field(description="MAV_FRAME name (its number when ridgevalley has no name)")
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    as_sent: bool = Field(
+        description="identical to the item sent; false only for ArduPilot's home (seq 0), "
+        "whose position the vehicle keeps its own"
+    )
+
+
 class UploadPublic(BaseModel):
     """A verified upload: the vehicle read the mission back identical."""
 
@@ -756,6 +771,9 @@ class UploadPublic(BaseModel):
     resent: int = Field(description="messages the upload sent again (timeouts and nudges)")
     elapsed_s: float = Field(description="upload and read-back, seconds")
     summary: str = Field(description="the same in one line for an operator")
+    read_back: list[ReadBackItemPublic] = Field(
+        default_factory=list, description="the mission's items as the vehicle read them back"
+    )
 
 
 # -- tactics -----------------------------------------------------------------------------

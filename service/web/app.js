@@ -42,6 +42,8 @@
     steepShare: 0,       // share of the terrain's pixels steeper than the limit
     viewsheds: new Map(),  // observer key -> {canvas, seen: share of pixels in sight}
     viewshedsShown: 0,   // how many observers' viewsheds are drawn now
+    vehicles: [],        // VehiclePublic of the operator's configured vehicles
+    upload: null,        // UploadPublic of the last upload from this page
   };
 
   // -- API ----------------------------------------------------------------------------
@@ -850,7 +852,56 @@
       button.addEventListener("click", () => download(url, filename, button));
       downloads.appendChild(button);
     }
+    offerVehicles(plan);
     $("result").hidden = false;
+  }
+
+  // -- from plan to vehicle: upload the mission and show what the vehicle read back -----
+
+  function offerVehicles(plan) {
+    const mission = plan.result && plan.result.mission;
+    const fit = mission ? state.vehicles.filter((v) => v.profile === mission.profile) : [];
+    $("vehicle-upload").hidden = fit.length === 0;
+    $("upload-result").innerHTML = "";
+    const select = $("vehicle-select");
+    select.innerHTML = "";
+    for (const v of fit) {
+      const o = document.createElement("option");
+      o.value = v.name;
+      o.textContent = v.description ? `${v.name} (${v.description})` : v.name;
+      select.appendChild(o);
+    }
+  }
+
+  async function uploadToVehicle() {
+    const name = $("vehicle-select").value;
+    if (!name || !state.plan) return;
+    const button = $("upload-button");
+    button.disabled = true;
+    const table = $("upload-result");
+    table.innerHTML = "";
+    say(`Uploading to ${name} and reading it back…`);
+    try {
+      const response = await api(`/v1/vehicles/${encodeURIComponent(name)}/mission`, {
+        method: "POST", headers: { "Content-Type": "application/json" },
+        body: JSON.stringify({ plan_id: state.plan.id }),
+      });
+      const report = await response.json();
+      state.upload = report;
+      row(table, "uploaded", report.summary, "sep");
+      row(table, "#", "command · lat, lon · alt · read back", "sep");
+      for (const item of report.read_back) {
+        const where = item.lat_deg || item.lon_deg ?
+          `${item.lat_deg.toFixed(6)}, ${item.lon_deg.toFixed(6)} · ${item.alt_m.toFixed(1)} m` : "";
+        row(table, String(item.seq),
+            `${item.command} · ${where} · ${item.as_sent ? "✓ as sent" : "the vehicle's own home"}`);
+      }
+      say(`${name} holds the mission: ${report.items} items read back.`, "ok");
+    } catch (e) {
+      say(`Upload to ${name} failed: ${e.message}`, "error");
+    } finally {
+      button.disabled = false;
+    }
   }
 
   async function download(url, filename, button) {
@@ -993,6 +1044,7 @@
     e.target.value = "";
   });
   $("plan-button").addEventListener("click", plan);
+  $("upload-button").addEventListener("click", uploadToVehicle);
   $("show-steep").addEventListener("change", updateSteep);
   $("show-viewsheds").addEventListener("change", updateViewsheds);
   $("max-slope").addEventListener("input", updateSteep);
@@ -1003,6 +1055,8 @@
     // kept for this browser tab's session only, never on disk past it
     sessionStorage.setItem("ridgevalley-token", $("token").value);
     loadTiles().catch((e) => say(e.message, "error"));
+    api("/v1/vehicles").then((r) => r.json()).then((body) => { state.vehicles = body.items; })
+      .catch(() => { state.vehicles = []; });
   });
 
   // -- start --------------------------------------------------------------------------
@@ -1089,6 +1143,9 @@
       $("health").textContent = `service ${health.version} · algorithm ${health.algorithm_version} · ` +
         `${health.workers} workers` + (health.auth === "open" ? " · open development mode" : "");
     } catch (e) { /* health is informative only */ }
+    try {
+      state.vehicles = (await (await api("/v1/vehicles")).json()).items;
+    } catch (e) { state.vehicles = []; }  // none configured, or not yet authorised
     const wanted = new URLSearchParams(location.search);
     try {
       await loadTiles(wanted.get("tile"));

@@ -48,6 +48,7 @@ pytestmark = pytest.mark.slow
 
 SERVER = textwrap.dedent(
     """
+    import json
     import sys
     from pathlib import Path
 
@@ -61,8 +62,10 @@ SERVER = textwrap.dedent(
 
 
     def main() -> None:
+        vehicles = json.loads(sys.argv[3]) if len(sys.argv) > 3 else {}
         settings = Settings(
-            database_path=Path(sys.argv[1]), workers=2, plan_timeout_s=240.0, poll_interval_s=0.1
+            database_path=Path(sys.argv[1]), workers=2, plan_timeout_s=240.0, poll_interval_s=0.1,
+            vehicles=vehicles,
         )
         app = create_app(settings)
         paths = {getattr(route, "path", None) for route in app.routes}
@@ -89,6 +92,13 @@ def _free_port() -> int:
 @pytest.fixture
 def live_server(tmp_path: Path) -> Iterator[str]:
     """Base URL of the real app served by uvicorn on 127.0.0.1 (stopped after the test)."""
+    with serving(tmp_path) as base:
+        yield base
+
+
+@contextlib.contextmanager
+def serving(tmp_path: Path, vehicles: dict[str, Any] | None = None) -> Iterator[str]:
+    """Serve the real app on 127.0.0.1 with the operator's `vehicles`; yield its base URL."""
     script = tmp_path / "serve.py"
     script.write_text(SERVER)
     port = _free_port()
@@ -96,7 +106,13 @@ def live_server(tmp_path: Path) -> Iterator[str]:
     env = dict(os.environ, PYTHONPATH=str(repo))
     log = (tmp_path / "server.log").open("wb")
     process = subprocess.Popen(
-        [sys.executable, str(script), str(tmp_path / "db.sqlite3"), str(port)],
+        [
+            sys.executable,
+            str(script),
+            str(tmp_path / "db.sqlite3"),
+            str(port),
+            json.dumps(vehicles or {}),
+        ],
         cwd=repo,
         env=env,
         stdout=log,
@@ -423,3 +439,46 @@ def test_every_control_has_a_name_and_tab_reaches_the_main_flow_in_order(
         if focused in wanted and focused not in seen:
             seen.append(focused)
     assert seen == wanted, seen
+
+
+def test_upload_a_planned_mission_to_a_vehicle_from_the_page(
+    browser_page: Any, shared_dem: Callable[[str], Path], tmp_path: Path
+) -> None:
+    """Plan for a PX4 copter, upload it to MAVSDK's mission server (the vehicle side of a
+    real MAVLink stack) configured as the operator's vehicle, and read the items back."""
+    from tests.mavlink.mavsdk_peer import MavsdkVehicle
+
+    page = browser_page
+    with (
+        MavsdkVehicle() as vehicle,
+        serving(tmp_path, {"px4-1": {"connection": f"udpout:127.0.0.1:{vehicle.port}",
+                                    "profile": "px4-multicopter", "description": "test copter"}})
+        as live,
+    ):  # fmt: skip
+        page.goto(live + "/")
+        page.wait_for_function("document.querySelectorAll('#profile option').length > 0")
+        page.click("#upload-options summary")
+        page.fill("#upload-datum", "EGM96 geoid")
+        page.set_input_files("#tile-file", str(shared_dem(DEM)))
+        page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)
+        box = page.locator("#map").bounding_box()
+        for lon, lat in (START_LONLAT, GOAL_LONLAT):
+            x, y = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
+            page.mouse.click(box["x"] + x, box["y"] + y)
+        page.select_option("#profile", "px4-multicopter")
+        page.click("#plan-button")
+        page.wait_for_function(
+            "['done', 'failed'].includes(document.body.dataset.state)", timeout=240_000
+        )
+        assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#message")
+        assert page.is_visible("#vehicle-upload")
+        assert page.inner_text("#vehicle-select") == "px4-1 (test copter)"
+        page.click("#upload-button")
+        page.wait_for_function("window.ridgevalley.state.upload !== null", timeout=120_000)
+        report = page.evaluate("window.ridgevalley.state.upload")
+        items = page.evaluate("window.ridgevalley.state.plan.result.mission.items")
+        assert report["verified"] and report["items"] == items
+        assert vehicle.results()[-1] == ("SUCCESS", items)  # what the vehicle itself took
+        rows = page.locator("#upload-result tr").count()
+        assert rows == items + 2  # the summary, the header, one row per item read back
+        assert "✓ as sent" in page.inner_text("#upload-result")

@@ -7,16 +7,24 @@ only, so no request can make the server open an address of the client's choosing
 from __future__ import annotations
 
 import threading
+from enum import IntEnum
 
 import anyio.to_thread
 from fastapi import APIRouter
 
+from mavlink import Command, Frame
 from mavlink.transfer import MissionClient, MissionType, open_link
 from service.api.deps import SettingsDep, StoreDep
 from service.api.errors import ApiError, NotFoundError, problem_responses
 from service.api.routes.missions import done_result, fence_of, mission_of, rally_of
 from service.config import VehicleConfig
-from service.schemas import UploadCreate, UploadPublic, VehicleList, VehiclePublic
+from service.schemas import (
+    ReadBackItemPublic,
+    UploadCreate,
+    UploadPublic,
+    VehicleList,
+    VehiclePublic,
+)
 
 router = APIRouter(prefix="/vehicles", tags=["vehicles"])
 
@@ -94,7 +102,27 @@ def _upload(name: str, vehicle: VehicleConfig, body: UploadCreate, store: StoreD
         resent=report.upload.resent,
         elapsed_s=round(report.elapsed_s, 3),
         summary=report.summary(),
+        read_back=[
+            ReadBackItemPublic(
+                seq=seq,
+                command=_name(Command, item.command),
+                frame=_name(Frame, item.frame),
+                lat_deg=item.lat_deg,
+                lon_deg=item.lon_deg,
+                alt_m=item.alt_m,
+                as_sent=not (seq == 0 and report.skipped_home_position),
+            )
+            for seq, item in enumerate(report.received)
+        ],
     )
+
+
+def _name(kind: type[IntEnum], value: int) -> str:
+    """Return the enum member's name for `value`, else the number as text."""
+    try:
+        return kind(value).name
+    except ValueError:
+        return str(value)
 
 
 @router.post("/{name}/mission", responses=problem_responses(404, 409, 502, 504))

@@ -119,6 +119,15 @@ def test_upload_to_the_simulated_autopilot(
     assert result is not None and len(result.missions) == 1
     items = mission_from_dict(result.missions[0]).items
     assert diff_items(items, sim.mission, skip_seq0_position=True) == []
+    # ... and the response lists it item by item as the vehicle read it back
+    back = report["read_back"]
+    assert [b["seq"] for b in back] == list(range(len(sim.mission)))
+    assert [b["as_sent"] for b in back] == [False] + [True] * (len(back) - 1)  # home: its own
+    for b, held in zip(back[1:], sim.mission[1:], strict=True):
+        assert b["command"] == mav.enums["MAV_CMD"][held.command].name.removeprefix("MAV_CMD_")
+        assert (b["lat_deg"], b["lon_deg"], b["alt_m"]) == pytest.approx(
+            (held.lat_deg, held.lon_deg, held.alt_m), abs=1e-6
+        )
 
     # Another profile than the vehicle's is refused, not flown.
     px4 = dict(body, profile="px4-multicopter")
