@@ -122,6 +122,15 @@ class TileUpdate(_Wire):
         description="display name (the tile is still read as it was uploaded)",
     )
 
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, value: str) -> str:
+        # control characters (NUL included: the schema's pattern engine stops at it)
+        # break lists, file names and pictures
+        if any(ord(ch) < 32 or ord(ch) == 127 for ch in value):
+            raise ValueError("the name must not hold control characters")
+        return value
+
 
 class TilePublic(BaseModel):
     """A stored terrain tile and its metadata."""

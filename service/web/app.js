@@ -141,7 +141,7 @@
       ctx.imageSmoothingEnabled = false;
       for (const o of state.observers) {
         const shade = state.viewsheds.get(viewshedKey(o));
-        if (shade) ctx.drawImage(shade.canvas, 0, 0, w, h);
+        if (shade && shade.canvas) ctx.drawImage(shade.canvas, 0, 0, w, h);
       }
     }
     const px = 1 / scale; // one CSS pixel in world units
@@ -293,6 +293,8 @@
                            observers: [], exposedWorld: null, slopeUrl: null, slope: null,
                            steep: null, steepShare: 0, viewshedsShown: 0 });
     state.viewsheds = new Map();
+    $("hint-action").hidden = true;
+    $("vehicle-upload").hidden = true;
     renderObservers();
     document.body.dataset.tileLoaded = "0";
     document.body.dataset.features = "0";
@@ -430,19 +432,25 @@
       const eye = document.createElement("input");
       eye.type = "number"; eye.min = "0"; eye.max = "10000"; eye.step = "0.5"; eye.value = o.eye_m;
       eye.setAttribute("aria-label", `observer ${i + 1} eye height, metres`);
-      eye.addEventListener("change", () => { o.eye_m = Number(eye.value) || 0; updateViewsheds(); });
+      eye.addEventListener("change", () => {
+        o.eye_m = Number(eye.value) || 0;
+        dropResult();
+        updateViewsheds();
+      });
       const range = document.createElement("input");
       range.type = "number"; range.min = "0.01"; range.step = "0.5"; range.placeholder = "∞";
       range.value = o.range_m == null ? "" : o.range_m / 1000;
       range.setAttribute("aria-label", `observer ${i + 1} range, km (empty: unlimited)`);
       range.addEventListener("change", () => {
         o.range_m = range.value === "" ? null : 1000 * Number(range.value);
+        dropResult();
         updateViewsheds();
       });
       const remove = document.createElement("button");
       remove.type = "button"; remove.textContent = "×";
       remove.setAttribute("aria-label", `remove observer ${i + 1}`);
       remove.addEventListener("click", () => {
+        dropResult();
         state.observers.splice(i, 1);
         renderObservers();
         draw();
@@ -453,8 +461,22 @@
     updateViewsheds();
   }
 
+  // The points or observers changed: the plan shown no longer answers them, so neither its
+  // route, its result nor its upload may stay on offer.
+  function dropResult() {
+    if (!state.plan && !state.path) return;
+    Object.assign(state, { path: null, pathWorld: null, exposedWorld: null, plan: null,
+                           upload: null });
+    $("result").hidden = true;
+    $("vehicle-upload").hidden = true;
+    $("hint-action").hidden = true;
+    document.body.dataset.state = "idle";
+    if (state.tile) setURL(state.tile.id, null);
+  }
+
   function setPoint(lonlat) {
     if (!inside(lonlat)) { say("That point is off the tile.", "error"); return; }
+    dropResult();
     if (state.pick === "observer") {
       state.observers.push({ lonlat, eye_m: 2, range_m: null });
       renderObservers();
@@ -463,9 +485,6 @@
       return;
     }
     state[state.pick] = lonlat;
-    state.path = null;
-    state.pathWorld = null;
-    state.exposedWorld = null;
     if (state.pick === "start") setPick("goal");
     updatePoints();
     draw();
@@ -474,8 +493,11 @@
 
   async function plan() {
     beforeClick = null;  // a double click during the plan must not undo what it plans
+    if (!state.tile || !state.start || !state.goal) return;
+    const token = state.loadToken;
+    const tileId = state.tile.id;
     const body = {
-      tile_id: state.tile.id,
+      tile_id: tileId,
       start: state.start,
       goal: state.goal,
       // no buttons (the configuration did not load): left out, the service's default applies
@@ -504,9 +526,11 @@
         method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
       });
       const current = await response.json();
-      setURL(state.tile.id, current.id);
+      if (token !== state.loadToken) return;  // another tile was chosen meanwhile
+      setURL(tileId, current.id);
       await follow(current);
     } catch (e) {
+      if (token !== state.loadToken) return;
       document.body.dataset.state = "failed";
       say("Planning failed: " + e.message, "error");
     }
@@ -519,8 +543,9 @@
     return [o.lonlat[0], o.lonlat[1], o.eye_m, o.range_m].join(",");
   }
 
-  // Fetch the viewsheds not yet held (one request each, cached by the server too), then draw.
-  async function updateViewsheds() {
+  // Fetch the viewsheds not yet asked for (each once: an entry holds its request while it
+  // runs, and a failure stays failed), then draw what has come.
+  function updateViewsheds() {
     const token = state.loadToken;
     if ($("show-viewsheds").checked && state.tile) {
       for (const o of state.observers) {
@@ -528,18 +553,28 @@
         if (state.viewsheds.has(key)) continue;
         const params = new URLSearchParams({ lon: o.lonlat[0], lat: o.lonlat[1], eye_m: o.eye_m });
         if (o.range_m != null) params.set("range_m", o.range_m);
-        try {
-          const url = `/v1/tiles/${state.tile.id}/viewshed.png?${params}`;
-          const image = await loadImage(await (await api(url)).blob());
-          if (token !== state.loadToken) return;
-          state.viewsheds.set(key, tinted(image, [255, 140, 0, 70]));
-        } catch (e) {
-          say("Could not shade the observer's view: " + e.message, "error");
-        }
+        const url = `/v1/tiles/${state.tile.id}/viewshed.png?${params}`;
+        const pending = api(url)
+          .then((response) => response.blob())
+          .then(loadImage)
+          .then((image) => {
+            if (token === state.loadToken) state.viewsheds.set(key, tinted(image, [255, 140, 0, 70]));
+          })
+          .catch((e) => {
+            if (token !== state.loadToken) return;
+            state.viewsheds.set(key, { failed: true });
+            say("Could not shade the observer's view: " + e.message, "error");
+          })
+          .finally(() => { if (token === state.loadToken) showViewsheds(); });
+        state.viewsheds.set(key, { pending });
       }
     }
+    showViewsheds();
+  }
+
+  function showViewsheds() {
     state.viewshedsShown = $("show-viewsheds").checked ?
-      state.observers.filter((o) => state.viewsheds.has(viewshedKey(o))).length : 0;
+      state.observers.filter((o) => (state.viewsheds.get(viewshedKey(o)) || {}).canvas).length : 0;
     draw();
   }
 
@@ -640,11 +675,13 @@
     let current = plan;
     const tile = state.loadToken;
     while (current.status === "queued" || current.status === "running") {
+      if (tile !== state.loadToken) return;  // another tile was chosen meanwhile
       showProgress(current);
       await new Promise((r) => setTimeout(r, 500));
+      if (tile !== state.loadToken) return;
       current = await (await api(`/v1/plans/${current.id}`)).json();
     }
-    if (tile !== state.loadToken) return;  // another tile was chosen meanwhile
+    if (tile !== state.loadToken) return;
     showProgress(current);
     state.plan = current;
     if (current.status === "done") {
@@ -891,8 +928,9 @@
       row(table, "uploaded", report.summary, "sep");
       row(table, "#", "command · lat, lon · alt · read back", "sep");
       for (const item of report.read_back) {
+        const num = (v, digits) => (v == null ? "–" : v.toFixed(digits));
         const where = item.lat_deg || item.lon_deg ?
-          `${item.lat_deg.toFixed(6)}, ${item.lon_deg.toFixed(6)} · ${item.alt_m.toFixed(1)} m` : "";
+          `${num(item.lat_deg, 6)}, ${num(item.lon_deg, 6)} · ${num(item.alt_m, 1)} m` : "";
         row(table, String(item.seq),
             `${item.command} · ${where} · ${item.as_sent ? "✓ as sent" : "the vehicle's own home"}`);
       }
@@ -974,6 +1012,7 @@
     const dy = e.clientY - drag.y;
     if (Math.hypot(dx, dy) > 4) drag.moved = true;
     if (drag.moved && drag.grab) {
+      dropResult();
       moveGrabbed(drag.grab, fromScreen(e.clientX - rect.left, e.clientY - rect.top));
     } else if (drag.moved) {
       canvas.classList.add("dragging");
@@ -1003,7 +1042,11 @@
     if (!lastWasClick || !state.bounds || document.body.dataset.state === "planning") return;
     beforeClick = { start: state.start, goal: state.goal, observers: state.observers.slice(),
                     pick: state.pick, path: state.path, pathWorld: state.pathWorld,
-                    exposedWorld: state.exposedWorld, tile: state.tile };
+                    exposedWorld: state.exposedWorld, tile: state.tile, plan: state.plan,
+                    upload: state.upload, dataState: document.body.dataset.state,
+                    resultHidden: $("result").hidden,
+                    vehicleHidden: $("vehicle-upload").hidden,
+                    hintHidden: $("hint-action").hidden };
     const rect = canvas.getBoundingClientRect();
     setPoint(fromScreen(e.clientX - rect.left, e.clientY - rect.top));
   });
@@ -1013,7 +1056,13 @@
     // nothing to put back, another tile since, or a plan under way for what was placed
     if (!before || before.tile !== state.tile || document.body.dataset.state === "planning") return;
     Object.assign(state, { start: before.start, goal: before.goal, observers: before.observers,
-      path: before.path, pathWorld: before.pathWorld, exposedWorld: before.exposedWorld });
+      path: before.path, pathWorld: before.pathWorld, exposedWorld: before.exposedWorld,
+      plan: before.plan, upload: before.upload });
+    $("result").hidden = before.resultHidden;
+    $("vehicle-upload").hidden = before.vehicleHidden;
+    $("hint-action").hidden = before.hintHidden;
+    document.body.dataset.state = before.dataState;
+    setURL(state.tile && state.tile.id, state.plan && state.plan.id);
     setPick(before.pick);
     renderObservers();
     updatePoints();
@@ -1054,7 +1103,11 @@
   $("token").addEventListener("change", () => {
     // kept for this browser tab's session only, never on disk past it
     sessionStorage.setItem("ridgevalley-token", $("token").value);
-    loadTiles().catch((e) => say(e.message, "error"));
+    // a shared link opened before the token was typed: go where it points now
+    const wanted = state.wanted;
+    loadTiles(wanted ? wanted.tile : undefined)
+      .then(() => (wanted ? followLink() : null))
+      .catch((e) => say(e.message, "error"));
     api("/v1/vehicles").then((r) => r.json()).then((body) => { state.vehicles = body.items; })
       .catch(() => { state.vehicles = []; });
   });
@@ -1147,16 +1200,25 @@
       state.vehicles = (await (await api("/v1/vehicles")).json()).items;
     } catch (e) { state.vehicles = []; }  // none configured, or not yet authorised
     const wanted = new URLSearchParams(location.search);
+    state.wanted = { tile: wanted.get("tile"), plan: wanted.get("plan") };
     try {
       await loadTiles(wanted.get("tile"));
     } catch (e) {
+      // a 401 keeps state.wanted: the token handler follows the link once it is typed
       say(e.status === 401 ? "Enter your operator token." : "Could not list tiles: " + e.message, "error");
       return;
     }
-    if (wanted.get("tile") && !state.tile) {
-      say(`Tile ${wanted.get("tile")} is not on this server (deleted?): choose another.`, "error");
-    } else if (wanted.get("plan") && state.tile) {
-      await restorePlan(wanted.get("plan"));
+    await followLink();
+  }
+
+  // Go to the tile and plan the page's link named (once: later choices are the operator's).
+  async function followLink() {
+    const wanted = state.wanted || {};
+    state.wanted = null;
+    if (wanted.tile && !state.tile) {
+      say(`Tile ${wanted.tile} is not on this server (deleted?): choose another.`, "error");
+    } else if (wanted.plan && state.tile) {
+      await restorePlan(wanted.plan);
     }
   }
 

@@ -56,7 +56,7 @@ class RemoteOutcome:
     """``"done"``, ``"failed"`` or ``"lost"`` (stopped: the runner cancelled it)."""
     result: PlanResult | None = None
     failure: tuple[str, str, dict[str, Any] | None] | None = None
-    """``(code, detail)`` of a failed plan."""
+    """``(code, detail, hint)`` (hint: e.g. no_path's ``connecting_slope_deg``) of a failed plan."""
     progress: dict[str, Any] = field(default_factory=dict)
     cache_put: tuple[CacheRow, ...] = ()
     """Stage products the job computed, to be stored in the database's cache."""

@@ -173,6 +173,8 @@ def test_plan_a_mission_through_the_page(
     page = browser_page
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
+    asked: list[str] = []
+    page.on("request", lambda request: asked.append(request.url))
     page.goto(live_server + "/")
     page.wait_for_function("document.querySelectorAll('#profile option').length > 0")
 
@@ -216,6 +218,7 @@ def test_plan_a_mission_through_the_page(
     page.wait_for_function("window.ridgevalley.state.viewshedsShown === 1")
     # the observer can be dragged (its viewshed follows), and dragged back
     ox, oy = box["x"] + x, box["y"] + y
+    views = page.evaluate("window.ridgevalley.state.viewsheds.size")
     for (ax, ay), (bx, by) in (((ox, oy), (ox + 60, oy + 40)), ((ox + 60, oy + 40), (ox, oy))):
         page.mouse.move(ax, ay)
         page.mouse.down()
@@ -225,7 +228,10 @@ def test_plan_a_mission_through_the_page(
         there = page.evaluate(f"window.ridgevalley.fromScreen({bx - box['x']}, {by - box['y']})")
         assert moved == pytest.approx(there, abs=1e-6)  # sub-pixel mouse rounding
         page.wait_for_function("window.ridgevalley.state.viewshedsShown === 1")
-    assert page.evaluate("window.ridgevalley.state.viewsheds.size") == 2  # the first view kept
+    # each place the observer stood got its own view, each asked for once
+    assert page.evaluate("window.ridgevalley.state.viewsheds.size") >= views + 1
+    views_asked = [url for url in asked if "/viewshed.png" in url]
+    assert views_asked and len(views_asked) == len(set(views_asked)), views_asked
     assert page.evaluate("window.ridgevalley.state.observers.length") == 1
     assert page.evaluate("window.ridgevalley.state.start") == pytest.approx(START_LONLAT, abs=0.002)
 
@@ -286,12 +292,19 @@ def test_plan_a_mission_through_the_page(
     assert (
         page.evaluate("[window.ridgevalley.state.start, window.ridgevalley.state.goal]") == before
     )
+    # ... and the plan it briefly dropped is back on offer, with its link
+    assert page.is_visible("#result") and "&plan=" in page.url
+    assert page.evaluate("window.ridgevalley.state.plan.status") == "done"
     for button, (lon, lat) in (("#pick-start", ROVER_START), ("#pick-goal", ROVER_GOAL)):
         page.click(button)
         x, y = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
         page.mouse.click(box["x"] + x, box["y"] + y)
     assert page.evaluate("window.ridgevalley.state.start") == pytest.approx(ROVER_START, abs=0.002)
     assert page.evaluate("window.ridgevalley.state.goal") == pytest.approx(ROVER_GOAL, abs=0.002)
+    # new points: the old plan's route, result, upload and link are gone
+    assert page.is_hidden("#result") and "plan=" not in page.url
+    assert page.evaluate("window.ridgevalley.state.plan") is None
+    assert page.evaluate("window.ridgevalley.state.path") is None
     page.select_option("#profile", "ardupilot-rover")
     assert page.inner_text("#max-slope-default") == "(default: 25°)"
     page.select_option("#objective", "time")

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import threading
 from collections import OrderedDict
 from typing import Annotated, Any
@@ -247,22 +248,55 @@ async def tile_viewshed(
     tile = store.get_tile(tile_id)
     if tile is None:
         raise NotFoundError("tile", tile_id)
-    key = "viewshed:" + tile.id + ":" + query.model_dump_json()
-    png = cache.get(key)
+    # Each distinct view costs a decode of the tile: a position is kept to 0.1 m and
+    # heights to 1 cm (no cache entry per float jitter), a point off the tile's bounds is
+    # refused before any decode, one request per view runs at a time (the others wait for
+    # it), and the planner's answer, a view or a refusal, is kept.
+    lon, lat = round(query.lon, 6), round(query.lat, 6)
+    bounds = tile.metadata.get("bounds_lonlat") or {}
+    if bounds and not (
+        bounds["west"] <= lon <= bounds["east"] and bounds["south"] <= lat <= bounds["north"]
+    ):
+        raise ApiError(
+            422, "point_off_terrain", f"the observer ({lon}, {lat}) lies outside tile {tile.id}"
+        )
+    spec = ViewshedSpec(
+        tile_id=tile.id, lon_deg=lon, lat_deg=lat, eye_m=round(query.eye_m, 2),
+        range_m=None if query.range_m is None else round(query.range_m, 2),
+        target_m=round(query.vehicle_height_m, 2), **WorkerLimits.of(settings),
+    )  # fmt: skip
+    key = f"viewshed:{tile.id}:{lon}:{lat}:{spec.eye_m}:{spec.range_m}:{spec.target_m}"
+    kept = cache.get(key)
+    if isinstance(kept, RemotePlannerError):
+        raise RemotePlannerError(kept.code, str(kept))
+    png = kept
     if not isinstance(png, bytes):
-        spec = ViewshedSpec(
-            tile_id=tile.id, lon_deg=query.lon, lat_deg=query.lat, eye_m=query.eye_m,
-            range_m=query.range_m, target_m=query.vehicle_height_m, **WorkerLimits.of(settings),
-        )  # fmt: skip
-        try:
-            png = await jobs.decode(render_viewshed, spec, timeout_s=settings.decode_timeout_s)
-        except RemotePlannerError as exc:
-            if exc.code == "tile_not_found":
-                raise NotFoundError("tile", tile.id) from None
-            raise
-        assert isinstance(png, bytes)
-        cache.put(key, png, len(png))
+        running = _VIEWSHEDS_RUNNING.get(key)
+        if running is None:
+            running = asyncio.ensure_future(_draw_viewshed(spec, key, settings, jobs, cache))
+            _VIEWSHEDS_RUNNING[key] = running
+            running.add_done_callback(lambda _done: _VIEWSHEDS_RUNNING.pop(key, None))
+        png = await asyncio.shield(running)
     return Response(content=png, media_type=PNG, headers={"Cache-Control": "private, max-age=3600"})
+
+
+_VIEWSHEDS_RUNNING: dict[str, asyncio.Future[bytes]] = {}
+
+
+async def _draw_viewshed(
+    spec: ViewshedSpec, key: str, settings: Any, jobs: JobRunner, cache: PictureCache
+) -> bytes:
+    """Draw one view in the decode worker and keep the planner's answer in the cache."""
+    try:
+        png = await jobs.decode(render_viewshed, spec, timeout_s=settings.decode_timeout_s)
+    except RemotePlannerError as exc:
+        if exc.code == "tile_not_found":
+            raise NotFoundError("tile", spec.tile_id) from None
+        cache.put(key, exc, 1024)  # e.g. point_off_terrain: the same answer next time
+        raise
+    assert isinstance(png, bytes)
+    cache.put(key, png, len(png))
+    return png
 
 
 @router.get("/tiles/{tile_id}/hillshade.json", responses=problem_responses(404, 503, 504))

@@ -199,7 +199,10 @@ def test_a_tile_is_named_by_its_file_and_renamed(client: TestClient, crest_tif: 
     # the same bytes uploaded again under another name are the same tile, name kept
     again = client.post("/v1/tiles", content=crest_tif, params={"name": "x.tif"})
     assert again.status_code == 200 and again.json()["name"] == "Big Tujunga, 30 m"
-    for body in ({"name": ""}, {"name": "   "}, {"name": "x" * 256}, {"id": "other"}, {}):
+    for body in (
+        {"name": ""}, {"name": "   "}, {"name": "x" * 256}, {"name": "a\u0000b"},
+        {"name": "a", "id": "other"}, {},
+    ):  # fmt: skip
         refused = client.patch(f"/v1/tiles/{tile['id']}", json=body)
         assert refused.status_code == 422, (body, refused.text)
         assert refused.headers["content-type"].startswith("application/problem+json")
