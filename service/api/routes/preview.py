@@ -186,14 +186,7 @@ async def tile_hillshade(
     ``X-Bounds-Lonlat: west,south,east,north`` gives the pixel edges (as ``hillshade.json``).
     """
     image = await _image_of(tile_id, store, settings, jobs, cache)
-    return Response(
-        content=image.png,
-        media_type=PNG,
-        headers={
-            "X-Bounds-Lonlat": ",".join(f"{v:.9f}" for v in image.bounds_lonlat),
-            "Cache-Control": "private, max-age=3600",
-        },
-    )
+    return _tile_png(image.png, image.bounds_lonlat)
 
 
 @router.get(
@@ -216,14 +209,15 @@ async def tile_slope(
     own limit applies to its mesh's triangles, at the tile's resolution.)
     """
     image = await _image_of(tile_id, store, settings, jobs, cache)
-    return Response(
-        content=image.slope_png,
-        media_type=PNG,
-        headers={
-            "X-Bounds-Lonlat": ",".join(f"{v:.9f}" for v in image.bounds_lonlat),
-            "Cache-Control": "private, max-age=3600",
-        },
-    )
+    return _tile_png(image.slope_png, image.bounds_lonlat)
+
+
+def _tile_png(png: bytes, bounds: tuple[float, float, float, float] | None) -> Response:
+    """Return a tile picture with its pixel edges (``X-Bounds-Lonlat: w,s,e,n``)."""
+    headers = {"Cache-Control": "private, max-age=3600"}
+    if bounds is not None:
+        headers["X-Bounds-Lonlat"] = ",".join(f"{v:.9f}" for v in bounds)
+    return Response(content=png, media_type=PNG, headers=headers)
 
 
 @router.get(
@@ -277,7 +271,7 @@ async def tile_viewshed(
             _VIEWSHEDS_RUNNING[key] = running
             running.add_done_callback(lambda _done: _VIEWSHEDS_RUNNING.pop(key, None))
         png = await asyncio.shield(running)
-    return Response(content=png, media_type=PNG, headers={"Cache-Control": "private, max-age=3600"})
+    return _tile_png(png, None)  # the hillshade's bounds, which the page already has
 
 
 _VIEWSHEDS_RUNNING: dict[str, asyncio.Future[bytes]] = {}
