@@ -14,6 +14,11 @@ class PlannerError(Exception):
 
     code: ClassVar[str] = "planner_error"
 
+    @property
+    def hint(self) -> dict[str, float] | None:
+        """What a client may try next, as data beside the message (None: nothing)."""
+        return None
+
 
 class InvalidInputError(PlannerError, ValueError):
     """Bad request data (arrays of the wrong shape, parameters out of range, ...)."""
@@ -117,6 +122,12 @@ class NoPathError(PlannerError):
     def __init__(self, message: str, *, connecting_slope_deg: float | None = None) -> None:
         super().__init__(message)
         self.connecting_slope_deg = connecting_slope_deg
+
+    @property
+    def hint(self) -> dict[str, float] | None:
+        """``{"connecting_slope_deg": ...}`` when a slope limit would connect the points."""
+        slope = self.connecting_slope_deg
+        return None if slope is None else {"connecting_slope_deg": slope}
 
     def __reduce__(self) -> tuple[object, ...]:
         # keyword-only state survives pickling (worker processes send errors back)

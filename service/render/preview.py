@@ -38,6 +38,7 @@ from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # type: ig
 from scipy.ndimage import gaussian_filter, map_coordinates
 
 from mavlink import Command, Frame
+from planner.errors import MissingCRSError
 from planner.pipeline import TerrainModel
 from planner.pipeline_types import PlannedPath, PlanRequest
 from planner.tactics import tactic_spec
@@ -905,7 +906,7 @@ class _LonLatPixels:
     @classmethod
     def of(cls, terrain: Terrain | Mesh, max_px: int) -> _LonLatPixels:
         if terrain.georef is None or terrain.georef.bounds_lonlat is None:
-            raise ValueError("the terrain has no georeference")
+            raise MissingCRSError("the terrain has no georeference: nowhere to put it on a map")
         west, south, east, north = terrain.georef.bounds_lonlat
         coslat = math.cos(math.radians(0.5 * (south + north)))
         span_x, span_y = (east - west) * coslat, north - south
@@ -934,13 +935,11 @@ def viewshed_image(
 
     Raises
     ------
-    ValueError
+    planner.errors.MissingCRSError
         If the terrain has no georeference.
     planner.errors.PointOffTerrainError
         If the observer stands off the terrain or on no-data.
     """
-    from PIL import Image
-
     from planner.errors import PointOffTerrainError
     from planner.visibility import SightGrid, viewshed
 
@@ -960,9 +959,17 @@ def viewshed_image(
     r = np.clip(np.rint(rc[:, 0]), 0, h - 1).astype(np.int64)
     c = np.clip(np.rint(rc[:, 1]), 0, w - 1).astype(np.int64)
     lit = grid.inside(rc) & seen[r, c]
-    picture = np.where(lit, 255, 0).astype(np.uint8).reshape(pixels.h_px, pixels.w_px)
+    return _png(np.where(lit, 255, 0).astype(np.uint8).reshape(pixels.h_px, pixels.w_px))
+
+
+def _png(pixels: np.ndarray) -> bytes:
+    """Encode (H, W) uint8 grey or (H, W, 4) uint8 RGBA pixels as a PNG."""
+    from PIL import Image
+
     buffer = io.BytesIO()
-    Image.fromarray(picture, mode="L").save(buffer, format="PNG", compress_level=6)
+    Image.fromarray(pixels, mode="L" if pixels.ndim == 2 else "RGBA").save(
+        buffer, format="PNG", optimize=False, compress_level=6
+    )
     return buffer.getvalue()
 
 
@@ -974,11 +981,9 @@ def terrain_image(terrain: Terrain | Mesh, *, max_px: int = 1024) -> TerrainImag
 
     Raises
     ------
-    ValueError
-        If the terrain has no georeference.
+    planner.errors.MissingCRSError
+        If the terrain has no georeference (a ValueError).
     """
-    from PIL import Image
-
     pixels = _LonLatPixels.of(terrain, max_px)
     west, south, east, north = pixels.bounds
     coslat, w_px, h_px, lon, lat = pixels.coslat, pixels.w_px, pixels.h_px, pixels.lon, pixels.lat
@@ -997,21 +1002,15 @@ def terrain_image(terrain: Terrain | Mesh, *, max_px: int = 1024) -> TerrainImag
     grid = ElevationGrid(z_m=z, x_m=lon, y_m=lat, cell_m=metres_per_px)
     rgba = shade(grid)
     lo, hi = _ramp_range(z)
-    image = Image.fromarray(np.round(rgba * 255).astype(np.uint8), mode="RGBA")
-    buffer = io.BytesIO()
-    image.save(buffer, format="PNG", optimize=False, compress_level=6)
     # the same pixels in metres: 111,320 m a degree of latitude, cos(lat) of that across
     px_x_m = (east - west) / w_px * 111_320.0 * coslat
-    slope = Image.fromarray(slope_degrees_u8(z, dx_m=px_x_m, dy_m=metres_per_px), mode="L")
-    slope_buffer = io.BytesIO()
-    slope.save(slope_buffer, format="PNG", optimize=False, compress_level=6)
     return TerrainImage(
-        png=buffer.getvalue(),
+        png=_png(np.round(rgba * 255).astype(np.uint8)),
         bounds_lonlat=(west, south, east, north),
         width_px=w_px,
         height_px=h_px,
         elevation_range_m=(lo, hi),
-        slope_png=slope_buffer.getvalue(),
+        slope_png=_png(slope_degrees_u8(z, dx_m=px_x_m, dy_m=metres_per_px)),
     )
 
 

@@ -91,7 +91,7 @@ def render_viewshed(spec: ViewshedSpec) -> bytes:
 
     def draw(terrain: Terrain | Mesh) -> bytes:
         if terrain.georef is None:
-            raise ValueError("the terrain has no georeference")
+            raise MissingCRSError("the terrain has no georeference: nowhere to put it on a map")
         x, y = terrain.georef.frame.from_lonlat([spec.lon_deg], [spec.lat_deg])
         observer = Observer((float(x[0]), float(y[0])), eye_m=spec.eye_m, range_m=spec.range_m)
         return viewshed_image(terrain, observer, SightOptions(target_m=spec.target_m))
@@ -107,13 +107,7 @@ def _on_tile(spec: HillshadeSpec, draw: Callable[[Terrain | Mesh], _T]) -> _T:
         if tile is None:
             raise TileGoneError(f"tile {spec.tile_id} was deleted")
         with memory_limit(spec.memory_limit_bytes):
-            terrain = decode_tile(store, tile, max_cells=spec.max_dem_cells)
-            try:
-                return draw(terrain)
-            except ValueError as exc:  # no georeference: nowhere to put it on a map
-                if isinstance(exc, PlannerError):
-                    raise
-                raise MissingCRSError(str(exc)) from None
+            return draw(decode_tile(store, tile, max_cells=spec.max_dem_cells))
     except MemoryError:
         raise RemotePlannerError(
             "terrain_too_large", "decoding the tile needs more than the memory limit"

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink import MissionError
-from planner import InvalidInputError, NoPathError, PlannerError, PlanningTimeout
+from planner import InvalidInputError, PlannerError, PlanningTimeout
 from planner.export import plan_geojson, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
@@ -326,10 +326,9 @@ def attempt(store: PlanStore, job: JobSpec, *, limit_memory: bool) -> str:
         return fail("memory_limit", f"the plan needed more than its memory limit of {limit_mb} MiB")
     except LeaseLost:
         return "lost"
-    except NoPathError as exc:
-        slope = exc.connecting_slope_deg
-        return fail(exc.code, str(exc), None if slope is None else {"connecting_slope_deg": slope})
-    except (PlannerError, MissionError) as exc:
+    except PlannerError as exc:
+        return fail(exc.code, str(exc), exc.hint)
+    except MissionError as exc:
         return fail(exc.code, str(exc))
     except Exception:  # a bug: keep the worker alive and say what happened
         log.exception("plan %s failed", job.plan_id)
