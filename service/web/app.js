@@ -9,7 +9,9 @@
 (() => {
   const $ = (id) => document.getElementById(id);
   const COLOURS = { ridge: "#d7191c", valley: "#1f5fd6", path: "#ffd60a", casing: "#111111",
-                    start: "#00c853", goal: "#ffffff", observer: "#ff3d00", seen: "#ff3d00" };
+                    start: "#00c853", goal: "#ffffff", observer: "#ff3d00", seen: "#ff3d00",
+                    nogo: "#b42318", nogoFill: "rgba(180, 35, 24, 0.28)", old: "#6b7280",
+                    revision: "#7b2cbf" };
   const STAGE_NAMES = { mesh: "terrain mesh", features: "ridge and valley lines",
                         fields: "distance fields", sight: "sight-line grid",
                         visibility: "visibility index", viewsheds: "observers' viewsheds",
@@ -44,6 +46,13 @@
     viewshedsShown: 0,   // how many observers' viewsheds are drawn now
     vehicles: [],        // VehiclePublic of the operator's configured vehicles
     upload: null,        // UploadPublic of the last upload from this page
+    noGo: [],            // closed no-go rings, each [[lon, lat], ...] (3 or more corners)
+    drawing: [],         // the no-go ring being drawn, corners so far
+    kbd: null,           // [lon, lat] of the keyboard's cross on the map, once used
+    schemas: null,       // components.schemas of the OpenAPI document
+    altitude: null,      // {along_m, terrain_m, flown_m (null: ground vehicle)} of the route
+    revision: null,      // {old: Path2D | null, new: Path2D} of the standing revision shown
+    standing: [],        // StandingPublic items listed
   };
 
   // -- API ----------------------------------------------------------------------------
@@ -147,6 +156,7 @@
     const px = 1 / scale; // one CSS pixel in world units
     ctx.lineCap = "round";
     ctx.lineJoin = "round";
+    drawNoGo(px);
     if (state.lines) {
       for (const kind of ["valley", "ridge"]) {
         state.lines[kind].forEach((path, level) => {
@@ -172,11 +182,63 @@
       ctx.lineWidth = 3.8 * px;
       ctx.stroke(state.pathWorld);
     }
+    // a standing mission's revision over the plan: the newer solid, the older dashed on top
+    if (state.revision) {
+      ctx.strokeStyle = COLOURS.revision;
+      ctx.lineWidth = 3.5 * px;
+      ctx.stroke(state.revision.new);
+      if (state.revision.old) {
+        ctx.setLineDash([8 * px, 6 * px]);
+        ctx.strokeStyle = COLOURS.old;
+        ctx.lineWidth = 3 * px;
+        ctx.stroke(state.revision.old);
+        ctx.setLineDash([]);
+      }
+    }
     // markers in CSS pixels
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     if (state.start) marker(state.start, "start");
     if (state.goal) marker(state.goal, "goal");
     state.observers.forEach((o, i) => observerMarker(o.lonlat, i + 1));
+    if (state.kbd && document.activeElement === canvas) crossMarker(state.kbd);
+  }
+
+  // The no-go areas (hatched red) and the corners of the one being drawn, in world units.
+  function drawNoGo(px) {
+    for (const area of state.noGo) {
+      const path = worldPath(area, true);
+      ctx.fillStyle = COLOURS.nogoFill;
+      ctx.fill(path);
+      ctx.strokeStyle = COLOURS.nogo;
+      ctx.lineWidth = 2 * px;
+      ctx.stroke(path);
+    }
+    if (state.drawing.length) {
+      ctx.strokeStyle = COLOURS.nogo;
+      ctx.lineWidth = 2 * px;
+      ctx.setLineDash([6 * px, 4 * px]);
+      ctx.stroke(worldPath(state.drawing, false));
+      ctx.setLineDash([]);
+      for (const p of state.drawing) {
+        const [u, v] = toWorld(p[0], p[1]);
+        ctx.fillStyle = COLOURS.nogo;
+        ctx.fillRect(u - 3 * px, v - 3 * px, 6 * px, 6 * px);
+      }
+    }
+  }
+
+  function crossMarker(lonlat) {
+    const [x, y] = toScreen(lonlat[0], lonlat[1]);
+    ctx.lineWidth = 3;
+    ctx.strokeStyle = "#fff";
+    for (const pass of [["#fff", 4], ["#000", 1.6]]) {
+      ctx.strokeStyle = pass[0];
+      ctx.lineWidth = pass[1];
+      ctx.beginPath();
+      ctx.moveTo(x - 12, y); ctx.lineTo(x - 4, y); ctx.moveTo(x + 4, y); ctx.lineTo(x + 12, y);
+      ctx.moveTo(x, y - 12); ctx.lineTo(x, y - 4); ctx.moveTo(x, y + 4); ctx.lineTo(x, y + 12);
+      ctx.stroke();
+    }
   }
 
   function observerMarker(lonlat, n) {
@@ -245,14 +307,20 @@
     state.lineCount = features.length;
   }
 
-  function buildPath(coords) {
+  // A polyline (or, `closed`, a polygon) of [lon, lat, ...] points in world coordinates.
+  function worldPath(coords, closed) {
     const path = new Path2D();
     coords.forEach((c, i) => {
       const [u, v] = toWorld(c[0], c[1]);
       if (i === 0) path.moveTo(u, v); else path.lineTo(u, v);
     });
+    if (closed) path.closePath();
+    return path;
+  }
+
+  function buildPath(coords) {
     state.path = coords;
-    state.pathWorld = path;
+    state.pathWorld = worldPath(coords, false);
   }
 
   // -- tiles --------------------------------------------------------------------------
@@ -291,8 +359,12 @@
     Object.assign(state, { image: null, bounds: null, lines: null, lineCount: 0, start: null,
                            goal: null, path: null, pathWorld: null, plan: null,
                            observers: [], exposedWorld: null, slopeUrl: null, slope: null,
-                           steep: null, steepShare: 0, viewshedsShown: 0 });
+                           steep: null, steepShare: 0, viewshedsShown: 0, noGo: [],
+                           drawing: [], kbd: null, revision: null, altitude: null });
     state.viewsheds = new Map();
+    renderNoGo();
+    $("revision-view").hidden = true;
+    $("legend-old").hidden = true;
     $("hint-action").hidden = true;
     $("vehicle-upload").hidden = true;
     renderObservers();
@@ -430,7 +502,8 @@
       const item = document.createElement("li");
       item.append(`${o.lonlat[1].toFixed(4)}°, ${o.lonlat[0].toFixed(4)}° · eye `);
       const eye = document.createElement("input");
-      eye.type = "number"; eye.min = "0"; eye.max = "10000"; eye.step = "0.5"; eye.value = o.eye_m;
+      eye.type = "number"; eye.step = "0.5"; eye.value = o.eye_m;
+      eye.dataset.schema = "ObserverIn.eye_m";
       eye.setAttribute("aria-label", `observer ${i + 1} eye height, metres`);
       eye.addEventListener("change", () => {
         o.eye_m = Number(eye.value) || 0;
@@ -438,7 +511,9 @@
         updateViewsheds();
       });
       const range = document.createElement("input");
-      range.type = "number"; range.min = "0.01"; range.step = "0.5"; range.placeholder = "∞";
+      range.type = "number"; range.step = "0.5"; range.placeholder = "∞";
+      range.dataset.schema = "ObserverIn.range_m";
+      range.dataset.scale = "0.001";  // typed in km, the API's metres
       range.value = o.range_m == null ? "" : o.range_m / 1000;
       range.setAttribute("aria-label", `observer ${i + 1} range, km (empty: unlimited)`);
       range.addEventListener("change", () => {
@@ -457,8 +532,59 @@
       });
       item.append(eye, " m · range ", range, " km ", remove);
       list.appendChild(item);
+      applyRanges(item);
     });
     updateViewsheds();
+  }
+
+  // -- no-go areas: polygons the route must not enter ----------------------------------
+
+  // A corner of the area being drawn; a click on its first corner closes it.
+  function addCorner(lonlat) {
+    const first = state.drawing[0];
+    if (first && state.drawing.length >= 3) {
+      const [ax, ay] = toScreen(first[0], first[1]);
+      const [bx, by] = toScreen(lonlat[0], lonlat[1]);
+      if (Math.hypot(ax - bx, ay - by) <= 10) { closeArea(); return; }
+    }
+    state.drawing.push(lonlat);
+    renderNoGo();
+    draw();
+    say(state.drawing.length < 3 ? "Click the next corner of the no-go area." :
+      "Click more corners, or the first corner (or Close area) to finish.");
+  }
+
+  function closeArea() {
+    if (state.drawing.length < 3) { say("A no-go area needs three corners or more.", "error"); return; }
+    dropResult();
+    state.noGo.push(state.drawing);
+    state.drawing = [];
+    renderNoGo();
+    draw();
+    say(`No-go area ${state.noGo.length} closed; the route will keep out of it.`);
+  }
+
+  function renderNoGo() {
+    $("nogo-drawing").hidden = state.drawing.length === 0;
+    $("nogo-count").textContent = `${state.drawing.length} corner${state.drawing.length === 1 ? "" : "s"}`;
+    $("nogo-close").disabled = state.drawing.length < 3;
+    const list = $("nogo-list");
+    list.innerHTML = "";
+    state.noGo.forEach((area, i) => {
+      const item = document.createElement("li");
+      item.append(`no-go area, ${area.length} corners `);
+      const remove = document.createElement("button");
+      remove.type = "button"; remove.textContent = "×";
+      remove.setAttribute("aria-label", `remove no-go area ${i + 1}`);
+      remove.addEventListener("click", () => {
+        dropResult();
+        state.noGo.splice(i, 1);
+        renderNoGo();
+        draw();
+      });
+      item.append(remove);
+      list.appendChild(item);
+    });
   }
 
   // The points or observers changed: the plan shown no longer answers them, so neither its
@@ -466,7 +592,7 @@
   function dropResult() {
     if (!state.plan && !state.path) return;
     Object.assign(state, { path: null, pathWorld: null, exposedWorld: null, plan: null,
-                           upload: null });
+                           upload: null, altitude: null });
     $("result").hidden = true;
     $("vehicle-upload").hidden = true;
     $("hint-action").hidden = true;
@@ -476,6 +602,7 @@
 
   function setPoint(lonlat) {
     if (!inside(lonlat)) { say("That point is off the tile.", "error"); return; }
+    if (state.pick === "nogo") { addCorner(lonlat); return; }
     dropResult();
     if (state.pick === "observer") {
       state.observers.push({ lonlat, eye_m: 2, range_m: null });
@@ -491,9 +618,49 @@
     say(state.start && state.goal ? "Ready: press Plan mission." : "Now click the goal.");
   }
 
+  function numberIn(id) {
+    const value = $(id).value.trim();
+    return value === "" ? null : Number(value);
+  }
+
+  function isAircraft() {
+    const p = state.profiles[$("profile").value];
+    return Boolean(p && p.vehicle_class !== "rover");
+  }
+
+  // The advanced options typed, as the request's sections (empty fields: the defaults).
+  function advancedOptions() {
+    const features = {};
+    const mission = {};
+    const put = (target, key, id) => { const v = numberIn(id); if (v != null) target[key] = v; };
+    put(features, "feature_scale_m", "feature-scale");
+    put(features, "min_height_m", "salience");
+    if (isAircraft()) {  // the API refuses no aircraft option for rovers, but they mean nothing
+      put(mission, "clearance_m", "clearance");
+      put(mission, "max_climb_deg", "max-climb");
+      put(mission, "max_descent_deg", "max-descent");
+    }
+    const out = {};
+    if ($("method").value) out.method = $("method").value;
+    if (Object.keys(features).length) out.features = features;
+    if (Object.keys(mission).length) out.mission = mission;
+    return out;
+  }
+
   async function plan() {
     beforeClick = null;  // a double click during the plan must not undo what it plans
     if (!state.tile || !state.start || !state.goal) return;
+    const invalid = [...document.querySelectorAll("#panel input[type=number]")].find(
+      (input) => !input.disabled && !input.checkValidity());
+    if (invalid) {
+      const label = document.querySelector(`label[for="${invalid.id}"]`);
+      const name = label ? label.textContent.trim().split("\n")[0] :
+        invalid.getAttribute("aria-label") || invalid.id;
+      say(`${name}: ${invalid.validationMessage}`, "error");
+      invalid.focus();
+      return;
+    }
+    if (state.drawing.length) closeArea();  // a no-go area left open is meant, once closed
     const token = state.loadToken;
     const tileId = state.tile.id;
     const body = {
@@ -510,7 +677,9 @@
         lon: o.lonlat[0], lat: o.lonlat[1], eye_m: o.eye_m, range_m: o.range_m,
         label: `observer ${i + 1}`,
       })),
+      ...advancedOptions(),
     };
+    if (state.noGo.length) body.no_go = state.noGo;
     document.body.dataset.state = "planning";
     $("hint-action").hidden = true;
     updatePoints();
@@ -736,6 +905,17 @@
     }
     const slope = request.search && request.search.max_slope_deg;
     $("max-slope").value = slope == null ? "" : String(slope);
+    if (request.coordinates === "lonlat") state.noGo = (request.no_go || []).map((r) => r.slice());
+    renderNoGo();
+    const shown = (v) => (v == null ? "" : String(v));
+    if (request.method) $("method").value = request.method;
+    const features = request.features || {};
+    $("feature-scale").value = shown(features.feature_scale_m);
+    $("salience").value = shown(features.min_height_m);
+    const mission = request.mission || {};
+    $("clearance").value = shown(mission.clearance_m);
+    $("max-climb").value = shown(mission.max_climb_deg);
+    $("max-descent").value = shown(mission.max_descent_deg);
     updateSteep();
     setURL(state.tile.id, current.id);
     document.body.dataset.state = "planning";
@@ -805,13 +985,7 @@
     const stretches = (routes && routes.path && routes.path.stretches_m) || [];
     state.exposedStretches = stretches;
     if (!stretches.length) { state.exposedWorld = null; return; }
-    const along = [0];
-    for (let i = 1; i < coords.length; i++) {
-      const k = Math.cos((coords[i][1] * Math.PI) / 180);
-      const dx = (coords[i][0] - coords[i - 1][0]) * k * 111320;
-      const dy = (coords[i][1] - coords[i - 1][1]) * 110540;
-      along.push(along[i - 1] + Math.hypot(dx, dy));
-    }
+    const along = alongOf(coords);
     const path = new Path2D();
     for (const [a, b] of stretches) {
       let drawing = false;
@@ -890,7 +1064,265 @@
       downloads.appendChild(button);
     }
     offerVehicles(plan);
+    $("standing-save").disabled = false;
     $("result").hidden = false;
+    showAltitude(plan).catch((e) => say("Altitude profile unavailable: " + e.message, "error"));
+  }
+
+  // -- the profile along the route: terrain, and the altitude an aircraft flies ----------
+
+  // Metres east and north of (lon, lat) to point c = [lon, lat, ...]: a local
+  // equirectangular map, good to well under 1 % over the few km between path points.
+  function metresFrom(lon, lat, c) {
+    const k = Math.cos((lat * Math.PI) / 180);
+    return [(c[0] - lon) * k * 111320, (c[1] - lat) * 110540];
+  }
+
+  // Plan length along `coords` ([lon, lat, ...] each), metres, (N,): how the exposed
+  // stretches and the altitude profile place things along the route.
+  function alongOf(coords) {
+    const along = [0];
+    for (let i = 1; i < coords.length; i++) {
+      const [dx, dy] = metresFrom(coords[i - 1][0], coords[i - 1][1], coords[i]);
+      along.push(along[i - 1] + Math.hypot(dx, dy));
+    }
+    return along;
+  }
+
+  // Plan length along `coords` at the point of the route nearest (lon, lat), metres: the
+  // projection onto the nearest segment, so waypoints between vertices keep their place.
+  function alongAt(coords, along, lon, lat) {
+    const xy = (c) => metresFrom(lon, lat, c);
+    let best = 0, bestD = Infinity;
+    for (let i = 1; i < coords.length; i++) {
+      const [ax, ay] = xy(coords[i - 1]);
+      const [bx, by] = xy(coords[i]);
+      const dx = bx - ax, dy = by - ay;
+      const len2 = dx * dx + dy * dy;
+      const t = len2 > 0 ? Math.min(Math.max(-(ax * dx + ay * dy) / len2, 0), 1) : 0;
+      const d = (ax + t * dx) ** 2 + (ay + t * dy) ** 2;
+      if (d < bestD) { bestD = d; best = along[i - 1] + t * (along[i] - along[i - 1]); }
+    }
+    return best;
+  }
+
+  function nearestIndex(coords, lon, lat) {
+    const k = Math.cos((lat * Math.PI) / 180);
+    let best = 0, bestD = Infinity;
+    coords.forEach((c, i) => {
+      const d = ((c[0] - lon) * k) ** 2 + (c[1] - lat) ** 2;
+      if (d < bestD) { bestD = d; best = i; }
+    });
+    return best;
+  }
+
+  // The flown altitude over each path point, in the path's datum, from the missions' own
+  // waypoints (each part's altitudes are above its home, or above the geoid): null for
+  // ground vehicles and for the terrain frame (that follows the autopilot's terrain data).
+  async function flownAltitude(plan, coords, along) {
+    const result = plan.result;
+    const parts = result.missions && result.missions.length ? result.missions :
+      (result.mission ? [result.mission] : []);
+    const p = state.profiles[plan.request.profile];
+    if (!parts.length || !p || p.vehicle_class === "rover") return null;
+    const at = [];  // [along_m, altitude_m] of every waypoint, in flight order
+    for (const part of parts) {
+      if (part.frame === "GLOBAL_TERRAIN_ALT") return null;
+      const doc = await (await api(part.downloads.geojson)).json();
+      const ground = coords[nearestIndex(coords, part.home_lon_deg, part.home_lat_deg)][2];
+      const offset = part.frame === "GLOBAL_RELATIVE_ALT" ? ground :
+        ground - (part.home_alt_amsl_m == null ? ground : part.home_alt_amsl_m);
+      for (const f of doc.features) {
+        const p = f.properties;  // ArduPilot's home item is where the vehicle is, not flown to
+        if (f.geometry.type !== "Point" || p.command !== "NAV_WAYPOINT" || p.role === "home") continue;
+        const [lon, lat, alt] = f.geometry.coordinates;
+        at.push([alongAt(coords, along, lon, lat), alt + offset]);
+      }
+    }
+    if (at.length < 2) return null;
+    at.sort((a, b) => a[0] - b[0]);
+    let j = 0;
+    return along.map((d) => {  // linear between the waypoints on either side
+      while (j < at.length - 2 && at[j + 1][0] < d) j++;
+      const [d0, a0] = at[j];
+      const [d1, a1] = at[j + 1];
+      const t = d1 > d0 ? Math.min(Math.max((d - d0) / (d1 - d0), 0), 1) : 0;
+      return a0 + t * (a1 - a0);
+    });
+  }
+
+  async function showAltitude(plan) {
+    const coords = plan.result.path.geometry.coordinates;
+    const along = alongOf(coords);
+    const terrain = coords.map((c) => c[2]);
+    const flown = await flownAltitude(plan, coords, along);
+    if (state.plan !== plan) return;  // another plan since
+    state.altitude = { along_m: along, terrain_m: terrain, flown_m: flown };
+    $("altitude").hidden = false;
+    const chart = $("altitude-chart");
+    const dpr = window.devicePixelRatio || 1;
+    const w = chart.clientWidth || 300, h = chart.clientHeight || 150;
+    chart.width = Math.round(w * dpr);
+    chart.height = Math.round(h * dpr);
+    const g = chart.getContext("2d");
+    g.setTransform(dpr, 0, 0, dpr, 0, 0);
+    g.clearRect(0, 0, w, h);
+    const all = flown ? terrain.concat(flown) : terrain;
+    const lo = Math.min(...all), hi = Math.max(...all);
+    const span = Math.max(hi - lo, 1);
+    const left = 40, bottom = 18, top = 6, right = 6;
+    const x = (d) => left + (d / Math.max(along.at(-1), 1)) * (w - left - right);
+    const y = (z) => top + (1 - (z - lo) / span) * (h - top - bottom);
+    g.beginPath();
+    g.moveTo(x(0), h - bottom);
+    along.forEach((d, i) => g.lineTo(x(d), y(terrain[i])));
+    g.lineTo(x(along.at(-1)), h - bottom);
+    g.closePath();
+    g.fillStyle = "#c9b89a";
+    g.fill();
+    if (flown) {
+      g.beginPath();
+      along.forEach((d, i) => (i ? g.lineTo(x(d), y(flown[i])) : g.moveTo(x(d), y(flown[i]))));
+      g.strokeStyle = "#00838f";
+      g.lineWidth = 1.8;
+      g.stroke();
+    }
+    g.fillStyle = "#394150";
+    g.font = "10px system-ui, sans-serif";
+    g.fillText(`${Math.round(hi)} m`, 2, top + 8);
+    g.fillText(`${Math.round(lo)} m`, 2, h - bottom);
+    g.fillText(`${(along.at(-1) / 1000).toFixed(1)} km`, w - 40, h - 4);
+    g.fillText("0", left, h - 4);
+    const clear = flown ? Math.min(...flown.map((f, i) => f - terrain[i])) : null;
+    $("altitude-legend").textContent = flown ?
+      `terrain (brown) and the altitude flown (teal); lowest height above the path's ground ` +
+      `${Math.round(clear)} m` : "terrain height along the route";
+  }
+
+  // -- standing missions: saved routes the re-plan job keeps up with new terrain --------
+
+  async function saveStanding() {
+    const plan = state.plan;
+    if (!plan || plan.status !== "done") return;
+    const request = plan.request;
+    if (request.coordinates !== "lonlat") {
+      say("Only a plan made in lon/lat can be a standing mission.", "error");
+      return;
+    }
+    // the fields a standing mission takes, as the API's document lists them
+    const fields = state.schemas && state.schemas.StandingCreate ?
+      Object.keys(state.schemas.StandingCreate.properties) : ["name", "tile_id", "start", "goal"];
+    const body = {};
+    for (const key of fields) if (key in request) body[key] = request[key];
+    body.name = $("standing-name").value.trim() || `route ${plan.id.slice(0, 8)}`;
+    try {
+      const response = await api("/v1/standing-missions", {
+        method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+      });
+      const saved = await response.json();
+      say(`Saved as the standing mission "${saved.name}".`, "ok");
+      await listStanding(saved.id);
+    } catch (e) {
+      say("Could not save the standing mission: " + e.message, "error");
+    }
+  }
+
+  async function listStanding(open) {
+    let body;
+    try {
+      body = await (await api("/v1/standing-missions")).json();
+    } catch (e) {
+      $("standing-list").textContent = e.status === 401 ? "Enter your operator token." :
+        "Could not list them: " + e.message;
+      return;
+    }
+    state.standing = body.items;
+    const list = $("standing-list");
+    list.innerHTML = "";
+    if (!body.items.length) list.textContent = "none yet";
+    for (const m of body.items) {
+      const item = document.createElement("li");
+      item.dataset.mission = m.id;
+      const status = m.pending_revision != null ? `revision ${m.pending_revision} planning` :
+        m.latest_revision != null ? `revision ${m.latest_revision} done` : "no done revision";
+      const title = document.createElement("div");
+      title.textContent = `${m.name} · ${m.revisions} revision${m.revisions === 1 ? "" : "s"} · ${status}`;
+      const revisions = document.createElement("div");
+      revisions.className = "revisions";
+      const more = document.createElement("button");
+      more.type = "button";
+      more.textContent = "revisions";
+      more.setAttribute("aria-label", `revisions of ${m.name}`);
+      more.addEventListener("click", () => showRevisions(m, revisions));
+      item.append(title, more, revisions);
+      list.appendChild(item);
+      if (m.id === open) showRevisions(m, revisions);
+    }
+  }
+
+  async function showRevisions(mission, box) {
+    let body;
+    try {
+      body = await (await api(`/v1/standing-missions/${encodeURIComponent(mission.id)}/revisions`)).json();
+    } catch (e) {
+      box.textContent = "Could not read its revisions: " + e.message;
+      return;
+    }
+    box.innerHTML = "";
+    for (const r of body.items) {
+      const button = document.createElement("button");
+      button.type = "button";
+      const change = r.change ? (r.change.changed ? " · moved" : " · unchanged") : "";
+      button.textContent = `${r.revision}: ${r.status} (${r.reason})${change}`;
+      button.dataset.revision = String(r.revision);
+      button.setAttribute("aria-label", `show revision ${r.revision} of ${mission.name}`);
+      button.disabled = r.status !== "done";
+      button.addEventListener("click", () => showRevision(mission, r, body.items));
+      box.appendChild(button);
+    }
+  }
+
+  async function pathOf(url) {
+    const doc = await (await api(url)).json();
+    const feature = doc.type !== "FeatureCollection" ? doc :
+      doc.features.find((f) => (f.properties || {}).role === "path") || doc.features[0];
+    return feature.geometry.coordinates;
+  }
+
+  // Draw a revision's path and, when it re-planned an older one, that one's path dashed.
+  async function showRevision(mission, revision, all) {
+    const base = revision.base_revision != null ?
+      all.find((r) => r.revision === revision.base_revision) : null;
+    try {
+      const coords = await pathOf(revision.links.path);
+      const oldCoords = base && base.links.path ? await pathOf(base.links.path) : null;
+      state.revision = { new: worldPath(coords), old: oldCoords ? worldPath(oldCoords) : null,
+                         mission: mission.id, number: revision.revision,
+                         points: coords.length, oldPoints: oldCoords ? oldCoords.length : 0 };
+      $("legend-old").hidden = !oldCoords;
+      zoomTo(oldCoords ? coords.concat(oldCoords) : coords);
+      draw();
+    } catch (e) {
+      say("Could not show the revision: " + e.message, "error");
+      return;
+    }
+    $("revision-view").hidden = false;
+    $("revision-title").textContent = `${mission.name}, revision ${revision.revision}` +
+      (base ? ` against ${base.revision}` : "");
+    const table = $("revision-report");
+    table.innerHTML = "";
+    row(table, "status", `${revision.status} (${revision.reason}) on tile ${revision.tile_id}`);
+    const c = revision.change;
+    if (c) {
+      const m = (v) => `${Math.round(v).toLocaleString()} m`;
+      row(table, "path moved", c.changed ? "yes" : `no (within ${m(c.tolerance_m)})`);
+      row(table, "largest / mean distance", `${m(c.max_distance_m)} / ${m(c.mean_distance_m)}`);
+      const len = c.length_m || {};
+      if (len.old != null) row(table, "length old → new", `${(len.old / 1000).toFixed(2)} → ${(len.new / 1000).toFixed(2)} km`);
+      if (c.method) row(table, "method old → new", `${c.method.old} → ${c.method.new}`);
+    } else {
+      row(table, "change", "first revision");
+    }
   }
 
   // -- from plan to vehicle: upload the mission and show what the vehicle read back -----
@@ -1041,6 +1473,8 @@
     beforeClick = null;
     if (!lastWasClick || !state.bounds || document.body.dataset.state === "planning") return;
     beforeClick = { start: state.start, goal: state.goal, observers: state.observers.slice(),
+                    noGo: state.noGo.slice(), drawing: state.drawing.slice(),
+                    altitude: state.altitude,
                     pick: state.pick, path: state.path, pathWorld: state.pathWorld,
                     exposedWorld: state.exposedWorld, tile: state.tile, plan: state.plan,
                     upload: state.upload, dataState: document.body.dataset.state,
@@ -1056,6 +1490,7 @@
     // nothing to put back, another tile since, or a plan under way for what was placed
     if (!before || before.tile !== state.tile || document.body.dataset.state === "planning") return;
     Object.assign(state, { start: before.start, goal: before.goal, observers: before.observers,
+      noGo: before.noGo, drawing: before.drawing, altitude: before.altitude,
       path: before.path, pathWorld: before.pathWorld, exposedWorld: before.exposedWorld,
       plan: before.plan, upload: before.upload });
     $("result").hidden = before.resultHidden;
@@ -1065,6 +1500,7 @@
     setURL(state.tile && state.tile.id, state.plan && state.plan.id);
     setPick(before.pick);
     renderObservers();
+    renderNoGo();
     updatePoints();
     say("");
   }
@@ -1081,6 +1517,42 @@
     draw();
   }, { passive: false });
   canvas.addEventListener("dblclick", () => { undoFirstClick(); fit(); });
+  // The keyboard's way to place points: a cross moved by the arrow keys (10 px, Shift 50),
+  // Enter or Space places what the pick buttons choose, Escape drops a no-go area being
+  // drawn, + and - zoom about the cross.
+  canvas.addEventListener("keydown", (e) => {
+    if (!state.bounds) return;
+    const b = state.bounds;
+    if (!state.kbd) state.kbd = [(b.west + b.east) / 2, (b.south + b.north) / 2];
+    const step = e.shiftKey ? 50 : 10;
+    const moves = { ArrowLeft: [-step, 0], ArrowRight: [step, 0], ArrowUp: [0, -step],
+                    ArrowDown: [0, step] };
+    const [x, y] = toScreen(state.kbd[0], state.kbd[1]);
+    if (moves[e.key]) {
+      const p = fromScreen(x + moves[e.key][0], y + moves[e.key][1]);
+      state.kbd = [Math.min(Math.max(p[0], b.west), b.east), Math.min(Math.max(p[1], b.south), b.north)];
+      $("cursor").textContent = fmt(state.kbd);
+    } else if (e.key === "Enter" || e.key === " ") {
+      if (document.body.dataset.state === "planning") return;
+      beforeClick = null;
+      setPoint(state.kbd.slice());
+    } else if (e.key === "Escape" && state.drawing.length) {
+      state.drawing = [];
+      renderNoGo();
+      say("No-go area dropped.");
+    } else if (e.key === "+" || e.key === "-") {
+      const factor = e.key === "+" ? 1.25 : 0.8;
+      state.view.ox = x - (x - state.view.ox) * factor;
+      state.view.oy = y - (y - state.view.oy) * factor;
+      state.view.scale *= factor;
+    } else {
+      return;
+    }
+    e.preventDefault();
+    draw();
+  });
+  canvas.addEventListener("focus", draw);
+  canvas.addEventListener("blur", draw);
   window.addEventListener("resize", () => { resize(); });
 
   for (const b of document.querySelectorAll("button.pick")) {
@@ -1099,6 +1571,20 @@
   $("max-slope").addEventListener("input", updateSteep);
   $("profile").addEventListener("change", updateSteep);
   $("tile-name-save").addEventListener("click", renameTile);
+  $("nogo-close").addEventListener("click", closeArea);
+  $("nogo-cancel").addEventListener("click", () => {
+    state.drawing = [];
+    renderNoGo();
+    draw();
+  });
+  $("standing-save").addEventListener("click", saveStanding);
+  $("standing-refresh").addEventListener("click", () => listStanding());
+  $("revision-clear").addEventListener("click", () => {
+    state.revision = null;
+    $("revision-view").hidden = true;
+    $("legend-old").hidden = true;
+    draw();
+  });
   $("tile-name").addEventListener("keydown", (e) => { if (e.key === "Enter") renameTile(); });
   $("token").addEventListener("change", () => {
     // kept for this browser tab's session only, never on disk past it
@@ -1106,7 +1592,7 @@
     // a shared link opened before the token was typed: go where it points now
     const wanted = state.wanted;
     loadTiles(wanted ? wanted.tile : undefined)
-      .then(() => (wanted ? followLink() : null))
+      .then(() => { listStanding(); return wanted ? followLink() : null; })
       .catch((e) => say(e.message, "error"));
     api("/v1/vehicles").then((r) => r.json()).then((body) => { state.vehicles = body.items; })
       .catch(() => { state.vehicles = []; });
@@ -1156,6 +1642,55 @@
     const slope = p ? p.default_max_slope_deg : null;
     $("max-slope-default").textContent = slope == null ? "" :
       slope >= 90 ? "(default: no limit)" : `(default: ${slope}°)`;
+    // aircraft limits: the profile's defaults beside them; a ground vehicle has none
+    const air = Boolean(p) && !ground;
+    for (const [id, key, unit] of [["clearance", "default_clearance_m", " m"],
+                                   ["max-climb", "max_climb_deg", "°"],
+                                   ["max-descent", "max_descent_deg", "°"]]) {
+      $(id).disabled = !air;
+      const value = p ? p[key] : null;
+      $(`${id}-default`).textContent = !air ? "(aircraft only)" :
+        value == null ? "" : value >= 90 ? "(default: no limit)" : `(default: ${value}${unit})`;
+    }
+  }
+
+  // Ranges, defaults and choices of the advanced options, from the OpenAPI document: the
+  // page never keeps a second copy of the API's limits.
+  function applySchemas(schemas) {
+    state.schemas = schemas;
+    applyRanges(document);
+  }
+
+  function applyRanges(root) {
+    const schemas = state.schemas;
+    if (!schemas) return;  // the HTML's own limits stand until the document is read
+    for (const el of root.querySelectorAll("[data-schema]")) {
+      const [model, prop] = el.dataset.schema.split(".");
+      const field = schemas[model] && schemas[model].properties[prop];
+      if (!field) continue;
+      const typed = (field.anyOf || [field]).find((f) => f.type && f.type !== "null") || field;
+      el.title = field.description || typed.description || "";
+      if (el.tagName === "SELECT") {
+        el.innerHTML = "";
+        for (const value of typed.enum || []) {
+          const o = document.createElement("option");
+          o.value = value;
+          o.textContent = value;
+          el.appendChild(o);
+        }
+        if (field.default != null) el.value = field.default;
+        continue;
+      }
+      const scale = Number(el.dataset.scale || 1);  // a field typed in other units
+      if (typed.maximum != null) el.max = String(typed.maximum * scale);
+      if (typed.minimum != null) el.min = String(typed.minimum * scale);
+      else if (typed.exclusiveMinimum != null) el.min = String((typed.exclusiveMinimum + 0.01) * scale);
+      if (field.default != null && scale === 1) {
+        el.placeholder = String(field.default);
+        const label = $(`${el.id}-default`);
+        if (label && !el.dataset.aircraft) label.textContent = `(default: ${field.default} m)`;
+      }
+    }
   }
 
   async function start() {
@@ -1185,6 +1720,8 @@
     try {
       // the slope control's range is the API's own (its OpenAPI document), not a copy
       const doc = await (await fetch("/openapi.json")).json();
+      applySchemas(doc.components.schemas);
+      syncObjective();
       const field = doc.components.schemas.SearchParamsIn.properties.max_slope_deg;
       const range = (field.anyOf || [field]).find((f) => f.type === "number") || field;
       if (range.maximum != null) $("max-slope").max = String(range.maximum);
@@ -1203,6 +1740,7 @@
     state.wanted = { tile: wanted.get("tile"), plan: wanted.get("plan") };
     try {
       await loadTiles(wanted.get("tile"));
+      listStanding();
     } catch (e) {
       // a 401 keeps state.wanted: the token handler follows the link once it is typed
       say(e.status === 401 ? "Enter your operator token." : "Could not list tiles: " + e.message, "error");

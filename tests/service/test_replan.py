@@ -267,6 +267,13 @@ def test_new_ridge_moves_the_mission_and_a_second_run_changes_nothing(
         old = client.get(f"/v1/standing-missions/{mission_id}/revisions/1").json()
         assert old["status"] == "done" and old["tile_id"] == tile["id"]
         np.testing.assert_allclose(path_of(client, mission_id, 1), old_path)
+        # every link a revision advertises answers (the page follows links.path)
+        for number in (1, 2):
+            shown_revision = client.get(f"/v1/standing-missions/{mission_id}/revisions/{number}")
+            for name, link in shown_revision.json()["links"].items():
+                assert client.get(link).status_code == 200, (number, name, link)
+        by_link = client.get(f"/v1/standing-missions/{mission_id}/revisions/1/path").json()
+        assert by_link == client.get(f"/v1/standing-missions/{mission_id}/path?revision=1").json()
 
         # The new path goes around the wall.
         new_path = path_of(client, mission_id)

@@ -21,6 +21,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import urllib.parse
 import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -43,6 +44,8 @@ DEM = "srtm_bigtujunga30m_utm11.tif"
 START_LONLAT, GOAL_LONLAT = (-118.2, 34.3), (-118.15, 34.32)
 ROVER_START, ROVER_GOAL = (-118.125, 34.32), (-118.05, 34.30)
 SCREENSHOT_COPY = os.environ.get("RIDGEVALLEY_SCREENSHOT")  # also save it here, if set
+# CI keeps the screenshots of every browser test here (.ci/run sets it)
+SCREENSHOT_DIR = os.environ.get("RIDGEVALLEY_SCREENSHOT_DIR")
 
 pytestmark = pytest.mark.slow
 
@@ -63,9 +66,10 @@ SERVER = textwrap.dedent(
 
     def main() -> None:
         vehicles = json.loads(sys.argv[3]) if len(sys.argv) > 3 else {}
+        extra = json.loads(sys.argv[4]) if len(sys.argv) > 4 else {}
         settings = Settings(
             database_path=Path(sys.argv[1]), workers=2, plan_timeout_s=240.0, poll_interval_s=0.1,
-            vehicles=vehicles,
+            vehicles=vehicles, **extra,
         )
         app = create_app(settings)
         paths = {getattr(route, "path", None) for route in app.routes}
@@ -83,6 +87,16 @@ SERVER = textwrap.dedent(
 )
 
 
+def screenshot(page: Any, tmp_path: Path, name: str) -> Path:
+    """Save the page as `name`.png in the test's tmp dir, and in CI's artefacts when set."""
+    shot = tmp_path / f"{name}.png"
+    page.screenshot(path=str(shot))
+    if SCREENSHOT_DIR:
+        Path(SCREENSHOT_DIR).mkdir(parents=True, exist_ok=True)
+        shutil.copy(shot, Path(SCREENSHOT_DIR) / shot.name)
+    return shot
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -97,8 +111,11 @@ def live_server(tmp_path: Path) -> Iterator[str]:
 
 
 @contextlib.contextmanager
-def serving(tmp_path: Path, vehicles: dict[str, Any] | None = None) -> Iterator[str]:
-    """Serve the real app on 127.0.0.1 with the operator's `vehicles`; yield its base URL."""
+def serving(
+    tmp_path: Path, vehicles: dict[str, Any] | None = None, **settings: Any
+) -> Iterator[str]:
+    """Serve the real app on 127.0.0.1 with the operator's `vehicles` and other `settings`
+    (JSON values); yield its base URL."""
     script = tmp_path / "serve.py"
     script.write_text(SERVER)
     port = _free_port()
@@ -112,6 +129,7 @@ def serving(tmp_path: Path, vehicles: dict[str, Any] | None = None) -> Iterator[
             str(tmp_path / "db.sqlite3"),
             str(port),
             json.dumps(vehicles or {}),
+            json.dumps(settings),
         ],
         cwd=repo,
         env=env,
@@ -353,9 +371,18 @@ def test_plan_a_mission_through_the_page(
     report = page.inner_text("#report")
     assert "drive (by time)" in report and "Wh" in report
     assert "fastest_within_limits" in report
+    # saved as a standing mission: listed on the page, with the request just planned
+    page.fill("#standing-name", "rover route")
+    page.click("#standing-save")
+    page.wait_for_function(
+        "document.getElementById('standing-list').textContent.includes('rover route')"
+    )
+    with urllib.request.urlopen(f"{live_server}/v1/standing-missions", timeout=5) as r:
+        (standing,) = json.loads(r.read())["items"]
+    assert standing["request"]["search"]["max_slope_deg"] == limit
+    assert standing["request"]["objective"] == "time"
 
-    shot = tmp_path / "web_ui.png"
-    page.screenshot(path=str(shot))
+    shot = screenshot(page, tmp_path, "web_ui")
     if SCREENSHOT_COPY:
         shutil.copy(shot, SCREENSHOT_COPY)
     # the URL keeps the tile and the plan: a reload (or the link, shared) returns to them
@@ -443,10 +470,11 @@ def test_every_control_has_a_name_and_tab_reaches_the_main_flow_in_order(
     )
     assert unnamed == []
     # Tab walks through the main flow's controls in order
-    wanted = ["tile-select", "tile-file", "pick-start", "pick-goal", "profile", "objective"]
+    wanted = ["tile-select", "tile-file", "pick-start", "pick-goal", "pick-nogo", "profile",
+              "objective", "max-slope", "map"]  # fmt: skip
     seen: list[str] = []
     page.focus("body")
-    for _ in range(60):
+    for _ in range(100):
         page.keyboard.press("Tab")
         focused = page.evaluate("document.activeElement && document.activeElement.id")
         if focused in wanted and focused not in seen:
@@ -495,3 +523,280 @@ def test_upload_a_planned_mission_to_a_vehicle_from_the_page(
         rows = page.locator("#upload-result tr").count()
         assert rows == items + 2  # the summary, the header, one row per item read back
         assert "✓ as sent" in page.inner_text("#upload-result")
+
+
+def _auth(token: str | None) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+def _post_tile(base: str, path: Path, token: str | None = None, **params: str) -> dict[str, Any]:
+    query = urllib.parse.urlencode(params)
+    request = urllib.request.Request(
+        f"{base}/v1/tiles?{query}", data=path.read_bytes(), headers=_auth(token)
+    )
+    with urllib.request.urlopen(request, timeout=120) as r:
+        return dict(json.loads(r.read()))
+
+
+def _get(base: str, path: str, token: str | None = None) -> Any:
+    request = urllib.request.Request(base + path, headers=_auth(token))
+    with urllib.request.urlopen(request, timeout=30) as r:
+        return json.loads(r.read())
+
+
+def _keyboard_to(page: Any, lon: float, lat: float) -> None:
+    """Move the map's keyboard cross to (lon, lat) with arrow keys (50 px with Shift, 10 px)."""
+    page.focus("#map")
+    for _ in range(3):  # the first key press puts the cross at the tile's centre
+        cross = page.evaluate("window.ridgevalley.state.kbd")
+        if cross is None:
+            page.keyboard.press("ArrowRight")
+            page.keyboard.press("ArrowLeft")
+            cross = page.evaluate("window.ridgevalley.state.kbd")
+        x0, y0 = page.evaluate(f"window.ridgevalley.toScreen({cross[0]}, {cross[1]})")
+        x1, y1 = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
+        for delta, (minus, plus) in ((x1 - x0, ("ArrowLeft", "ArrowRight")),
+                                     (y1 - y0, ("ArrowUp", "ArrowDown"))):  # fmt: skip
+            key = plus if delta > 0 else minus
+            big, rest = divmod(round(abs(delta)), 50)
+            for _ in range(big):
+                page.keyboard.press(f"Shift+{key}")
+            for _ in range(round(rest / 10)):
+                page.keyboard.press(key)
+
+
+def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_page(
+    browser_page: Any, shared_dem: Callable[[str], Path], tmp_path: Path
+) -> None:
+    """The rest of the operator's flow: advanced options from the OpenAPI document, points
+    placed by keyboard, a no-go area drawn on the map, the flown altitude of an aircraft,
+    then the plan saved as a standing mission, re-planned on new terrain by the re-plan
+    job, and its old and new paths shown."""
+    import numpy as np
+    import rasterio
+    from pyproj import Transformer
+
+    page = browser_page
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    dem = shared_dem(DEM)
+    with serving(tmp_path, terrain_inbox=str(inbox), replan_interval_s=1.0) as live:
+        tile = _post_tile(live, dem, filename=DEM, vertical_datum="EGM96 geoid")
+        page.goto(f"{live}/?tile={tile['id']}")
+        page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)
+        page.wait_for_function("Number(document.body.dataset.features) > 0", timeout=240_000)
+
+        # advanced options: folded, with the API's own choices, ranges and defaults
+        assert not page.is_visible("#method")
+        page.click("#advanced summary")
+        doc = _get(live, "/openapi.json")["components"]["schemas"]
+        methods = page.eval_on_selector_all("#method option", "os => os.map((o) => o.value)")
+        assert methods == doc["PlanCreate"]["properties"]["method"]["enum"]
+        assert page.input_value("#method") == "auto"
+        salience = doc["FeatureParamsIn"]["properties"]["min_height_m"]
+        assert page.get_attribute("#salience", "max") == f"{salience['maximum']:g}"
+        assert page.inner_text("#salience-default") == f"(default: {salience['default']:g} m)"
+        assert page.is_disabled("#clearance")  # the default rover has no clearance
+        page.select_option("#profile", "ardupilot-copter")
+        assert page.is_enabled("#clearance")
+        assert page.inner_text("#clearance-default") == "(default: 40 m)"
+
+        # start and goal by keyboard alone
+        for button, (lon, lat) in (("#pick-start", START_LONLAT), ("#pick-goal", GOAL_LONLAT)):
+            page.click(button)
+            _keyboard_to(page, lon, lat)
+            page.keyboard.press("Enter")
+        scale = page.evaluate("window.ridgevalley.state.view.scale")  # px per degree
+        tolerance = 8 / scale  # the cross moves in 10 px steps: within 5 px, and rounding
+        start = page.evaluate("window.ridgevalley.state.start")
+        goal = page.evaluate("window.ridgevalley.state.goal")
+        assert start == pytest.approx(START_LONLAT, abs=tolerance)
+        assert goal == pytest.approx(GOAL_LONLAT, abs=tolerance)
+
+        # a no-go box across the straight line's middle: four corners, closed on the first
+        mid = [(a + b) / 2 for a, b in zip(start, goal, strict=True)]
+        half = (0.004, 0.004)
+        corners = [
+            (mid[0] - half[0], mid[1] - half[1]),
+            (mid[0] + half[0], mid[1] - half[1]),
+            (mid[0] + half[0], mid[1] + half[1]),
+            (mid[0] - half[0], mid[1] + half[1]),
+        ]
+        box = page.locator("#map").bounding_box()
+        page.click("#pick-nogo")
+        for lon, lat in [*corners, corners[0]]:
+            x, y = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
+            page.mouse.click(box["x"] + x, box["y"] + y)
+        rings = page.evaluate("window.ridgevalley.state.noGo")
+        assert len(rings) == 1 and len(rings[0]) == 4
+        assert page.evaluate("window.ridgevalley.state.drawing.length") == 0
+        assert page.locator("#nogo-list li").count() == 1
+        cx, cy = page.evaluate(f"window.ridgevalley.toScreen({mid[0]}, {mid[1]})")
+        red = page.evaluate(
+            f"""() => {{
+                const ctx = document.getElementById('map').getContext('2d');
+                const dpr = window.devicePixelRatio || 1;
+                const x = Math.round({cx} * dpr), y = Math.round({cy} * dpr);
+                const d = ctx.getImageData(x, y, 1, 1).data;
+                return d[0] - (d[1] + d[2]) / 2;
+            }}"""
+        )
+        assert red > 20  # the area is tinted red on the map
+
+        # a bad value is named before anything is sent
+        page.fill("#salience", "-1")
+        page.click("#plan-button")
+        assert "Smallest ridge or valley" in page.inner_text("#message")
+        assert page.evaluate("window.ridgevalley.state.plan") is None
+        page.fill("#salience", "10")
+        page.fill("#clearance", "60")
+        page.fill("#max-climb", "12")
+        page.click("#plan-button")
+        page.wait_for_function(
+            "['done', 'failed'].includes(document.body.dataset.state)", timeout=240_000
+        )
+        assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#message")
+        request = page.evaluate("window.ridgevalley.state.plan.request")
+        assert request["no_go"] == [[list(c) for c in corners]] or len(request["no_go"][0]) == 4
+        assert request["features"]["min_height_m"] == 10
+        assert request["mission"]["clearance_m"] == 60
+        assert request["mission"]["max_climb_deg"] == 12
+        path = np.array(page.evaluate("window.ridgevalley.state.path"))[:, :2]
+        ring = np.array(rings[0])
+        lo, hi = ring.min(axis=0), ring.max(axis=0)
+        assert not (((path > lo) & (path < hi)).all(axis=1)).any()  # never inside the box
+
+        # the flown altitude beside the terrain: the clearance asked over the route's ground
+        page.wait_for_function("window.ridgevalley.state.altitude !== null", timeout=60_000)
+        altitude = page.evaluate("window.ridgevalley.state.altitude")
+        assert altitude["flown_m"] is not None
+        above = np.array(altitude["flown_m"]) - np.array(altitude["terrain_m"])
+        mission = page.evaluate("window.ridgevalley.state.plan.result.mission")
+        assert mission["steepest_climb_deg"] <= 12 + 0.05
+        assert np.median(above) >= 60 - 1
+        assert above.min() >= mission["min_height_above_terrain_m"] - 15
+        # ... climbing no steeper than asked: the profile is the mission's legs (no jump to
+        # the home item's altitude, no spike), over stretches of 50 m or more
+        along, flown = np.array(altitude["along_m"]), np.array(altitude["flown_m"])
+        far = np.searchsorted(along, along + 50.0).clip(max=len(along) - 1)
+        run = along[far] - along
+        ok = run >= 50.0
+        steepest = np.degrees(np.arctan(np.abs(flown[far] - flown)[ok] / run[ok])).max()
+        assert steepest <= 17.0, steepest  # 12 up, the copter's 16.7 down
+        assert "lowest height" in page.inner_text("#altitude-legend")
+        screenshot(page, tmp_path, "web_ui_no_go_copter")
+
+        # saved as a standing mission: revision 1 is this plan's request
+        page.fill("#standing-name", "route red")
+        page.click("#standing-save")
+        page.wait_for_function(
+            "document.getElementById('message').textContent.includes('route red')"
+        )
+        missions = _get(live, "/v1/standing-missions")["items"]
+        assert [m["name"] for m in missions] == ["route red"]
+        mission_id = missions[0]["id"]
+        saved = missions[0]["request"]
+        assert saved["no_go"] == request["no_go"] and saved["mission"] == request["mission"]
+        assert saved["features"] == request["features"] and saved["profile"] == "ardupilot-copter"
+
+        def wait_revisions(count: int) -> list[dict[str, Any]]:
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:
+                items = _get(live, f"/v1/standing-missions/{mission_id}/revisions")["items"]
+                assert all(r["status"] != "failed" for r in items), items
+                if len(items) >= count and all(r["status"] == "done" for r in items):
+                    return list(items)
+                time.sleep(1)
+            raise AssertionError(f"no {count} done revisions: {items}")
+
+        first = wait_revisions(1)
+        # new terrain arrives: a 500 m rise across the route's middle, in the re-plan inbox
+        old = _get(live, f"/v1/standing-missions/{mission_id}/path")
+        line = next(f for f in old["features"] if f["properties"].get("role") == "path")
+        coords = np.array(line["geometry"]["coordinates"])[:, :2]
+        centre = coords[len(coords) // 2]
+        with rasterio.open(dem) as src:
+            profile, z = src.profile, src.read(1)
+            to_crs = Transformer.from_crs("EPSG:4326", src.crs, always_xy=True)
+            cxy = to_crs.transform(*centre)
+            rows, cols = np.mgrid[0 : z.shape[0], 0 : z.shape[1]]
+            xs, ys = rasterio.transform.xy(src.transform, rows.ravel(), cols.ravel())
+            near = np.hypot(np.array(xs) - cxy[0], np.array(ys) - cxy[1]) <= 600
+            z = z.copy()
+            z.ravel()[near] += 500
+        staged = tmp_path / "survey.tif"
+        with rasterio.open(staged, "w", **profile) as dst:
+            dst.write(z, 1)
+        (inbox / "survey.tif.json").write_text(json.dumps({"vertical_datum": "EGM96 geoid"}))
+        os.replace(staged, inbox / "survey.tif")
+        both = wait_revisions(2)
+        assert both[0]["revision"] == first[0]["revision"] == 1
+        assert both[1]["base_revision"] == 1 and both[1]["reason"] == "new_terrain"
+
+        # the page lists it, shows its revisions, and draws the old and the new path
+        page.click("#standing-refresh")
+        page.wait_for_function(
+            "document.getElementById('standing-list').textContent.includes('2 revisions')"
+        )
+        page.click("button[aria-label='revisions of route red']")
+        page.click("button[aria-label='show revision 2 of route red']")
+        page.wait_for_function("window.ridgevalley.state.revision !== null")
+        shown = page.evaluate(
+            "(({mission, number, points, oldPoints}) => ({mission, number, points, oldPoints}))"
+            "(window.ridgevalley.state.revision)"
+        )
+        assert shown["mission"] == mission_id and shown["number"] == 2
+        assert shown["points"] > 1 and shown["oldPoints"] == len(coords)
+        report = page.inner_text("#revision-report")
+        assert "largest / mean distance" in report and "new_terrain" in report
+        assert page.is_visible("#legend-old")
+        screenshot(page, tmp_path, "web_ui_standing_revisions")
+    assert not errors, errors
+
+
+def test_a_shared_link_in_token_mode_is_followed_once_the_token_is_typed(
+    browser_page: Any, shared_dem: Callable[[str], Path], tmp_path: Path
+) -> None:
+    """With operator tokens configured, a link to a plan opened in a fresh tab asks for the
+    token, then goes to the tile and the plan; the token lives in the tab's session only."""
+    token = "a-long-operator-token-for-the-test"
+    page = browser_page
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    with serving(tmp_path, tokens={"ops": token}) as live:
+        tile = _post_tile(live, shared_dem(DEM), token, filename=DEM, vertical_datum="EGM96 geoid")
+        body = {"tile_id": tile["id"], "start": list(START_LONLAT), "goal": list(GOAL_LONLAT),
+                "profile": "ardupilot-copter"}  # fmt: skip
+        request = urllib.request.Request(
+            f"{live}/v1/plans", data=json.dumps(body).encode(),
+            headers={"Content-Type": "application/json", **_auth(token)},
+        )  # fmt: skip
+        with urllib.request.urlopen(request, timeout=30) as r:
+            plan_id = json.loads(r.read())["id"]
+        deadline = time.monotonic() + 240
+        while _get(live, f"/v1/plans/{plan_id}", token)["status"] != "done":
+            assert time.monotonic() < deadline, "the plan did not finish"
+            time.sleep(0.5)
+        link = f"{live}/?tile={tile['id']}&plan={plan_id}"
+        page.goto(link)
+        page.wait_for_function(
+            "document.getElementById('message').textContent.includes('token')", timeout=30_000
+        )
+        assert page.is_visible("#token")
+        assert page.evaluate("window.ridgevalley.state.tile") is None
+        page.fill("#token", token)
+        page.dispatch_event("#token", "change")
+        page.wait_for_function("document.body.dataset.state === 'done'", timeout=120_000)
+        assert page.evaluate("window.ridgevalley.state.plan.id") == plan_id
+        assert page.input_value("#tile-select") == tile["id"]
+        assert page.url == link
+        # kept for this tab's session only: sessionStorage, never localStorage
+        assert page.evaluate("sessionStorage.getItem('ridgevalley-token')") == token
+        assert page.evaluate("localStorage.getItem('ridgevalley-token')") is None
+        page.reload()  # the same tab: the token is still there, the link followed at once
+        page.wait_for_function("document.body.dataset.state === 'done'", timeout=120_000)
+        assert page.evaluate("window.ridgevalley.state.plan.id") == plan_id
+        screenshot(page, tmp_path, "web_ui_token_link")
+    assert not errors, errors

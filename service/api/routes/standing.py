@@ -354,7 +354,29 @@ def path(
     revision: Annotated[int | None, Query(ge=1, description="null: the latest done")] = None,
 ) -> Response:
     """Return the path of the latest done revision (or of `revision`) as GeoJSON."""
-    standing = _standing(store, settings.replan_change_tolerance_m)
+    return _path(store, settings.replan_change_tolerance_m, mission_id, revision)
+
+
+@router.get(
+    "/standing-missions/{mission_id}/revisions/{revision}/path",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "RFC 7946 FeatureCollection of the revision's plan (see plans-path)",
+            "content": {GEOJSON: {"schema": {"type": "object"}}},
+        },
+        **problem_responses(404, 409),
+    },
+)
+def path_of_revision(
+    mission_id: str, revision: int, store: StoreDep, settings: SettingsDep
+) -> Response:
+    """Return one revision's path as GeoJSON (its ``links.path``)."""
+    return _path(store, settings.replan_change_tolerance_m, mission_id, revision)
+
+
+def _path(store: Store, tolerance_m: float, mission_id: str, revision: int | None) -> Response:
+    standing = _standing(store, tolerance_m)
     found = _revision_or_error(standing, mission_id, revision)
     result = store.get_result(found.plan_id)
     if found.status != "done" or result is None:

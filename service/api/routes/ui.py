@@ -71,6 +71,10 @@ def config(request: Request) -> JSONResponse:
                     "default_max_slope_deg": vehicle_max_slope_deg(
                         None, aircraft=profile.is_aircraft
                     ),
+                    # what a mission gets when a plan gives no clearance or climb limits
+                    "default_clearance_m": profile.default_clearance_m,
+                    "max_climb_deg": profile.max_climb_deg,
+                    "max_descent_deg": profile.max_descent_deg,
                 }
                 for name, profile in PROFILES.items()
             ],
