@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from mavlink import mission as mission_module
 from mavlink.errors import (
     CapacityError,
     DatumError,
@@ -296,6 +297,41 @@ def test_every_leg_clears_the_terrain(frame: Frame) -> None:
         s_lon = a.lon_deg + f * (b.lon_deg - a.lon_deg)
         flown = offset + a.alt_m + f * (b.alt_m - a.alt_m)
         assert np.all(flown >= hill(s_lon, lat[:1]) + 60.0 - 0.5)  # sampling at 5 m of a 150 m hill
+
+
+def test_the_terrain_callback_answers_each_query_once_and_the_mission_is_unchanged() -> None:
+    # A route that must be split and searched over tolerances builds many missions: the
+    # callback sees each distinct query once, and the missions are those of a callback
+    # that recomputes every time (the same answers, so the same missions).
+    t = np.linspace(0.0, 1.0, 1500)
+    lon = 8.0 + 0.2 * t + 0.002 * np.sin(40 * t)
+    lat = 47.0 + 0.01 * np.sin(7 * t)
+    ground = hill(lon, lat)
+    queries: list[bytes] = []
+
+    def counted(q_lon: np.ndarray, q_lat: np.ndarray) -> np.ndarray:
+        queries.append(np.asarray(q_lon).tobytes() + np.asarray(q_lat).tobytes())
+        return hill(q_lon, q_lat) + 3.0 * np.cos(np.asarray(q_lat) * 900.0)
+
+    options = MissionOptions(vertical_datum="MSL", clearance_m=40.0, capacity_items=60,
+                             leg_sample_spacing_m=10.0)  # fmt: skip
+    missions = build_missions(lon, lat, ground, profile="ardupilot-copter", options=options,
+                              terrain_height_m=counted)  # fmt: skip
+    assert len(missions) > 1 and len(queries) > 50
+    assert len(queries) == len(set(queries))  # nothing asked twice
+    calls: list[int] = []
+
+    def fresh(q_lon: np.ndarray, q_lat: np.ndarray) -> np.ndarray:
+        calls.append(1)
+        return hill(q_lon, q_lat) + 3.0 * np.cos(np.asarray(q_lat) * 900.0)
+
+    remembered = mission_module._remembered(fresh)
+    assert remembered is not None
+    a = remembered(lon[:5], lat[:5])
+    b = remembered(lon[:5].copy(), lat[:5].copy())
+    assert len(calls) == 1 and np.array_equal(a, b) and not a.flags.writeable
+    assert np.array_equal(a, fresh(lon[:5], lat[:5]))
+    assert mission_module._remembered(None) is None
 
 
 def test_without_callback_the_path_heights_are_used() -> None:
