@@ -52,7 +52,6 @@
     schemas: null,       // components.schemas of the OpenAPI document
     altitude: null,      // {along_m, terrain_m, flown_m (null: ground vehicle)} of the route
     revision: null,      // {old: Path2D | null, new: Path2D} of the standing revision shown
-    standing: [],        // StandingPublic items listed
   };
 
   // -- API ----------------------------------------------------------------------------
@@ -200,7 +199,8 @@
     if (state.start) marker(state.start, "start");
     if (state.goal) marker(state.goal, "goal");
     state.observers.forEach((o, i) => observerMarker(o.lonlat, i + 1));
-    if (state.kbd && document.activeElement === canvas) crossMarker(state.kbd);
+    // the cross shows when the keyboard has the map (not after a mouse click on it)
+    if (state.kbd && canvas.matches(":focus-visible")) crossMarker(state.kbd);
   }
 
   // The no-go areas (hatched red) and the corners of the one being drawn, in world units.
@@ -476,6 +476,7 @@
     state.pick = which;
     for (const b of document.querySelectorAll("button.pick")) {
       b.classList.toggle("active", b.dataset.pick === which);
+      b.setAttribute("aria-pressed", String(b.dataset.pick === which));
     }
   }
 
@@ -502,21 +503,29 @@
       const item = document.createElement("li");
       item.append(`${o.lonlat[1].toFixed(4)}°, ${o.lonlat[0].toFixed(4)}° · eye `);
       const eye = document.createElement("input");
-      eye.type = "number"; eye.step = "0.5"; eye.value = o.eye_m;
+      eye.type = "number"; eye.step = "any"; eye.value = o.eye_m;
       eye.dataset.schema = "ObserverIn.eye_m";
       eye.setAttribute("aria-label", `observer ${i + 1} eye height, metres`);
+      // a value out of the API's range is named and kept out of the observer (and its view)
+      const valid = (input) => {
+        if (input.checkValidity()) return true;
+        say(`${input.getAttribute("aria-label")}: ${input.validationMessage}`, "error");
+        return false;
+      };
       eye.addEventListener("change", () => {
+        if (!valid(eye)) return;
         o.eye_m = Number(eye.value) || 0;
         dropResult();
         updateViewsheds();
       });
       const range = document.createElement("input");
-      range.type = "number"; range.step = "0.5"; range.placeholder = "∞";
+      range.type = "number"; range.step = "any"; range.placeholder = "∞";
       range.dataset.schema = "ObserverIn.range_m";
       range.dataset.scale = "0.001";  // typed in km, the API's metres
       range.value = o.range_m == null ? "" : o.range_m / 1000;
       range.setAttribute("aria-label", `observer ${i + 1} range, km (empty: unlimited)`);
       range.addEventListener("change", () => {
+        if (!valid(range)) return;
         o.range_m = range.value === "" ? null : 1000 * Number(range.value);
         dropResult();
         updateViewsheds();
@@ -541,11 +550,15 @@
 
   // A corner of the area being drawn; a click on its first corner closes it.
   function addCorner(lonlat) {
-    const first = state.drawing[0];
-    if (first && state.drawing.length >= 3) {
-      const [ax, ay] = toScreen(first[0], first[1]);
-      const [bx, by] = toScreen(lonlat[0], lonlat[1]);
-      if (Math.hypot(ax - bx, ay - by) <= 10) { closeArea(); return; }
+    const [bx, by] = toScreen(lonlat[0], lonlat[1]);
+    const near = state.drawing.findIndex((p) => {
+      const [ax, ay] = toScreen(p[0], p[1]);
+      return Math.hypot(ax - bx, ay - by) <= 10;
+    });
+    if (near === 0 && state.drawing.length >= 3) { closeArea(); return; }
+    if (near >= 0) {
+      say("That is on a corner already: click elsewhere, or the first corner to close.", "error");
+      return;
     }
     state.drawing.push(lonlat);
     renderNoGo();
@@ -554,8 +567,39 @@
       "Click more corners, or the first corner (or Close area) to finish.");
   }
 
+  // Twice the signed area of a ring (lon scaled by cos(lat)), and whether two of its
+  // edges cross: the fence refuses both a flat and a self-crossing polygon.
+  function ringProblem(ring) {
+    const k = Math.cos((ring[0][1] * Math.PI) / 180);
+    const p = ring.map((c) => [c[0] * k, c[1]]);
+    const n = p.length;
+    let area = 0;
+    for (let i = 0; i < n; i++) {
+      const [a, b] = [p[i], p[(i + 1) % n]];
+      area += a[0] * b[1] - b[0] * a[1];
+    }
+    const side = (a, b, c) => Math.sign((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]));
+    for (let i = 0; i < n; i++) {
+      for (let j = i + 1; j < n; j++) {
+        if (j === i + 1 || (i === 0 && j === n - 1)) continue;  // neighbours share a corner
+        const [a, b, c, d] = [p[i], p[(i + 1) % n], p[j], p[(j + 1) % n]];
+        if (side(a, b, c) * side(a, b, d) < 0 && side(c, d, a) * side(c, d, b) < 0) {
+          return `its edges ${i + 1} and ${j + 1} cross`;
+        }
+      }
+    }
+    const span = Math.max(...p.map((q) => q[0])) - Math.min(...p.map((q) => q[0])) +
+      Math.max(...p.map((q) => q[1])) - Math.min(...p.map((q) => q[1]));
+    return Math.abs(area) <= 1e-6 * span * span ? "it encloses no area" : null;
+  }
+
   function closeArea() {
     if (state.drawing.length < 3) { say("A no-go area needs three corners or more.", "error"); return; }
+    const problem = ringProblem(state.drawing);
+    if (problem) {
+      say(`This no-go area cannot be used: ${problem}. Cancel it and draw it again.`, "error");
+      return;
+    }
     dropResult();
     state.noGo.push(state.drawing);
     state.drawing = [];
@@ -593,6 +637,7 @@
     if (!state.plan && !state.path) return;
     Object.assign(state, { path: null, pathWorld: null, exposedWorld: null, plan: null,
                            upload: null, altitude: null });
+    $("altitude").hidden = true;
     $("result").hidden = true;
     $("vehicle-upload").hidden = true;
     $("hint-action").hidden = true;
@@ -629,6 +674,15 @@
   }
 
   // The advanced options typed, as the request's sections (empty fields: the defaults).
+  // How many advanced options are set, in the folded section's summary: a value restored
+  // from a link, or typed earlier, must not steer plans unseen.
+  function countAdvanced() {
+    const set = [...document.querySelectorAll("#advanced input")].filter((el) => el.value.trim() !== "").length +
+      ($("method").value && $("method").value !== "auto" ? 1 : 0);
+    $("advanced-count").textContent = set ? ` · ${set} set` : "";
+    return set;
+  }
+
   function advancedOptions() {
     const features = {};
     const mission = {};
@@ -656,11 +710,17 @@
       const label = document.querySelector(`label[for="${invalid.id}"]`);
       const name = label ? label.textContent.trim().split("\n")[0] :
         invalid.getAttribute("aria-label") || invalid.id;
+      const folded = invalid.closest("details");
+      if (folded) folded.open = true;
       say(`${name}: ${invalid.validationMessage}`, "error");
       invalid.focus();
       return;
     }
-    if (state.drawing.length) closeArea();  // a no-go area left open is meant, once closed
+    if (state.drawing.length) {  // half an area is not what the operator means: ask
+      say("A no-go area is still being drawn: close it (or cancel it) before planning.", "error");
+      $(state.drawing.length >= 3 ? "nogo-close" : "nogo-cancel").focus();
+      return;
+    }
     const token = state.loadToken;
     const tileId = state.tile.id;
     const body = {
@@ -916,6 +976,7 @@
     $("clearance").value = shown(mission.clearance_m);
     $("max-climb").value = shown(mission.max_climb_deg);
     $("max-descent").value = shown(mission.max_descent_deg);
+    if (countAdvanced()) $("advanced").open = true;
     updateSteep();
     setURL(state.tile.id, current.id);
     document.body.dataset.state = "planning";
@@ -1066,7 +1127,7 @@
     offerVehicles(plan);
     $("standing-save").disabled = false;
     $("result").hidden = false;
-    showAltitude(plan).catch((e) => say("Altitude profile unavailable: " + e.message, "error"));
+    showAltitude(plan);
   }
 
   // -- the profile along the route: terrain, and the altitude an aircraft flies ----------
@@ -1151,14 +1212,33 @@
     });
   }
 
+  // The terrain along the route at once, then (aircraft) the altitude flown over it.
   async function showAltitude(plan) {
     const coords = plan.result.path.geometry.coordinates;
     const along = alongOf(coords);
     const terrain = coords.map((c) => c[2]);
-    const flown = await flownAltitude(plan, coords, along);
-    if (state.plan !== plan) return;  // another plan since
+    state.altitude = { along_m: along, terrain_m: terrain, flown_m: null };
+    drawAltitude(along, terrain, null, "terrain height along the route");
+    let flown = null;
+    try {
+      flown = await flownAltitude(plan, coords, along);
+    } catch (e) {
+      if (state.plan === plan) {
+        $("altitude-legend").textContent = `terrain height along the route (the flown altitude is unavailable: ${e.message})`;
+      }
+      return;
+    }
+    if (state.plan !== plan || !flown) return;  // another plan since, or nothing flown
     state.altitude = { along_m: along, terrain_m: terrain, flown_m: flown };
+    const clear = flown.reduce((low, f, i) => Math.min(low, f - terrain[i]), Infinity);
+    drawAltitude(along, terrain, flown,
+      `terrain (brown) and the altitude flown (teal); lowest height above the path's ground ` +
+      `${Math.round(clear)} m`);
+  }
+
+  function drawAltitude(along, terrain, flown, legend) {
     $("altitude").hidden = false;
+    $("altitude-legend").textContent = legend;
     const chart = $("altitude-chart");
     const dpr = window.devicePixelRatio || 1;
     const w = chart.clientWidth || 300, h = chart.clientHeight || 150;
@@ -1167,11 +1247,12 @@
     const g = chart.getContext("2d");
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
     g.clearRect(0, 0, w, h);
-    const all = flown ? terrain.concat(flown) : terrain;
-    const lo = Math.min(...all), hi = Math.max(...all);
+    let lo = Infinity, hi = -Infinity;  // a loop: spreading a long path overflows the stack
+    for (const z of flown ? terrain.concat(flown) : terrain) { lo = Math.min(lo, z); hi = Math.max(hi, z); }
     const span = Math.max(hi - lo, 1);
+    const total = Math.max(along.at(-1), 1);
     const left = 40, bottom = 18, top = 6, right = 6;
-    const x = (d) => left + (d / Math.max(along.at(-1), 1)) * (w - left - right);
+    const x = (d) => left + (d / total) * (w - left - right);
     const y = (z) => top + (1 - (z - lo) / span) * (h - top - bottom);
     g.beginPath();
     g.moveTo(x(0), h - bottom);
@@ -1193,13 +1274,12 @@
     g.fillText(`${Math.round(lo)} m`, 2, h - bottom);
     g.fillText(`${(along.at(-1) / 1000).toFixed(1)} km`, w - 40, h - 4);
     g.fillText("0", left, h - 4);
-    const clear = flown ? Math.min(...flown.map((f, i) => f - terrain[i])) : null;
-    $("altitude-legend").textContent = flown ?
-      `terrain (brown) and the altitude flown (teal); lowest height above the path's ground ` +
-      `${Math.round(clear)} m` : "terrain height along the route";
   }
 
   // -- standing missions: saved routes the re-plan job keeps up with new terrain --------
+
+  let listToken = 0;
+  let revisionToken = 0;
 
   async function saveStanding() {
     const plan = state.plan;
@@ -1210,11 +1290,23 @@
       return;
     }
     // the fields a standing mission takes, as the API's document lists them
-    const fields = state.schemas && state.schemas.StandingCreate ?
-      Object.keys(state.schemas.StandingCreate.properties) : ["name", "tile_id", "start", "goal"];
+    if (!state.schemas || !state.schemas.StandingCreate) {
+      say("The API's document did not load, so the page cannot tell what a standing mission keeps.", "error");
+      return;
+    }
+    const fields = Object.keys(state.schemas.StandingCreate.properties);
     const body = {};
     for (const key of fields) if (key in request) body[key] = request[key];
+    // what the plan asked that a standing mission cannot keep: refuse rather than save less
+    const lost = Object.keys(request).filter((key) => !fields.includes(key) &&
+      key !== "coordinates" && JSON.stringify(request[key]) !== JSON.stringify(defaultOf(key)));
+    if (lost.length) {
+      say(`A standing mission cannot keep this plan's ${lost.join(", ")}: not saved.`, "error");
+      return;
+    }
     body.name = $("standing-name").value.trim() || `route ${plan.id.slice(0, 8)}`;
+    const button = $("standing-save");
+    button.disabled = true;  // one click, one mission
     try {
       const response = await api("/v1/standing-missions", {
         method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
@@ -1224,19 +1316,35 @@
       await listStanding(saved.id);
     } catch (e) {
       say("Could not save the standing mission: " + e.message, "error");
+    } finally {
+      button.disabled = false;
     }
   }
 
+  // The API's default of a plan request's field (its OpenAPI document), undefined if none.
+  function defaultOf(key) {
+    const field = state.schemas.PlanCreate.properties[key] || {};
+    if ("default" in field) return field.default;
+    const ref = field.$ref || ((field.allOf || [])[0] || {}).$ref;
+    if (!ref) return undefined;
+    // a section: its fields' defaults (what the stored request holds when none were given)
+    const schema = state.schemas[ref.split("/").pop()];
+    return Object.fromEntries(Object.entries(schema.properties || {})
+      .map(([k, v]) => [k, "default" in v ? v.default : null]));
+  }
+
   async function listStanding(open) {
+    const token = ++listToken;  // an older answer arriving late must not replace a newer
     let body;
     try {
       body = await (await api("/v1/standing-missions")).json();
+      if (token !== listToken) return;
     } catch (e) {
+      if (token !== listToken) return;
       $("standing-list").textContent = e.status === 401 ? "Enter your operator token." :
         "Could not list them: " + e.message;
       return;
     }
-    state.standing = body.items;
     const list = $("standing-list");
     list.innerHTML = "";
     if (!body.items.length) list.textContent = "none yet";
@@ -1291,11 +1399,27 @@
 
   // Draw a revision's path and, when it re-planned an older one, that one's path dashed.
   async function showRevision(mission, revision, all) {
+    const token = ++revisionToken;  // the last revision asked for wins
     const base = revision.base_revision != null ?
       all.find((r) => r.revision === revision.base_revision) : null;
+    if (!state.tile || state.tile.id !== revision.tile_id) {  // drawn on its own tile
+      // the re-plan job may have brought that tile since the list was read
+      if (!state.tiles.some((t) => t.id === revision.tile_id)) await loadTiles();
+      if (token !== revisionToken) return;
+      if (!state.tiles.some((t) => t.id === revision.tile_id)) {
+        say(`Revision ${revision.revision} was planned on tile ${revision.tile_id}, which is not on this server any more.`, "error");
+        return;
+      }
+      $("tile-select").value = revision.tile_id;
+      say(`Revision ${revision.revision} was planned on tile ${revision.tile_id}: showing it there.`);
+      await selectTile(revision.tile_id);
+      if (token !== revisionToken || !state.bounds) return;
+    }
+    const loaded = state.loadToken;
     try {
       const coords = await pathOf(revision.links.path);
       const oldCoords = base && base.links.path ? await pathOf(base.links.path) : null;
+      if (token !== revisionToken || loaded !== state.loadToken) return;  // asked again since
       state.revision = { new: worldPath(coords), old: oldCoords ? worldPath(oldCoords) : null,
                          mission: mission.id, number: revision.revision,
                          points: coords.length, oldPoints: oldCoords ? oldCoords.length : 0 };
@@ -1520,10 +1644,14 @@
   // The keyboard's way to place points: a cross moved by the arrow keys (10 px, Shift 50),
   // Enter or Space places what the pick buttons choose, Escape drops a no-go area being
   // drawn, + and - zoom about the cross.
-  canvas.addEventListener("keydown", (e) => {
-    if (!state.bounds) return;
+  function centreCross() {
     const b = state.bounds;
-    if (!state.kbd) state.kbd = [(b.west + b.east) / 2, (b.south + b.north) / 2];
+    if (b && !state.kbd) state.kbd = [(b.west + b.east) / 2, (b.south + b.north) / 2];
+  }
+  canvas.addEventListener("keydown", (e) => {
+    if (!state.bounds || e.ctrlKey || e.metaKey || e.altKey) return;  // the browser's own keys
+    const b = state.bounds;
+    centreCross();
     const step = e.shiftKey ? 50 : 10;
     const moves = { ArrowLeft: [-step, 0], ArrowRight: [step, 0], ArrowUp: [0, -step],
                     ArrowDown: [0, step] };
@@ -1532,8 +1660,11 @@
       const p = fromScreen(x + moves[e.key][0], y + moves[e.key][1]);
       state.kbd = [Math.min(Math.max(p[0], b.west), b.east), Math.min(Math.max(p[1], b.south), b.north)];
       $("cursor").textContent = fmt(state.kbd);
+      $("map-announce").textContent = `cross at ${fmt(state.kbd)}`;
     } else if (e.key === "Enter" || e.key === " ") {
-      if (document.body.dataset.state === "planning") return;
+      e.preventDefault();
+      // a held key places one point, not one per repeat
+      if (e.repeat || document.body.dataset.state === "planning") return;
       beforeClick = null;
       setPoint(state.kbd.slice());
     } else if (e.key === "Escape" && state.drawing.length) {
@@ -1551,7 +1682,7 @@
     e.preventDefault();
     draw();
   });
-  canvas.addEventListener("focus", draw);
+  canvas.addEventListener("focus", () => { centreCross(); draw(); });
   canvas.addEventListener("blur", draw);
   window.addEventListener("resize", () => { resize(); });
 
@@ -1572,6 +1703,8 @@
   $("profile").addEventListener("change", updateSteep);
   $("tile-name-save").addEventListener("click", renameTile);
   $("nogo-close").addEventListener("click", closeArea);
+  $("advanced").addEventListener("input", countAdvanced);
+  $("advanced").addEventListener("change", countAdvanced);
   $("nogo-cancel").addEventListener("click", () => {
     state.drawing = [];
     renderNoGo();
@@ -1654,6 +1787,12 @@
     }
   }
 
+  function checkAbove(el) {
+    const bound = Number(el.dataset.above);
+    const value = el.value.trim();
+    el.setCustomValidity(value !== "" && Number(value) <= bound ? `must be more than ${bound}` : "");
+  }
+
   // Ranges, defaults and choices of the advanced options, from the OpenAPI document: the
   // page never keeps a second copy of the API's limits.
   function applySchemas(schemas) {
@@ -1682,9 +1821,19 @@
         continue;
       }
       const scale = Number(el.dataset.scale || 1);  // a field typed in other units
+      el.step = "any";  // the API takes any value in range, not only multiples of a step
       if (typed.maximum != null) el.max = String(typed.maximum * scale);
       if (typed.minimum != null) el.min = String(typed.minimum * scale);
-      else if (typed.exclusiveMinimum != null) el.min = String((typed.exclusiveMinimum + 0.01) * scale);
+      else if (typed.exclusiveMinimum != null) {
+        // the browser knows only inclusive bounds: the strict one is checked here
+        el.min = String(typed.exclusiveMinimum * scale);
+        el.dataset.above = String(typed.exclusiveMinimum * scale);
+        if (!el.dataset.aboveChecked) {
+          el.dataset.aboveChecked = "1";
+          el.addEventListener("input", () => checkAbove(el));
+        }
+        checkAbove(el);
+      }
       if (field.default != null && scale === 1) {
         el.placeholder = String(field.default);
         const label = $(`${el.id}-default`);

@@ -626,11 +626,33 @@ def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_pag
         ]
         box = page.locator("#map").bounding_box()
         page.click("#pick-nogo")
-        for lon, lat in [*corners, corners[0]]:
+
+        def click_at(lon: float, lat: float, dx: float = 0.0) -> None:
             x, y = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
-            page.mouse.click(box["x"] + x, box["y"] + y)
+            page.mouse.click(box["x"] + x + dx, box["y"] + y)
+
+        # a sketch of two corners: a click beside one is refused, Escape drops the sketch
+        click_at(*corners[0])
+        click_at(*corners[1])
+        click_at(*corners[0], dx=3)
+        assert "on a corner already" in page.inner_text("#message")
+        assert page.evaluate("window.ridgevalley.state.drawing.length") == 2
+        assert page.is_disabled("#nogo-close")
+        page.focus("#map")
+        page.keyboard.press("Escape")
+        assert page.evaluate("window.ridgevalley.state.drawing.length") == 0
+        # a crossing ring (a bow tie) cannot be closed
+        for corner in (corners[0], corners[2], corners[1], corners[3]):
+            click_at(*corner)
+        page.click("#nogo-close")
+        assert "edges 1 and 3 cross" in page.inner_text("#message")
+        assert page.evaluate("window.ridgevalley.state.noGo.length") == 0
+        page.click("#nogo-cancel")
+        # the box, closed on its first corner
+        for lon, lat in [*corners, corners[0]]:
+            click_at(lon, lat)
         rings = page.evaluate("window.ridgevalley.state.noGo")
-        assert len(rings) == 1 and len(rings[0]) == 4
+        assert len(rings) == 1 and np.allclose(rings[0], corners, atol=2 / scale)
         assert page.evaluate("window.ridgevalley.state.drawing.length") == 0
         assert page.locator("#nogo-list li").count() == 1
         cx, cy = page.evaluate(f"window.ridgevalley.toScreen({mid[0]}, {mid[1]})")
@@ -645,12 +667,37 @@ def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_pag
         )
         assert red > 20  # the area is tinted red on the map
 
-        # a bad value is named before anything is sent
-        page.fill("#salience", "-1")
+        # an observer: any eye height and range in the API's ranges is taken; it is removed
+        posts: list[str] = []
+        page.on("request", lambda r: posts.append(r.url) if r.method == "POST" else None)
+        page.click("#pick-observer")
+        click_at(mid[0], mid[1] + 0.01)
+        eye = "#observer-list input[aria-label='observer 1 eye height, metres']"
+        reach = "#observer-list input[aria-label='observer 1 range, km (empty: unlimited)']"
+        page.fill(eye, "1.7")
+        page.fill(reach, "2")
+        assert page.evaluate(f'document.querySelector("{eye}").checkValidity()')
+        assert page.evaluate(f'document.querySelector("{reach}").checkValidity()')
+        page.fill(reach, "0")  # the API's range is more than 0
+        page.click("#plan-button")
+        assert "must be more than 0" in page.inner_text("#message")
+        page.click("#observer-list button[aria-label='remove observer 1']")
+        assert page.evaluate("window.ridgevalley.state.observers.length") == 0
+        # a bad value is named before anything is sent, even in the folded options
+        page.click("#advanced summary")  # fold them again, with a bad value inside
+        page.evaluate("document.getElementById('salience').value = '-1'")
         page.click("#plan-button")
         assert "Smallest ridge or valley" in page.inner_text("#message")
-        assert page.evaluate("window.ridgevalley.state.plan") is None
+        assert page.is_visible("#salience")  # unfolded to show it
+        # and a sketch left open stops the plan until it is closed or cancelled
+        page.click("#pick-nogo")
+        click_at(mid[0] - 0.02, mid[1] - 0.02)
         page.fill("#salience", "10")
+        page.click("#plan-button")
+        assert "still being drawn" in page.inner_text("#message")
+        page.click("#nogo-cancel")
+        assert not [url for url in posts if url.endswith("/v1/plans")]  # nothing sent yet
+        assert "3 set" not in page.inner_text("#advanced summary")
         page.fill("#clearance", "60")
         page.fill("#max-climb", "12")
         page.click("#plan-button")
@@ -659,17 +706,24 @@ def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_pag
         )
         assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#message")
         request = page.evaluate("window.ridgevalley.state.plan.request")
-        assert request["no_go"] == [[list(c) for c in corners]] or len(request["no_go"][0]) == 4
+        assert len(request["no_go"]) == 1
+        assert np.allclose(request["no_go"][0], corners, atol=2 / scale)
         assert request["features"]["min_height_m"] == 10
         assert request["mission"]["clearance_m"] == 60
         assert request["mission"]["max_climb_deg"] == 12
         path = np.array(page.evaluate("window.ridgevalley.state.path"))[:, :2]
         ring = np.array(rings[0])
         lo, hi = ring.min(axis=0), ring.max(axis=0)
-        assert not (((path > lo) & (path < hi)).all(axis=1)).any()  # never inside the box
+        t = np.linspace(0.0, 1.0, 50)[None, :, None]
+        dense = (path[:-1, None, :] + t * (path[1:] - path[:-1])[:, None, :]).reshape(-1, 2)
+        assert not ((dense > lo) & (dense < hi)).all(axis=1).any()  # no segment enters it
+        assert "3 set" in page.inner_text("#advanced summary")  # salience, clearance, climb
 
         # the flown altitude beside the terrain: the clearance asked over the route's ground
-        page.wait_for_function("window.ridgevalley.state.altitude !== null", timeout=60_000)
+        page.wait_for_function(
+            "window.ridgevalley.state.altitude && window.ridgevalley.state.altitude.flown_m",
+            timeout=60_000,
+        )
         altitude = page.evaluate("window.ridgevalley.state.altitude")
         assert altitude["flown_m"] is not None
         above = np.array(altitude["flown_m"]) - np.array(altitude["terrain_m"])
@@ -687,6 +741,13 @@ def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_pag
         assert steepest <= 17.0, steepest  # 12 up, the copter's 16.7 down
         assert "lowest height" in page.inner_text("#altitude-legend")
         screenshot(page, tmp_path, "web_ui_no_go_copter")
+
+        # a reload (or the link, shared) brings back the area and the options, unfolded
+        page.reload()
+        page.wait_for_function("document.body.dataset.state === 'done'", timeout=120_000)
+        assert np.allclose(page.evaluate("window.ridgevalley.state.noGo")[0], rings[0])
+        assert page.input_value("#clearance") == "60" and page.is_visible("#clearance")
+        assert "3 set" in page.inner_text("#advanced summary")
 
         # saved as a standing mission: revision 1 is this plan's request
         page.fill("#standing-name", "route red")
@@ -742,7 +803,10 @@ def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_pag
         )
         page.click("button[aria-label='revisions of route red']")
         page.click("button[aria-label='show revision 2 of route red']")
-        page.wait_for_function("window.ridgevalley.state.revision !== null")
+        # revision 2 was planned on the new tile: the page goes there to draw it
+        page.wait_for_function("window.ridgevalley.state.revision !== null", timeout=120_000)
+        assert page.evaluate("window.ridgevalley.state.tile.id") == both[1]["tile_id"]
+        assert both[1]["tile_id"] != tile["id"]
         shown = page.evaluate(
             "(({mission, number, points, oldPoints}) => ({mission, number, points, oldPoints}))"
             "(window.ridgevalley.state.revision)"
