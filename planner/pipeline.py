@@ -291,7 +291,11 @@ def obstacle_fields(
             opened.append(None)
             continue
         full.append(solver.distance_to_polylines_m(lines, should_stop=should_stop))
-        along = [locator.interpolate(relief, line[:, :2]) for line in lines]
+        # one location query for every line's points (thousands of lines on a full
+        # tile: a call per line cost seconds of per-call overhead), split back per line
+        sizes = np.cumsum([len(line) for line in lines])[:-1]
+        relief_along = locator.interpolate(relief, np.vstack([line[:, :2] for line in lines]))
+        along = np.split(relief_along, sizes)
         pieces, passes = open_passes(
             lines, along, half_gap_m=PASS_HALF_GAP_SCALES * features.scale_m
         )
