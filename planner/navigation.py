@@ -81,11 +81,14 @@ def open_passes(
     pieces: list[FloatArray] = []
     passes = 0
     for line, h in zip(lines, relief_m, strict=True):
-        if len(line) < 3:
+        depth = -np.nan_to_num(np.asarray(h, dtype=np.float64))
+        # no dip can be more prominent than the line's whole span of relief: most lines
+        # (thousands on a full tile) are passed over without the peak search
+        if len(line) < 3 or np.ptp(depth) < drop_m:
             pieces.append(line)
             continue
         along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
-        dips, _ = find_peaks(-np.nan_to_num(np.asarray(h, dtype=np.float64)), prominence=drop_m)
+        dips, _ = find_peaks(depth, prominence=drop_m)
         if not dips.size:
             pieces.append(line)
             continue

@@ -78,6 +78,7 @@ from planner.search import (
     arc_allowed,
     blocked_vertices,
     densify,
+    densify_all,
     entry_pace,
     face_slopes_deg,
     gentlest_slope_deg,
@@ -322,10 +323,7 @@ def _drape_lines(
     if not lines:
         return []
     locator = locator or SurfaceLocator(mesh)
-    spacing = 0.5 * mesh.mean_edge_length_m
-    dense = [densify(line, spacing) for line in lines]
-    sizes = [len(d) for d in dense]
-    points = np.vstack(dense)
+    points, sizes = densify_all(lines, 0.5 * mesh.mean_edge_length_m)
     z = locator.interpolate(mesh.vertices[:, 2], points[:, :2])
     points[:, 2] = z
     out = []

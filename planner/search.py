@@ -13,6 +13,7 @@ the graph's zigzag into a smooth curve without breaking the limits.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -524,6 +525,34 @@ def relax_path(
             good &= ok_at[corners].all(axis=1)
         path = np.where(good[:, None], target, path)
     return path
+
+
+def densify_all(lines: Sequence[FloatArray], spacing_m: float) -> tuple[FloatArray, list[int]]:
+    """:func:`densify` every line at once: ``(points (sum P_i', D), sizes [P_i'])``.
+
+    The points of all densified lines, stacked in order, and how many each line has; the
+    same values as densifying each line alone (one pass over thousands of lines).
+    """
+    if not lines:
+        return np.zeros((0, 2)), []
+    xy = np.vstack([np.asarray(line, dtype=np.float64) for line in lines])
+    counts = np.array([len(line) for line in lines], dtype=np.int64)
+    last = np.cumsum(counts) - 1  # each line's last point
+    seg = np.diff(xy, axis=0)
+    inner = np.ones(len(seg), dtype=bool)  # segments within a line, not across two
+    inner[last[:-1]] = False
+    n = np.maximum(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / spacing_m).astype(np.int64), 1)
+    n = np.where(inner, n, 0)
+    idx = np.repeat(np.arange(len(seg)), n)
+    first = np.repeat(np.cumsum(n) - n, n)
+    t = (np.arange(len(idx)) - first) / n[idx]
+    pieces = xy[idx] + t[:, None] * seg[idx]
+    # each line's pieces, then its last point: insert the last points in order
+    line_of_segment = np.repeat(np.arange(len(lines)), counts)[:-1]
+    per_line = np.bincount(line_of_segment, weights=n, minlength=len(lines)).astype(np.int64)
+    ends = np.cumsum(per_line)
+    points = np.insert(pieces, ends, xy[last], axis=0)
+    return points, [int(k) for k in per_line + 1]
 
 
 def densify(xy_m: FloatArray, spacing_m: float) -> FloatArray:

@@ -20,6 +20,7 @@ from planner.search import (
     arc_allowed,
     blocked_vertices,
     densify,
+    densify_all,
     face_slopes_deg,
     gentlest_slope_deg,
     least_cost_path,
@@ -532,6 +533,21 @@ def test_densify_carries_heights_and_single_points() -> None:
     np.testing.assert_allclose(out[:, 2], [100.0, 105.0, 110.0, 115.0, 120.0])  # linear in z
     one = np.array([[3.0, 4.0]])
     np.testing.assert_array_equal(densify(one, 1.0), one)
+
+
+def test_densify_all_is_densify_of_each_line_stacked() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        lines = [
+            rng.normal(size=(int(k), 3)) * rng.uniform(0.1, 50.0)
+            for k in rng.integers(1, 12, size=rng.integers(1, 8))
+        ]  # single points among them
+        spacing = float(rng.uniform(0.5, 20.0))
+        points, sizes = densify_all(lines, spacing)
+        alone = [densify(line, spacing) for line in lines]
+        assert sizes == [len(a) for a in alone]
+        np.testing.assert_array_equal(points, np.vstack(alone))  # the same values, bit for bit
+    assert densify_all([], 1.0)[1] == []
 
 
 def _graph(tails: list[int], heads: list[int], slopes: list[float]) -> SurfaceGraph:
