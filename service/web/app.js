@@ -1217,7 +1217,8 @@
     const coords = plan.result.path.geometry.coordinates;
     const along = alongOf(coords);
     const terrain = coords.map((c) => c[2]);
-    state.altitude = { along_m: along, terrain_m: terrain, flown_m: null };
+    // final: the flown line is drawn, or known to be absent (ground vehicle, terrain frame)
+    state.altitude = { along_m: along, terrain_m: terrain, flown_m: null, final: false };
     drawAltitude(along, terrain, null, "terrain height along the route");
     let flown = null;
     try {
@@ -1225,11 +1226,13 @@
     } catch (e) {
       if (state.plan === plan) {
         $("altitude-legend").textContent = `terrain height along the route (the flown altitude is unavailable: ${e.message})`;
+        state.altitude.final = true;
       }
       return;
     }
-    if (state.plan !== plan || !flown) return;  // another plan since, or nothing flown
-    state.altitude = { along_m: along, terrain_m: terrain, flown_m: flown };
+    if (state.plan !== plan) return;  // another plan since
+    if (!flown) { state.altitude.final = true; return; }  // nothing flown over the ground
+    state.altitude = { along_m: along, terrain_m: terrain, flown_m: flown, final: true };
     const clear = flown.reduce((low, f, i) => Math.min(low, f - terrain[i]), Infinity);
     drawAltitude(along, terrain, flown,
       `terrain (brown) and the altitude flown (teal); lowest height above the path's ground ` +

@@ -721,7 +721,7 @@ def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_pag
 
         # the flown altitude beside the terrain: the clearance asked over the route's ground
         page.wait_for_function(
-            "window.ridgevalley.state.altitude && window.ridgevalley.state.altitude.flown_m",
+            "window.ridgevalley.state.altitude && window.ridgevalley.state.altitude.final",
             timeout=60_000,
         )
         altitude = page.evaluate("window.ridgevalley.state.altitude")
@@ -824,25 +824,32 @@ def test_a_shared_link_in_token_mode_is_followed_once_the_token_is_typed(
     browser_page: Any, shared_dem: Callable[[str], Path], tmp_path: Path
 ) -> None:
     """With operator tokens configured, a link to a plan opened in a fresh tab asks for the
-    token, then goes to the tile and the plan; the token lives in the tab's session only."""
+    token, then goes to the tile and the plan; the token lives in the tab's session only.
+    Links to the same route in the AMSL and the terrain frame then show the same flown
+    altitude as the relative frame (a different conversion each), and none for terrain."""
     token = "a-long-operator-token-for-the-test"
     page = browser_page
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
     with serving(tmp_path, tokens={"ops": token}) as live:
         tile = _post_tile(live, shared_dem(DEM), token, filename=DEM, vertical_datum="EGM96 geoid")
-        body = {"tile_id": tile["id"], "start": list(START_LONLAT), "goal": list(GOAL_LONLAT),
-                "profile": "ardupilot-copter"}  # fmt: skip
-        request = urllib.request.Request(
-            f"{live}/v1/plans", data=json.dumps(body).encode(),
-            headers={"Content-Type": "application/json", **_auth(token)},
-        )  # fmt: skip
-        with urllib.request.urlopen(request, timeout=30) as r:
-            plan_id = json.loads(r.read())["id"]
-        deadline = time.monotonic() + 240
-        while _get(live, f"/v1/plans/{plan_id}", token)["status"] != "done":
-            assert time.monotonic() < deadline, "the plan did not finish"
-            time.sleep(0.5)
+
+        def planned(frame: str | None) -> str:
+            body = {"tile_id": tile["id"], "start": list(START_LONLAT), "goal": list(GOAL_LONLAT),
+                    "profile": "ardupilot-copter", "mission": {"frame": frame}}  # fmt: skip
+            request = urllib.request.Request(
+                f"{live}/v1/plans", data=json.dumps(body).encode(),
+                headers={"Content-Type": "application/json", **_auth(token)},
+            )  # fmt: skip
+            with urllib.request.urlopen(request, timeout=30) as r:
+                plan_id = str(json.loads(r.read())["id"])
+            deadline = time.monotonic() + 240
+            while _get(live, f"/v1/plans/{plan_id}", token)["status"] != "done":
+                assert time.monotonic() < deadline, "the plan did not finish"
+                time.sleep(0.5)
+            return plan_id
+
+        plan_id = planned(None)  # the profile's frame: relative to home
         link = f"{live}/?tile={tile['id']}&plan={plan_id}"
         page.goto(link)
         page.wait_for_function(
@@ -863,4 +870,30 @@ def test_a_shared_link_in_token_mode_is_followed_once_the_token_is_typed(
         page.wait_for_function("document.body.dataset.state === 'done'", timeout=120_000)
         assert page.evaluate("window.ridgevalley.state.plan.id") == plan_id
         screenshot(page, tmp_path, "web_ui_token_link")
+
+        def flown(plan: str) -> Any:
+            page.goto(f"{live}/?tile={tile['id']}&plan={plan}")
+            page.wait_for_function("document.body.dataset.state === 'done'", timeout=120_000)
+            page.wait_for_function(  # the flown line drawn, or known to be absent
+                f"window.ridgevalley.state.plan.id === '{plan}' && "
+                "window.ridgevalley.state.altitude && window.ridgevalley.state.altitude.final"
+            )
+            return page.evaluate("window.ridgevalley.state.altitude")
+
+        import numpy as np
+
+        relative = flown(plan_id)
+        assert page.evaluate("window.ridgevalley.state.plan.result.mission.frame") == (
+            "GLOBAL_RELATIVE_ALT"
+        )
+        amsl = flown(planned("amsl"))
+        assert page.evaluate("window.ridgevalley.state.plan.result.mission.frame") == "GLOBAL"
+        assert relative["flown_m"] is not None and amsl["flown_m"] is not None
+        assert relative["terrain_m"] == amsl["terrain_m"]  # the same route
+        # the same flight: altitudes above home and above the geoid, taken to the ground
+        # datum, agree to the centimetres of the stored altitudes
+        np.testing.assert_allclose(amsl["flown_m"], relative["flown_m"], atol=0.05)
+        terrain = flown(planned("terrain"))
+        assert terrain["flown_m"] is None  # the autopilot's own terrain data: not drawn
+        assert page.inner_text("#altitude-legend") == "terrain height along the route"
     assert not errors, errors
