@@ -1150,21 +1150,23 @@
     return along;
   }
 
-  // Plan length along `coords` at the point of the route nearest (lon, lat), metres: the
-  // projection onto the nearest segment, so waypoints between vertices keep their place.
-  function alongAt(coords, along, lon, lat) {
+  // Plan length along `coords` at the point of the route nearest (lon, lat), metres, and
+  // that segment: the projection onto the nearest segment from segment `from` on, so
+  // waypoints between vertices keep their place and, taken in flight order, a route
+  // that comes back near itself does not send a waypoint back to its first pass.
+  function alongAt(coords, along, lon, lat, from) {
     const xy = (c) => metresFrom(lon, lat, c);
-    let best = 0, bestD = Infinity;
-    for (let i = 1; i < coords.length; i++) {
+    let best = 0, bestD = Infinity, segment = from;
+    for (let i = Math.max(from, 1); i < coords.length; i++) {
       const [ax, ay] = xy(coords[i - 1]);
       const [bx, by] = xy(coords[i]);
       const dx = bx - ax, dy = by - ay;
       const len2 = dx * dx + dy * dy;
       const t = len2 > 0 ? Math.min(Math.max(-(ax * dx + ay * dy) / len2, 0), 1) : 0;
       const d = (ax + t * dx) ** 2 + (ay + t * dy) ** 2;
-      if (d < bestD) { bestD = d; best = along[i - 1] + t * (along[i] - along[i - 1]); }
+      if (d < bestD) { bestD = d; best = along[i - 1] + t * (along[i] - along[i - 1]); segment = i; }
     }
-    return best;
+    return [best, segment];
   }
 
   function nearestIndex(coords, lon, lat) {
@@ -1187,6 +1189,7 @@
     const p = state.profiles[plan.request.profile];
     if (!parts.length || !p || p.vehicle_class === "rover") return null;
     const at = [];  // [along_m, altitude_m] of every waypoint, in flight order
+    let from = 1;  // the segment the last waypoint lay on: the next is not before it
     for (const part of parts) {
       if (part.frame === "GLOBAL_TERRAIN_ALT") return null;
       const doc = await (await api(part.downloads.geojson)).json();
@@ -1197,7 +1200,9 @@
         const p = f.properties;  // ArduPilot's home item is where the vehicle is, not flown to
         if (f.geometry.type !== "Point" || p.command !== "NAV_WAYPOINT" || p.role === "home") continue;
         const [lon, lat, alt] = f.geometry.coordinates;
-        at.push([alongAt(coords, along, lon, lat), alt + offset]);
+        const [d, segment] = alongAt(coords, along, lon, lat, from);
+        from = segment;
+        at.push([d, alt + offset]);
       }
     }
     if (at.length < 2) return null;
