@@ -336,16 +336,19 @@ def download_revision(
     return _download(store, settings.replan_change_tolerance_m, mission_id, revision, format)
 
 
+_PATH_RESPONSES = {
+    200: {
+        "description": "RFC 7946 FeatureCollection of the revision's plan (see plans-path)",
+        "content": {GEOJSON: {"schema": {"type": "object"}}},
+    },
+    **problem_responses(404, 409),
+}
+
+
 @router.get(
     "/standing-missions/{mission_id}/path",
     response_class=Response,
-    responses={
-        200: {
-            "description": "RFC 7946 FeatureCollection of the revision's plan (see plans-path)",
-            "content": {GEOJSON: {"schema": {"type": "object"}}},
-        },
-        **problem_responses(404, 409),
-    },
+    responses=_PATH_RESPONSES,
 )
 def path(
     mission_id: str,
@@ -360,13 +363,7 @@ def path(
 @router.get(
     "/standing-missions/{mission_id}/revisions/{revision}/path",
     response_class=Response,
-    responses={
-        200: {
-            "description": "RFC 7946 FeatureCollection of the revision's plan (see plans-path)",
-            "content": {GEOJSON: {"schema": {"type": "object"}}},
-        },
-        **problem_responses(404, 409),
-    },
+    responses=_PATH_RESPONSES,
 )
 def path_of_revision(
     mission_id: str, revision: int, store: StoreDep, settings: SettingsDep
