@@ -294,9 +294,9 @@ def obstacle_fields(
         full.append(solver.distance_to_polylines_m(lines, should_stop=should_stop))
         # one location query for every line's points (thousands of lines on a full
         # tile: a call per line cost seconds of per-call overhead), split back per line
-        sizes = np.cumsum([len(line) for line in lines])[:-1]
+        splits = np.cumsum([len(line) for line in lines])[:-1]
         relief_along = locator.interpolate(relief, np.vstack([line[:, :2] for line in lines]))
-        along = np.split(relief_along, sizes)
+        along = np.split(relief_along, splits)
         pieces, passes = open_passes(
             lines, along, half_gap_m=PASS_HALF_GAP_SCALES * features.scale_m
         )

@@ -1170,10 +1170,9 @@
   }
 
   function nearestIndex(coords, lon, lat) {
-    const k = Math.cos((lat * Math.PI) / 180);
     let best = 0, bestD = Infinity;
     coords.forEach((c, i) => {
-      const d = ((c[0] - lon) * k) ** 2 + (c[1] - lat) ** 2;
+      const d = Math.hypot(...metresFrom(lon, lat, c));
       if (d < bestD) { bestD = d; best = i; }
     });
     return best;

@@ -97,6 +97,14 @@ def screenshot(page: Any, tmp_path: Path, name: str) -> Path:
     return shot
 
 
+def upload_through_page(page: Any, dem: Path) -> None:
+    """Upload `dem` through the page's file input, on the EGM96 geoid (SRTM's heights)."""
+    page.click("#upload-options summary")
+    page.fill("#upload-datum", "EGM96 geoid")
+    page.set_input_files("#tile-file", str(dem))
+    page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -196,11 +204,7 @@ def test_plan_a_mission_through_the_page(
     page.goto(live_server + "/")
     page.wait_for_function("document.querySelectorAll('#profile option').length > 0")
 
-    # upload the real DEM through the file input (SRTM heights are on the EGM96 geoid)
-    page.click("#upload-options summary")
-    page.fill("#upload-datum", "EGM96 geoid")
-    page.set_input_files("#tile-file", str(shared_dem(DEM)))
-    page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)
+    upload_through_page(page, shared_dem(DEM))  # the real DEM, through the file input
     assert DEM in page.inner_text("#tile-select")
     page.wait_for_function("Number(document.body.dataset.features) > 0", timeout=240_000)
 
@@ -498,10 +502,7 @@ def test_upload_a_planned_mission_to_a_vehicle_from_the_page(
     ):  # fmt: skip
         page.goto(live + "/")
         page.wait_for_function("document.querySelectorAll('#profile option').length > 0")
-        page.click("#upload-options summary")
-        page.fill("#upload-datum", "EGM96 geoid")
-        page.set_input_files("#tile-file", str(shared_dem(DEM)))
-        page.wait_for_function("document.body.dataset.tileLoaded === '1'", timeout=60_000)
+        upload_through_page(page, shared_dem(DEM))
         box = page.locator("#map").bounding_box()
         for lon, lat in (START_LONLAT, GOAL_LONLAT):
             x, y = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
@@ -546,13 +547,9 @@ def _get(base: str, path: str, token: str | None = None) -> Any:
 
 def _keyboard_to(page: Any, lon: float, lat: float) -> None:
     """Move the map's keyboard cross to (lon, lat) with arrow keys (50 px with Shift, 10 px)."""
-    page.focus("#map")
-    for _ in range(3):  # the first key press puts the cross at the tile's centre
+    page.focus("#map")  # the cross starts at the tile's centre, or where it was left
+    for _ in range(3):  # 10 px steps: a second pass takes up what rounding left
         cross = page.evaluate("window.ridgevalley.state.kbd")
-        if cross is None:
-            page.keyboard.press("ArrowRight")
-            page.keyboard.press("ArrowLeft")
-            cross = page.evaluate("window.ridgevalley.state.kbd")
         x0, y0 = page.evaluate(f"window.ridgevalley.toScreen({cross[0]}, {cross[1]})")
         x1, y1 = page.evaluate(f"window.ridgevalley.toScreen({lon}, {lat})")
         for delta, (minus, plus) in ((x1 - x0, ("ArrowLeft", "ArrowRight")),
@@ -697,7 +694,7 @@ def test_no_go_areas_advanced_options_keyboard_and_standing_revisions_on_the_pag
         assert "still being drawn" in page.inner_text("#message")
         page.click("#nogo-cancel")
         assert not [url for url in posts if url.endswith("/v1/plans")]  # nothing sent yet
-        assert "3 set" not in page.inner_text("#advanced summary")
+        assert page.inner_text("#advanced summary").endswith("· 1 set")  # salience alone
         page.fill("#clearance", "60")
         page.fill("#max-climb", "12")
         page.click("#plan-button")

@@ -158,12 +158,7 @@ async def _image_of(
     if isinstance(image, TerrainImage):
         return image
     spec = HillshadeSpec(tile_id=tile.id, **WorkerLimits.of(settings))
-    try:
-        image = await jobs.decode(render_hillshade, spec, timeout_s=settings.decode_timeout_s)
-    except RemotePlannerError as exc:
-        if exc.code == "tile_not_found":
-            raise NotFoundError("tile", tile.id) from None
-        raise
+    image = await _decode(render_hillshade, spec, settings, jobs)
     assert isinstance(image, TerrainImage)
     cache.put(key, image, len(image.png) + len(image.slope_png))
     return image
@@ -282,15 +277,23 @@ async def _draw_viewshed(
 ) -> bytes:
     """Draw one view in the decode worker and keep the planner's answer in the cache."""
     try:
-        png = await jobs.decode(render_viewshed, spec, timeout_s=settings.decode_timeout_s)
+        png = await _decode(render_viewshed, spec, settings, jobs)
     except RemotePlannerError as exc:
-        if exc.code == "tile_not_found":
-            raise NotFoundError("tile", spec.tile_id) from None
         cache.put(key, exc, 1024)  # e.g. point_off_terrain: the same answer next time
         raise
     assert isinstance(png, bytes)
     cache.put(key, png, len(png))
     return png
+
+
+async def _decode(fn: Any, spec: Any, settings: Any, jobs: JobRunner) -> Any:
+    """``fn(spec)`` in the decode worker; a tile deleted meanwhile is a 404."""
+    try:
+        return await jobs.decode(fn, spec, timeout_s=settings.decode_timeout_s)
+    except RemotePlannerError as exc:
+        if exc.code == "tile_not_found":
+            raise NotFoundError("tile", spec.tile_id) from None
+        raise
 
 
 @router.get("/tiles/{tile_id}/hillshade.json", responses=problem_responses(404, 503, 504))
