@@ -30,6 +30,10 @@ from planner.types import BoolArray, FloatArray, IndexArray, Mesh
 # Half of the 16-neighbour stencil (row, col offsets); the other half is the reverse arcs.
 _STENCIL = ((0, 1), (1, 0), (1, 1), (1, -1), (1, 2), (2, 1), (2, -1), (1, -2))
 
+CHORD_CHUNK = 1 << 20
+"""Chords measured or timed at once by :func:`surface_graph` and :func:`entry_pace`
+(bounds their temporaries to ~100 MB each)."""
+
 
 @dataclass(frozen=True, eq=False)
 class SurfaceGraph:
@@ -57,12 +61,21 @@ class SurfaceGraph:
 
 
 def face_slopes_deg(mesh: Mesh) -> FloatArray:
-    """Return the slope of each face of the source terrain (``raw_z_m``), (F,) degrees."""
-    p = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])[mesh.faces]
-    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    return np.asarray(
-        np.degrees(np.arctan2(np.hypot(n[:, 0], n[:, 1]), np.abs(n[:, 2]))), dtype=np.float64
-    )
+    """Return the slope of each face of the source terrain (``raw_z_m``), (F,) degrees.
+
+    Faces go :data:`CHORD_CHUNK` at a time: their corner coordinates all at once,
+    (F, 3, 3) float64, are 2.3x the size of a full grid's chord arrays.
+    """
+    real = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])
+    faces = mesh.faces
+    out = np.empty(len(faces))
+    for lo in range(0, len(faces), CHORD_CHUNK):
+        p = real[faces[lo : lo + CHORD_CHUNK]]
+        n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        out[lo : lo + CHORD_CHUNK] = np.degrees(
+            np.arctan2(np.hypot(n[:, 0], n[:, 1]), np.abs(n[:, 2]))
+        )
+    return out
 
 
 def vertex_slopes_deg(mesh: Mesh, face_slope_deg: FloatArray) -> FloatArray:
@@ -74,30 +87,44 @@ def vertex_slopes_deg(mesh: Mesh, face_slope_deg: FloatArray) -> FloatArray:
 
 
 def surface_graph(mesh: Mesh) -> SurfaceGraph:
-    """Return the chord graph of `mesh` (16-neighbour stencil on full raster grids)."""
+    """Return the chord graph of `mesh` (16-neighbour stencil on full raster grids).
+
+    The chords' lengths and grades are computed :data:`CHORD_CHUNK` chords at a time: a
+    full 1201 x 1201 grid has 11.5 M chords, and their temporaries all at once took
+    about 2.9 GB on top of the tile (the peak of a full-grid plan).
+    """
     pairs = _grid_pairs(mesh) if mesh.is_full_grid else _tin_pairs(mesh)
     tails, heads = pairs
     # the vehicle drives the real terrain: lengths and grades from the source heights
     real = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])
-    step = real[heads] - real[tails]
-    plan = np.hypot(step[:, 0], step[:, 1])
-    slope = np.arctan2(np.abs(step[:, 2]), plan)
     around = vertex_slopes_deg(mesh, face_slopes_deg(mesh))
-    ground = np.maximum(around[tails], around[heads])
-    if mesh.is_full_grid:
-        # grade of each half-chord too: the chord is draped over the faces it crosses
-        mid, via = _grid_midpoint_heights(mesh, tails, heads)
-        ground = np.maximum(ground, np.maximum(around[via[:, 0]], around[via[:, 1]]))
-        half = 0.5 * plan
-        for m in (mid[:, 0], mid[:, 1]):
-            slope = np.maximum(slope, np.arctan2(np.abs(m - mesh.raw_z_m[tails]), half))
-            slope = np.maximum(slope, np.arctan2(np.abs(mesh.raw_z_m[heads] - m), half))
+    vertex_of = _grid_vertex_of(mesh) if mesh.is_full_grid else None
+    n = len(tails)
+    length_m, slope_deg, ground_deg = np.empty(n), np.empty(n), np.empty(n)
+    for lo in range(0, n, CHORD_CHUNK):
+        sl = slice(lo, min(n, lo + CHORD_CHUNK))
+        t, h = tails[sl], heads[sl]
+        step = real[h] - real[t]
+        plan = np.hypot(step[:, 0], step[:, 1])
+        slope = np.arctan2(np.abs(step[:, 2]), plan)
+        ground = np.maximum(around[t], around[h])
+        if vertex_of is not None:
+            # grade of each half-chord too: the chord is draped over the faces it crosses
+            mid, via = _grid_midpoint_heights(mesh, t, h, vertex_of)
+            ground = np.maximum(ground, np.maximum(around[via[:, 0]], around[via[:, 1]]))
+            half = 0.5 * plan
+            for m in (mid[:, 0], mid[:, 1]):
+                slope = np.maximum(slope, np.arctan2(np.abs(m - mesh.raw_z_m[t]), half))
+                slope = np.maximum(slope, np.arctan2(np.abs(mesh.raw_z_m[h] - m), half))
+        length_m[sl] = np.linalg.norm(step, axis=1)
+        slope_deg[sl] = np.degrees(slope)
+        ground_deg[sl] = ground
     return SurfaceGraph(
         tails=tails,
         heads=heads,
-        length_m=np.linalg.norm(step, axis=1),
-        slope_deg=np.degrees(slope),
-        ground_slope_deg=ground,
+        length_m=length_m,
+        slope_deg=slope_deg,
+        ground_slope_deg=ground_deg,
     )
 
 
@@ -122,8 +149,18 @@ def _grid_pairs(mesh: Mesh) -> tuple[IndexArray, IndexArray]:
     return np.concatenate(tails), np.concatenate(heads)
 
 
+def _grid_vertex_of(mesh: Mesh) -> IndexArray:
+    """(H * W,) int64: the vertex at each raster cell of a full-grid mesh, -1 for none."""
+    assert mesh.vertex_cell is not None
+    assert mesh.grid_shape is not None
+    h, w = mesh.grid_shape
+    vertex_of = np.full(h * w, -1, dtype=np.int64)
+    vertex_of[mesh.vertex_cell] = np.arange(mesh.n_vertices)
+    return vertex_of
+
+
 def _grid_midpoint_heights(
-    mesh: Mesh, tails: IndexArray, heads: IndexArray
+    mesh: Mesh, tails: IndexArray, heads: IndexArray, vertex_of: IndexArray | None = None
 ) -> tuple[FloatArray, IndexArray]:
     """Highest and lowest surface height a grid chord can have at its midpoint, (A, 2).
 
@@ -133,13 +170,14 @@ def _grid_midpoint_heights(
     A chord between raster neighbours crosses faces: its midpoint lies on the quad's
     other diagonal (a diagonal move) or on the edge between the two cells it passes
     (a knight move). Both candidate heights are returned, so a grade test of the two
-    half-chords is conservative whichever way the quad was split.
+    half-chords is conservative whichever way the quad was split. `vertex_of` is
+    :func:`_grid_vertex_of` of the mesh, for callers that go chunk by chunk.
     """
     assert mesh.vertex_cell is not None
     assert mesh.grid_shape is not None
-    h, w = mesh.grid_shape
-    vertex_of = np.full(h * w, -1, dtype=np.int64)
-    vertex_of[mesh.vertex_cell] = np.arange(mesh.n_vertices)
+    w = mesh.grid_shape[1]
+    if vertex_of is None:
+        vertex_of = _grid_vertex_of(mesh)
     z = mesh.raw_z_m
     ct, ch = mesh.vertex_cell[tails], mesh.vertex_cell[heads]
     r, c = ct // w, ct % w
@@ -337,7 +375,7 @@ class GraphMatrix:
     ----------
     indptr, indices : ndarray, int32
         CSR structure of the (V, V) arc matrix.
-    arc : ndarray of shape (2A,), int64
+    arc : ndarray of shape (2A,), int32
         The chord behind each stored entry, so per-request weights of the A chords
         fill the matrix without rebuilding it.
     forward : ndarray of shape (2A,), bool
@@ -347,26 +385,26 @@ class GraphMatrix:
 
     indptr: NDArray[np.int32]
     indices: NDArray[np.int32]
-    arc: IndexArray
+    arc: NDArray[np.int32]
     forward: NDArray[np.bool_]
 
     @classmethod
     def of(cls, graph: SurfaceGraph, n_vertices: int) -> GraphMatrix:
         """Build the structure of `graph` on `n_vertices` vertices."""
-        rows = np.concatenate([graph.tails, graph.heads])
-        cols = np.concatenate([graph.heads, graph.tails])
-        arc = np.tile(np.arange(len(graph.tails), dtype=np.int64), 2)
+        # int32 throughout (V and 2A stay below 2**31): a full 1201 x 1201 grid has 23 M
+        # entries, and int64 temporaries here took about 1 GB
+        n = len(graph.tails)
+        rows = np.concatenate([graph.tails, graph.heads]).astype(np.int32)
+        cols = np.concatenate([graph.heads, graph.tails]).astype(np.int32)
         order = np.lexsort((cols, rows))
         counts = np.bincount(rows, minlength=n_vertices)
+        del rows
         indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-        forward = order < len(graph.tails)  # the first half of rows are the tails
-        return cls(
-            indptr=indptr, indices=cols[order].astype(np.int32), arc=arc[order], forward=forward
-        )
-
-
-PACE_CHUNK = 1 << 20
-"""Chords timed at once by :func:`entry_pace` (bounds its temporaries to ~100 MB)."""
+        indices = cols[order]
+        del cols
+        forward = order < n  # entry i < n runs tail -> head of chord i, entry n + i back
+        arc = (order % n).astype(np.int32)  # the chord of entry i is i mod n
+        return cls(indptr=indptr, indices=indices, arc=arc, forward=forward)
 
 
 def entry_pace(
@@ -378,13 +416,14 @@ def entry_pace(
     its direction of travel (a chord is uphill one way, downhill the other). A grid
     chord is timed as two halves through its midpoint, at the slower of the midpoint's
     two possible heights (:func:`_grid_midpoint_heights`), so one over a bump between
-    level ends is not timed as flat. Chords are timed :data:`PACE_CHUNK` at a time.
+    level ends is not timed as flat. Chords are timed :data:`CHORD_CHUNK` at a time.
     """
     z = mesh.raw_z_m
     n = len(graph.tails)
     ahead, back = np.empty(n), np.empty(n)
-    for lo in range(0, n, PACE_CHUNK):
-        sl = slice(lo, min(n, lo + PACE_CHUNK))
+    vertex_of = _grid_vertex_of(mesh) if mesh.is_full_grid else None
+    for lo in range(0, n, CHORD_CHUNK):
+        sl = slice(lo, min(n, lo + CHORD_CHUNK))
         tails, heads = graph.tails[sl], graph.heads[sl]
         z_tail, z_head = z[tails], z[heads]
         rise = z_head - z_tail
@@ -393,7 +432,7 @@ def entry_pace(
         if not mesh.is_full_grid:  # a TIN's chords are its edges: straight on the surface
             ahead[sl], back[sl] = motion.pace(run, rise), motion.pace(run, -rise)
             continue
-        mids, _ = _grid_midpoint_heights(mesh, tails, heads)
+        mids, _ = _grid_midpoint_heights(mesh, tails, heads, vertex_of)
         half = 0.5 * run
         a = b = np.ones_like(run)
         for m in mids.T:
@@ -452,12 +491,18 @@ def least_cost_path(
     NoPathError
         If the goal cannot be reached within the limits.
     """
-    weight = graph.length_m * 0.5 * (cost_per_m[graph.tails] + cost_per_m[graph.heads])
-    weight = np.where(allowed, weight, np.inf)
+    # in place: on a full grid each (A,) temporary is ~90 MB (the halving is exact, so
+    # the order of the products does not change a bit)
+    weight = cost_per_m[graph.tails]
+    weight += cost_per_m[graph.heads]
+    weight *= 0.5
+    weight *= graph.length_m
+    weight[~allowed] = np.inf
     n = mesh.n_vertices
     entries = weight[matrix.arc]
+    del weight
     if entry_pace is not None:
-        entries = entries * entry_pace
+        entries *= entry_pace
     csr = csr_matrix((entries, matrix.indices, matrix.indptr), shape=(n, n))
     (s_corners, _), (g_corners, g_dist) = start, goal
     dist, pred, _ = dijkstra(

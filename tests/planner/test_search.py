@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import Delaunay
 
+from planner import search
 from planner.errors import NoPathError
 from planner.locate import SurfaceLocator
 from planner.mesh import build_mesh, orient_up
@@ -276,6 +278,45 @@ def test_tin_graph_is_edges_plus_diagonals_of_convex_face_pairs() -> None:
     graph = surface_graph(mesh)
     assert chord_set(graph) == expected
     assert n_diagonals > 50  # a Delaunay TIN: most face pairs are convex
+
+
+def test_chords_measured_in_chunks_equal_all_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    z = hills(9, 11)
+    z[4, 5] = np.nan  # a hole: chunk edges fall among chords that skip it
+    mesh = grid_mesh(z)
+    whole = surface_graph(mesh)
+    monkeypatch.setattr(search, "CHORD_CHUNK", 7)
+    chunked = surface_graph(mesh)
+    for name in ("tails", "heads", "length_m", "slope_deg", "ground_slope_deg"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(whole, name))
+
+
+def test_the_graph_of_a_full_grid_is_built_in_bounded_memory(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A full 1201 x 1201 grid has 11.5 M chords: built all at once, their temporaries
+    # took ~2.9 GB over the tile and a service worker hit its limit. In chunks, the
+    # working memory is a few (A,) arrays: the result, the chord pairs, the matrix.
+    mesh = grid_mesh(hills(300, 300))
+    monkeypatch.setattr(search, "CHORD_CHUNK", 1 << 14)
+    tracemalloc.start()
+    try:
+        graph = surface_graph(mesh)
+        built = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        matrix = GraphMatrix.of(graph, mesh.n_vertices)
+        matrixed = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    chord_array = 8 * len(graph.tails)  # bytes of one (A,) float64 or int64 array
+    # the result holds five such arrays (measured peak 6.3); all at once, the chords
+    # and the faces' corners took 29 at the peak
+    assert built[1] < 8 * chord_array, built[1] / chord_array
+    # the matrix holds 2A int32 indices and arcs and 2A flags (2.3 arrays, 3.3 with
+    # int64 arcs); building it peaks at 6.4 arrays (11.4 with int64 temporaries)
+    matrix_bytes = sum(a.nbytes for a in (matrix.indptr, matrix.indices, matrix.arc))
+    assert matrix_bytes + matrix.forward.nbytes < 2.5 * chord_array
+    assert matrixed[1] - built[0] < 8 * chord_array, (matrixed[1] - built[0]) / chord_array
 
 
 def test_graph_matrix_holds_both_directions_of_every_chord() -> None:
