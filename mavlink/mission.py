@@ -56,29 +56,86 @@ heights in the same vertical datum as the path's ``alt_m``. A pure function of t
 positions: the builders ask it again for legs they checked before and keep its answers."""
 
 
-def _remembered(terrain_height_m: TerrainHeightFn | None) -> TerrainHeightFn | None:
-    """`terrain_height_m`, answering a query it has seen from memory (one build's worth).
+class _RememberedTerrain:
+    """`terrain_height_m` with a memory of its answers (one build's worth).
 
     The tolerance search and the part splitting build the same route many times, and
     most legs come back unchanged: on a 1201 x 1201 tile about 80 % of the calls (tens of
     thousands, mostly of 2 or 3 samples, where the call costs more than the samples)
-    repeat an earlier one exactly. Keyed by the query's bytes, so answers are the same.
+    repeat an earlier one exactly. A call answers a query it has seen from memory, keyed
+    by the query's bytes; :meth:`legs` keeps each leg's samples and the terrain under
+    them, so the climb limit's passes (which re-check every leg after each insertion)
+    sample and ask only for the legs that are new. The function is pure (see
+    :data:`TerrainHeightFn`), and every sample's height is the same whichever call it
+    came in, so the answers are exactly those of asking again.
     """
-    if terrain_height_m is None:
-        return None
-    known: dict[bytes, FloatArray] = {}
 
-    def height(lon_deg: FloatArray, lat_deg: FloatArray) -> FloatArray:
+    def __init__(self, terrain_height_m: TerrainHeightFn) -> None:
+        self._ask = terrain_height_m
+        self._known: dict[bytes, FloatArray] = {}
+        self._legs: dict[tuple[bytes, float, float, float], _LegSamples] = {}
+
+    def __call__(self, lon_deg: FloatArray, lat_deg: FloatArray) -> FloatArray:
         lon = np.ascontiguousarray(lon_deg, dtype=np.float64)
         lat = np.ascontiguousarray(lat_deg, dtype=np.float64)
         key = lon.tobytes() + b"|" + lat.tobytes()
-        if key not in known:
-            answer = np.array(terrain_height_m(lon, lat), dtype=np.float64)  # a copy
+        if key not in self._known:
+            answer = np.array(self._ask(lon, lat), dtype=np.float64)  # a copy
             answer.flags.writeable = False
-            known[key] = answer
-        return known[key]
+            self._known[key] = answer
+        return self._known[key]
 
-    return height
+    def legs(
+        self, ends_m: Sequence[tuple[FloatArray, FloatArray]], spacing_m: float,
+        lon0: float, lat0: float,
+    ) -> list[_LegSamples]:  # fmt: skip
+        """Return each leg's samples (:func:`sample_leg_m`) and the terrain under them.
+
+        `ends_m` holds each leg's ends in the local metres of ``(lon0, lat0)``. Legs not
+        seen before are sampled and asked for in one call.
+        """
+        keys = [(np.concatenate([a, b]).tobytes(), spacing_m, lon0, lat0) for a, b in ends_m]
+        new = {key: ends for key, ends in zip(keys, ends_m, strict=True) if key not in self._legs}
+        if new:
+            sampled = [sample_leg_m(a, b, spacing_m) for a, b in new.values()]
+            points_m = np.concatenate([points for points, _ in sampled])
+            s_lon, s_lat = from_local_m(points_m, lon0, lat0)
+            terrain_m = np.array(self._ask(s_lon, s_lat), dtype=np.float64)
+            if terrain_m.shape != s_lon.shape or not np.all(np.isfinite(terrain_m)):
+                raise InvalidWaypointError("terrain_height_m returned a bad array for the legs")
+            terrain_m.flags.writeable = False
+            cuts = np.cumsum([len(fraction) for _, fraction in sampled])[:-1]
+            for key, (points, fraction), under in zip(
+                new, sampled, np.split(terrain_m, cuts), strict=True
+            ):
+                self._legs[key] = _LegSamples(points, fraction, under)
+        return [self._legs[key] for key in keys]
+
+
+@dataclass(frozen=True)
+class _LegSamples:
+    """Samples along one leg: positions (S, 2) local metres, fractions (S,), terrain (S,) m."""
+
+    points_m: FloatArray
+    fraction: FloatArray
+    terrain_m: FloatArray
+
+
+def _remembered(terrain_height_m: TerrainHeightFn | None) -> _RememberedTerrain | None:
+    """`terrain_height_m` with a memory (:class:`_RememberedTerrain`; kept if it has one)."""
+    if terrain_height_m is None or isinstance(terrain_height_m, _RememberedTerrain):
+        return terrain_height_m
+    return _RememberedTerrain(terrain_height_m)
+
+
+def _leg_terrain(
+    terrain_height_m: TerrainHeightFn, ends_m: Sequence[tuple[FloatArray, FloatArray]],
+    spacing_m: float, lon0: float, lat0: float,
+) -> list[_LegSamples]:  # fmt: skip
+    """:meth:`_RememberedTerrain.legs` for any terrain function (remembered or not)."""
+    remembered = _remembered(terrain_height_m)
+    assert remembered is not None
+    return remembered.legs(ends_m, spacing_m, lon0, lat0)
 
 
 Finish: TypeAlias = Literal["none", "rtl", "land"]
@@ -697,18 +754,17 @@ def ardupilot_alt_m(alt_m: float, *, at_least: bool = False) -> float:
     """
     f32 = np.float32
 
-    def reported(cm: int) -> np.float32:
-        return f32(f32(cm) * f32(0.01))
-
-    def stored(z: np.float32) -> np.float32:
-        return reported(int(f32(z * f32(100.0))))
+    def reported(cm: NDArray[np.int64]) -> NDArray[np.float32]:
+        return cm.astype(f32) * f32(0.01)  # float32 maths, elementwise as the autopilot's
 
     centre = round(alt_m * 100.0)
-    fixed = [reported(cm) for cm in range(centre - 8, centre + 9)]
-    fixed = [z for z in fixed if stored(z) == z]
+    candidates = reported(np.arange(centre - 8, centre + 9, dtype=np.int64))
+    # the store: float32 times 100, truncated toward zero to whole centimetres
+    stored = reported((candidates * f32(100.0)).astype(np.int64))
+    fixed = candidates[stored == candidates].astype(np.float64)
     if at_least:
-        return float(min((z for z in fixed if float(z) >= alt_m), key=float))
-    return float(min(fixed, key=lambda z: abs(float(z) - alt_m)))
+        return float(fixed[fixed >= alt_m].min())
+    return float(fixed[np.argmin(np.abs(fixed - alt_m))])  # the first of equals, as min()
 
 
 def float32_at_least(value: float) -> float:
@@ -1405,15 +1461,18 @@ def _keep_legs_clear(
     spacing_m = options.leg_sample_spacing_m
     slack_m = 0.01  # centimetre store of ArduPilot; below this a deficit is rounding
     added = raised = 0
+    if terrain_height_m is not None:
+        # every leg's terrain in one call; below, only the legs an insertion makes are new
+        terrain_height_m = _remembered(terrain_height_m)
+        assert terrain_height_m is not None
+        ends = [(a.xy_m, b.xy_m) for a, b in itertools.pairwise(waypoints)]
+        terrain_height_m.legs(ends, spacing_m, lon0, lat0)
     k = 0
     while k < len(waypoints) - 1:
         a, b = waypoints[k], waypoints[k + 1]
         if terrain_height_m is not None:
-            samples_m, fraction = sample_leg_m(a.xy_m, b.xy_m, spacing_m)
-            s_lon, s_lat = from_local_m(samples_m, lon0, lat0)
-            terrain_m = np.asarray(terrain_height_m(s_lon, s_lat), dtype=np.float64)
-            if terrain_m.shape != fraction.shape or not np.all(np.isfinite(terrain_m)):
-                raise InvalidWaypointError("terrain_height_m returned a bad array for a leg")
+            (leg,) = _leg_terrain(terrain_height_m, [(a.xy_m, b.xy_m)], spacing_m, lon0, lat0)
+            samples_m, fraction, terrain_m = leg.points_m, leg.fraction, leg.terrain_m
         else:
             # Dense path points between the two waypoints, placed by projection on the leg.
             inner, fraction = _path_points_on_leg(a, b, path_m)
@@ -1461,6 +1520,9 @@ def _keep_legs_clear(
             raise CapacityError(
                 len(waypoints), capacity, "terrain clearance needs too many extra waypoints"
             )
+        if terrain_height_m is not None:  # the two new legs in one call
+            ends = [(a.xy_m, point.xy_m), (point.xy_m, b.xy_m)]
+            _leg_terrain(terrain_height_m, ends, spacing_m, lon0, lat0)
     return waypoints, added, raised
 
 
@@ -1538,16 +1600,19 @@ def _track_samples(
     """
     pairs = list(itertools.pairwise(waypoints))
     if terrain_height_m is not None:
-        legs = []
-        for a, b in pairs:
-            points_m, fraction = sample_leg_m(a.xy_m, b.xy_m, options.leg_sample_spacing_m)
-            index = a.path_index + fraction * (b.path_index - a.path_index)
-            legs.append((points_m, fraction, index))
-        s_lon, s_lat = from_local_m(np.concatenate([p for p, _, _ in legs]), lon0, lat0)
-        terrain_m = np.asarray(terrain_height_m(s_lon, s_lat), dtype=np.float64)
-        if terrain_m.shape != s_lon.shape or not np.all(np.isfinite(terrain_m)):
-            raise InvalidWaypointError("terrain_height_m returned a bad array for the legs")
-        return legs, terrain_m
+        sampled = _leg_terrain(
+            terrain_height_m, [(a.xy_m, b.xy_m) for a, b in pairs],
+            options.leg_sample_spacing_m, lon0, lat0,
+        )  # fmt: skip
+        legs = [
+            (
+                leg.points_m,
+                leg.fraction,
+                a.path_index + leg.fraction * (b.path_index - a.path_index),
+            )
+            for leg, (a, b) in zip(sampled, pairs, strict=True)
+        ]
+        return legs, np.concatenate([leg.terrain_m for leg in sampled])
     legs, heights = [], []
     positions = np.arange(len(path_ground_m), dtype=np.float64)
     for a, b in pairs:
@@ -1587,12 +1652,16 @@ def _limit_climb(
         legs, terrain = _track_samples(
             waypoints, path_m, path_ground_m, options, terrain_height_m, lon0, lat0
         )
-        lengths = np.array([float(np.hypot(*(b.xy_m - a.xy_m))) for a, b in
-                            itertools.pairwise(waypoints)])  # fmt: skip
+        step = np.diff([w.xy_m for w in waypoints], axis=0)
+        lengths = np.hypot(step[:, 0], step[:, 1])
         starts = np.concatenate([[0.0], np.cumsum(lengths)])
-        along = np.concatenate([starts[k] + f * lengths[k] for k, (_, f, _) in enumerate(legs)])
+        counts = [len(f) for _, f, _ in legs]
+        # each sample's distance along the track: its leg's start plus its part of the leg
+        along = np.repeat(starts[:-1], counts) + np.concatenate([f for _, f, _ in legs]) * (
+            np.repeat(lengths, counts)
+        )
         floor = terrain + clearance_m
-        ends = np.cumsum([len(f) for _, f, _ in legs])
+        ends = np.cumsum(counts)
         first = np.concatenate([[0], ends[:-1]])
         # each waypoint's own target (raised legs, clearance already kept) is a floor too
         floor[first] = np.maximum(floor[first], [w.target_m for w in waypoints[:-1]])

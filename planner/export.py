@@ -89,13 +89,18 @@ def plan_geojson(
     georef = model.mesh.georef
     if georef is None or len(path.lon_deg) == 0:
         raise ValueError("GeoJSON needs a georeferenced terrain")
-    coords = np.column_stack(
+    positions = np.column_stack(
         [
             np.round(path.lon_deg, decimals),
             np.round(path.lat_deg, decimals),
             np.round(path.xyz_m[:, 2], 2),
         ]
-    ).tolist()
+    )
+    coords = positions.tolist()
+    if not np.isfinite(positions).all():
+        coords = finite_json(coords)
+    # strict JSON already (its own check over whole arrays): walking its hundreds of
+    # thousands of numbers here again took seconds on a full tile
     lines = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
     for feature in lines["features"]:
         feature["properties"]["role"] = "feature_line"
@@ -104,7 +109,7 @@ def plan_geojson(
         {
             "type": "Feature",
             "geometry": {"type": "LineString", "coordinates": coords},
-            "properties": {
+            "properties": finite_json({
                 "role": "path",
                 "tactic": request.tactic.value,
                 "vertical_datum": path.vertical_datum,
@@ -121,14 +126,13 @@ def plan_geojson(
                         "baselines",
                     )
                 },
-            },
+            }),
         },
         _point("start", coords[0]),
         _point("goal", coords[-1]),
         *lines["features"],
-    ]
-    document: dict[str, Any] = finite_json({"type": "FeatureCollection", "features": features})
-    return document
+    ]  # fmt: skip
+    return {"type": "FeatureCollection", "features": features}
 
 
 def _point(role: str, coordinate: list[float]) -> dict[str, Any]:

@@ -624,21 +624,32 @@ def features_geojson(
         LineString of ``[lon, lat]`` positions (RFC 7946 order; no altitude, because
         the heights are not above the WGS84 ellipsoid) with properties ``kind``
         (``"ridge"`` or ``"valley"``), ``strength`` (dimensionless) and ``length_m``.
+        Strict JSON: a number that is not finite is None.
     """
     lon, lat = to_lonlat(features.points_m[:, 0], features.points_m[:, 1])
     coords = np.round(np.column_stack([np.asarray(lon), np.asarray(lat)]), decimals)
+    # strict JSON: a position a projection could not take (inf) is None; checked once for
+    # the whole array, since walking every number in Python took seconds on a full tile
+    odd = np.flatnonzero(~np.isfinite(coords).all(axis=1))
     out: list[dict[str, Any]] = []
     for i, (lo, hi) in enumerate(zip(features.offsets[:-1], features.offsets[1:], strict=True)):
         # One feature per line: building the JSON objects is inherently per line.
+        positions = coords[lo:hi].tolist()
+        if len(odd) and np.any((odd >= lo) & (odd < hi)):
+            positions = [[v if math.isfinite(v) else None for v in p] for p in positions]
         out.append(
             {
                 "type": "Feature",
-                "geometry": {"type": "LineString", "coordinates": coords[lo:hi].tolist()},
+                "geometry": {"type": "LineString", "coordinates": positions},
                 "properties": {
                     "kind": str(features.kind[i]),
-                    "strength": round(float(features.strength[i]), 6),
-                    "length_m": round(float(features.length_m[i]), 3),
+                    "strength": _finite(round(float(features.strength[i]), 6)),
+                    "length_m": _finite(round(float(features.length_m[i]), 3)),
                 },
             }
         )
     return {"type": "FeatureCollection", "features": out}
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None

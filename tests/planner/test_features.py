@@ -272,6 +272,28 @@ def test_geojson_is_rfc7946_lon_lat_with_properties() -> None:
     assert np.allclose(np.column_stack([x_m, y_m]), features.points_m[:, :2], atol=0.02)
 
 
+def test_geojson_is_strict_json_where_a_projection_fails() -> None:
+    mesh, _ = parabola_meshes(1.0, 23.7)["grid"]
+    features = on_mesh(mesh, ALL)
+    frame = LocalFrame(lon0_deg=10.5, lat0_deg=0.5)
+
+    def failing(x_m: FloatArray, y_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+        lon, lat = frame.to_lonlat(x_m, y_m)
+        lon = np.array(lon, dtype=np.float64)
+        lon[1] = np.inf  # what pyproj returns for a point it cannot transform
+        return lon, lat
+
+    doc = features_geojson(features, failing)
+    json.dumps(doc, allow_nan=False)  # raises on a NaN or an infinity
+    coords = doc["features"][0]["geometry"]["coordinates"]
+    assert coords[1][0] is None and coords[1][1] is not None
+    assert all(v is not None for p in coords[2:] for v in p)
+    assert (
+        coords[:1]
+        == features_geojson(features, frame.to_lonlat)["features"][0]["geometry"]["coordinates"][:1]
+    )
+
+
 # -- real DEMs --------------------------------------------------------------------------
 
 
