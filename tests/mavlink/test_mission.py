@@ -3,6 +3,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from mavlink.mission import (
     PROFILES,
     Command,
     Frame,
+    Mission,
     MissionOptions,
     ardupilot_alt_m,
     build_mission,
@@ -297,6 +299,44 @@ def test_every_leg_clears_the_terrain(frame: Frame) -> None:
         s_lon = a.lon_deg + f * (b.lon_deg - a.lon_deg)
         flown = offset + a.alt_m + f * (b.alt_m - a.alt_m)
         assert np.all(flown >= hill(s_lon, lat[:1]) + 60.0 - 0.5)  # sampling at 5 m of a 150 m hill
+
+
+def test_legs_remembered_give_the_missions_of_asking_again(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The climb limit re-checks every leg after each insertion: the remembered legs
+    # must give exactly the missions a callback asked afresh for every leg gives, while
+    # the callback is asked for far fewer points.
+    t = np.linspace(0.0, 1.0, 1500)
+    lon = 8.0 + 0.2 * t + 0.002 * np.sin(40 * t)
+    lat = 47.0 + 0.01 * np.sin(7 * t)
+    asked: list[int] = []
+
+    def terrain(q_lon: np.ndarray, q_lat: np.ndarray) -> np.ndarray:
+        asked.append(len(q_lon))
+        return hill(q_lon, q_lat) + 3.0 * np.cos(np.asarray(q_lat) * 900.0)
+
+    options = MissionOptions(vertical_datum="MSL", clearance_m=40.0, max_climb_deg=8.0,
+                             leg_sample_spacing_m=10.0)  # fmt: skip
+
+    def build() -> tuple[Mission, ...]:
+        asked.clear()
+        return build_missions(lon, lat, hill(lon, lat), profile="ardupilot-copter",
+                              options=options, terrain_height_m=terrain)  # fmt: skip
+
+    remembered, points_remembered = build(), sum(asked)
+    legs = mission_module._RememberedTerrain.legs
+
+    def forgetful(self: Any, *args: Any) -> Any:
+        self._legs.clear()
+        self._known.clear()
+        return legs(self, *args)
+
+    monkeypatch.setattr(mission_module._RememberedTerrain, "legs", forgetful)
+    afresh, points_afresh = build(), sum(asked)
+    assert [m.items for m in remembered] == [m.items for m in afresh]
+    assert remembered[0].clearance_waypoints_added > 0  # the legs were re-checked
+    assert points_remembered < 0.5 * points_afresh, (points_remembered, points_afresh)
 
 
 def test_the_terrain_callback_answers_each_query_once_and_the_mission_is_unchanged() -> None:
