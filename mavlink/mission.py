@@ -1672,33 +1672,36 @@ def _limit_climb(
         for k, w in enumerate(waypoints[:-1]):
             w.target_m = float(profile[first[k]])
         waypoints[-1].target_m = float(profile[-1])
-        inserted = False
-        for k in range(len(legs) - 1, -1, -1):  # from the end: indices ahead stay valid
+        # Every leg at once (each leg's decision reads only this pass's targets): the
+        # chord flown at each sample, its worst dip below the floor, else its worst rise
+        # above the profile.
+        targets = np.array([w.target_m for w in waypoints])
+        fraction = np.concatenate([f for _, f, _ in legs])
+        chord = np.repeat(targets[:-1], counts) + fraction * np.repeat(np.diff(targets), counts)
+        dip = _first_max_in_runs(floor - chord, first, ends)
+        interior = (fraction > 0.0) & (fraction < 1.0)
+        dips = ((floor - chord)[dip] > slack_m) & interior[dip]
+        # no dip below the floor: does the leg fly needlessly high (a chord over a convex
+        # stretch, e.g. a late climb)? keep within tolerance_m of the profile
+        high = _first_max_in_runs(chord - profile, first, ends)
+        worst_at = np.where(dips, dip, high)
+        wanted = (dips | ((chord - profile)[high] > vertical_tolerance_m)) & interior[worst_at]
+        inserted = bool(wanted.any())
+        for k in np.flatnonzero(wanted)[::-1]:  # from the end: indices ahead stay valid
             a, b = waypoints[k], waypoints[k + 1]
-            points_m, fraction, index = legs[k]
-            chord = a.target_m + fraction * (b.target_m - a.target_m)
-            lo, hi = first[k], ends[k]
-            deficit = floor[lo:hi] - chord
-            worst = int(np.argmax(deficit))
-            if not (deficit[worst] > slack_m and 0.0 < fraction[worst] < 1.0):
-                # no dip below the floor: does the leg fly needlessly high (a chord over a
-                # convex stretch, e.g. a late climb)? keep within tolerance_m of the profile
-                excess = chord - profile[lo:hi]
-                worst = int(np.argmax(excess))
-                if excess[worst] <= vertical_tolerance_m:
-                    continue
-            if 0.0 < fraction[worst] < 1.0:
-                at = (
-                    a.xy_m + float(fraction[worst]) * (b.xy_m - a.xy_m)
-                    if on_leg
-                    else points_m[worst]
-                )
-                waypoints.insert(k + 1, _Waypoint(
-                    xy_m=at, ground_m=float(terrain[lo + worst]),
-                    target_m=float(profile[lo + worst]), path_index=float(index[worst]),
-                    inserted=True, on_path=terrain_height_m is None and not on_leg,
-                ))  # fmt: skip
-                inserted = True
+            points_m, leg_fraction, index = legs[k]
+            at_sample = int(worst_at[k])
+            worst = at_sample - int(first[k])
+            at = (
+                a.xy_m + float(leg_fraction[worst]) * (b.xy_m - a.xy_m)
+                if on_leg
+                else points_m[worst]
+            )
+            waypoints.insert(k + 1, _Waypoint(
+                xy_m=at, ground_m=float(terrain[at_sample]),
+                target_m=float(profile[at_sample]), path_index=float(index[worst]),
+                inserted=True, on_path=terrain_height_m is None and not on_leg,
+            ))  # fmt: skip
         if len(waypoints) > capacity:
             raise CapacityError(
                 len(waypoints), capacity, "the climb limits need too many extra waypoints"
@@ -1717,6 +1720,19 @@ def _limit_climb(
         steepest_climb_deg=float(max(0.0, angle.max())),
         steepest_descent_deg=float(max(0.0, -angle.min())),
     )
+
+
+def _first_max_in_runs(values: FloatArray, first: IndexArray, ends: IndexArray) -> IndexArray:
+    """(K,) index into `values` of the first largest value of each run ``first:ends``.
+
+    ``np.argmax`` of each run, for all runs at once (runs are non-empty, contiguous and
+    in order; the values are finite).
+    """
+    top = np.maximum.reduceat(values, first)
+    counts = ends - first
+    at_top = values == np.repeat(top, counts)
+    positions = np.where(at_top, np.arange(len(values)), len(values))
+    return np.asarray(np.minimum.reduceat(positions, first), dtype=np.int64)
 
 
 def _settle_written_climbs(
