@@ -2,9 +2,10 @@
 
 Run with ``make bench`` (or ``pytest tests/benchmarks/bench_tactical.py -m bench -s``).
 Prints, for the shipped and the shared real DEMs: the selected feature scale, the line
-density (km of line per km2) at the source resolution and at 3x coarser cells, and how
-often ``--method auto`` ends with the paper's descent on random endpoint pairs (both
-tactics), with the reasons it fell back.
+density (km of line per km2) at the source resolution and at 3x coarser cells; how far
+apart the covert paths planned on the two resolutions, and on the full grid and its
+TIN, lie; and how often ``--method auto`` ends with the paper's descent on random
+endpoint pairs (both tactics), with the reasons it fell back.
 """
 
 from __future__ import annotations
@@ -16,13 +17,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
-from planner.errors import NoPathError
+from planner.errors import NoPathError, PointOffTerrainError
 from planner.features import extract_features
 from planner.mesh import block_mean
-from planner.params import SearchParams
-from planner.pipeline import plan_path, prepare_terrain
+from planner.params import MeshParams, SearchParams
+from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest
+from planner.search import densify
 from planner.tactics import Tactic
 from planner.types import Terrain
 from tests.benchmarks.terrains import shipped_terrains
@@ -30,6 +33,7 @@ from tests.benchmarks.terrains import shipped_terrains
 pytestmark = pytest.mark.bench
 
 PAIRS = 10
+PATH_PAIRS = 6
 
 
 def _terrains(shared_dem_dir: Path) -> dict[str, Terrain]:
@@ -108,3 +112,72 @@ def test_auto_method_share(shared_dem_dir: Path) -> None:
         f"it reached the goal within the limits on {potential + rejected} of {total}; auto "
         f"took the least-cost path instead on {rejected}, where the descent's route cost more"
     )
+
+
+def _mean_gap_m(a: np.ndarray, b: np.ndarray, step_m: float) -> float:
+    """Mean distance between two plan-view polylines (P, 2+) metres, each way, averaged."""
+    a, b = densify(a[:, :2], step_m), densify(b[:, :2], step_m)
+    return 0.5 * float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+
+
+def test_covert_path_across_resolutions_and_meshes(shared_dem_dir: Path) -> None:
+    # Issue 11's check: the covert path planned on the fine and on a 3x coarser version
+    # of one terrain, and on the full grid and its 5 m TIN, should differ by under 5 % of
+    # the straight length (mean distance between the paths). Aircraft first (no slope
+    # limit: the network and the cost alone), then a ground vehicle at the default 25 deg,
+    # where a coarser DEM also knows gentler slopes.
+    print(f"\ncovert paths, {PATH_PAIRS} random pairs per DEM (seed 7), mean distance "
+          "between the paths / straight length")  # fmt: skip
+    for name, terrain in _terrains(shared_dem_dir).items():
+        if terrain.elevation_m.size > 1_000_000:
+            continue  # the full SRTM tile: see bench_plan.py
+        fine = prepare_terrain(terrain)
+        coarse = prepare_terrain(block_mean(terrain, 3))
+        tin = prepare_terrain(terrain, mesh_params=MeshParams(simplify_m=5.0))
+        print(f"  {name:30s} scale {fine.features.scale_m:4.0f} / {coarse.features.scale_m:4.0f} m")
+        for slope_deg in (90.0, 25.0):
+            if slope_deg < 90 and terrain.elevation_m.size > 500_000:
+                # on Big Tujunga at 25 deg most random pairs cannot be driven: a pair (three
+                # plans, each ending in no_path) takes 15-25 s there; the demo shows the effect
+                print(f"    max slope {slope_deg:2.0f} deg: not run on a DEM this large")
+                continue
+            started = time.perf_counter()
+            gaps = _path_gaps(terrain, fine, coarse, tin, SearchParams(max_slope_deg=slope_deg))
+            print(f"    max slope {slope_deg:2.0f} deg ({time.perf_counter() - started:5.1f} s)")
+            for label, key in (("fine vs 3x coarser", "coarse"), ("full grid vs 5 m TIN", "tin")):
+                g = np.array(gaps[key])
+                print(f"      {label:22s} median {np.median(g):.3f}, mean {g.mean():.3f}, "
+                      f"max {g.max():.3f}, under 0.05 in {np.mean(g < 0.05):.0%}")  # fmt: skip
+
+
+def _path_gaps(
+    terrain: Terrain,
+    fine: TerrainModel,
+    coarse: TerrainModel,
+    tin: TerrainModel,
+    params: SearchParams,
+) -> dict[str, list[float]]:
+    """Per pair, the fine path's mean distance to the coarse and the TIN path / straight."""
+    rng = np.random.default_rng(7)
+    xy = coarse.mesh.vertices[:, :2]
+    lo, hi = np.percentile(xy, 10, axis=0), np.percentile(xy, 90, axis=0)
+    step_m = 0.25 * float(np.sqrt(np.prod(terrain.spacing_m)))
+    gaps: dict[str, list[float]] = {"coarse": [], "tin": []}
+    while len(gaps["coarse"]) < PATH_PAIRS:
+        a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        straight_m = float(np.hypot(*(b - a)))
+        if straight_m < 0.3 * float(np.hypot(*(hi - lo))):
+            continue
+        request = PlanRequest(
+            start_xy_m=(float(a[0]), float(a[1])),
+            goal_xy_m=(float(b[0]), float(b[1])),
+            tactic=Tactic.COVERT,
+            params=params,
+        )
+        try:
+            on_fine, on_coarse, on_tin = (plan_path(m, request) for m in (fine, coarse, tin))
+        except (NoPathError, PointOffTerrainError):
+            continue
+        gaps["coarse"].append(_mean_gap_m(on_fine.xyz_m, on_coarse.xyz_m, step_m) / straight_m)
+        gaps["tin"].append(_mean_gap_m(on_fine.xyz_m, on_tin.xyz_m, step_m) / straight_m)
+    return gaps

@@ -14,15 +14,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from planner.errors import InvalidTerrainError
 from planner.features import extract_features
 from planner.mesh import block_mean
 from planner.params import FeatureParams, MeshParams
-from planner.pipeline import prepare_terrain
+from planner.pipeline import plan_path, prepare_terrain
+from planner.pipeline_types import PlanRequest
 from planner.scale import select_feature_scale
+from planner.search import densify
+from planner.tactics import Tactic
 from planner.terrain import read_terrain
-from planner.types import FeatureLines, Terrain
+from planner.types import FeatureLines, FloatArray, Terrain
 
 
 def rough_terrain(cell_m: float, *, size_m: float = 400.0, relief: float = 1.0) -> Terrain:
@@ -160,6 +164,39 @@ def test_grid_and_tin_share_lines_and_lengths(shared_dem: Callable[[str], Path])
     from planner.params import SearchParams
 
     assert tin.lengths(SearchParams()) == grid.lengths(SearchParams())
+    # ...and near-identical covert paths (issue 11). Measured as the mean distance between
+    # the two paths over the straight length: 0.4-2.1 % on these eight seeded pairs (0.2-
+    # 0.4 % on six pairs of the whole DEM, bench_tactical.py). A hand-picked pair, from
+    # (0.5, 0.1) to (0.4, 0.9) of the crop, differs by 14 %: two corridors cost about the
+    # same there and the meshes choose differently. Hence a median and a share, not a
+    # bound on every pair.
+    lo, hi = grid.mesh.vertices[:, :2].min(axis=0), grid.mesh.vertices[:, :2].max(axis=0)
+    rng = np.random.default_rng(1)
+    gaps = []
+    while len(gaps) < 8:
+        start, goal = (
+            lo + rng.uniform(0.1, 0.9, 2) * (hi - lo),
+            lo + rng.uniform(0.1, 0.9, 2) * (hi - lo),
+        )
+        straight_m = float(np.hypot(*(goal - start)))
+        if straight_m < 3000.0:
+            continue
+        request = PlanRequest(
+            start_xy_m=(float(start[0]), float(start[1])),
+            goal_xy_m=(float(goal[0]), float(goal[1])),
+            tactic=Tactic.COVERT,
+            params=SearchParams(max_slope_deg=90.0),
+        )
+        gaps.append(mean_gap_m(plan_path(grid, request).xyz_m, plan_path(tin, request).xyz_m))
+        gaps[-1] /= straight_m
+    assert np.median(gaps) < 0.02, gaps
+    assert np.mean(np.array(gaps) < 0.05) >= 0.75, gaps
+
+
+def mean_gap_m(a: FloatArray, b: FloatArray, step_m: float = 5.0) -> float:
+    """Mean distance between two plan-view polylines (P, 2+) metres, each way, averaged."""
+    a, b = densify(a[:, :2], step_m), densify(b[:, :2], step_m)
+    return 0.5 * float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
 def test_the_demo_network_is_salient() -> None:
