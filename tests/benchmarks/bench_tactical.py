@@ -137,8 +137,8 @@ def test_covert_path_across_resolutions_and_meshes(shared_dem_dir: Path) -> None
         print(f"  {name:30s} scale {fine.features.scale_m:4.0f} / {coarse.features.scale_m:4.0f} m")
         for slope_deg in (90.0, 25.0):
             if slope_deg < 90 and terrain.elevation_m.size > 500_000:
-                # on Big Tujunga at 25 deg most random pairs cannot be driven: a pair (three
-                # plans, each ending in no_path) takes 15-25 s there; the demo shows the effect
+                # on Big Tujunga at 25 deg most random pairs cannot be driven, and a plan on
+                # its full grid that ends in no_path takes 4-9 s; the demo shows the effect
                 print(f"    max slope {slope_deg:2.0f} deg: not run on a DEM this large")
                 continue
             started = time.perf_counter()
