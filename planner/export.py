@@ -128,8 +128,8 @@ def plan_geojson(
                 },
             }),
         },
-        _point("start", coords[0]),
-        _point("goal", coords[-1]),
+        _point("start", list(coords[0])),  # own lists: editing a point leaves the path
+        _point("goal", list(coords[-1])),
         *lines["features"],
     ]  # fmt: skip
     return {"type": "FeatureCollection", "features": features}
