@@ -128,16 +128,6 @@ def _remembered(terrain_height_m: TerrainHeightFn | None) -> _RememberedTerrain 
     return _RememberedTerrain(terrain_height_m)
 
 
-def _leg_terrain(
-    terrain_height_m: TerrainHeightFn, ends_m: Sequence[tuple[FloatArray, FloatArray]],
-    spacing_m: float, lon0: float, lat0: float,
-) -> list[_LegSamples]:  # fmt: skip
-    """:meth:`_RememberedTerrain.legs` for any terrain function (remembered or not)."""
-    remembered = _remembered(terrain_height_m)
-    assert remembered is not None
-    return remembered.legs(ends_m, spacing_m, lon0, lat0)
-
-
 Finish: TypeAlias = Literal["none", "rtl", "land"]
 
 
@@ -1461,17 +1451,16 @@ def _keep_legs_clear(
     spacing_m = options.leg_sample_spacing_m
     slack_m = 0.01  # centimetre store of ArduPilot; below this a deficit is rounding
     added = raised = 0
-    if terrain_height_m is not None:
+    remembered = _remembered(terrain_height_m)
+    if remembered is not None:
         # every leg's terrain in one call; below, only the legs an insertion makes are new
-        terrain_height_m = _remembered(terrain_height_m)
-        assert terrain_height_m is not None
         ends = [(a.xy_m, b.xy_m) for a, b in itertools.pairwise(waypoints)]
-        terrain_height_m.legs(ends, spacing_m, lon0, lat0)
+        remembered.legs(ends, spacing_m, lon0, lat0)
     k = 0
     while k < len(waypoints) - 1:
         a, b = waypoints[k], waypoints[k + 1]
-        if terrain_height_m is not None:
-            (leg,) = _leg_terrain(terrain_height_m, [(a.xy_m, b.xy_m)], spacing_m, lon0, lat0)
+        if remembered is not None:
+            (leg,) = remembered.legs([(a.xy_m, b.xy_m)], spacing_m, lon0, lat0)
             samples_m, fraction, terrain_m = leg.points_m, leg.fraction, leg.terrain_m
         else:
             # Dense path points between the two waypoints, placed by projection on the leg.
@@ -1520,9 +1509,8 @@ def _keep_legs_clear(
             raise CapacityError(
                 len(waypoints), capacity, "terrain clearance needs too many extra waypoints"
             )
-        if terrain_height_m is not None:  # the two new legs in one call
-            ends = [(a.xy_m, point.xy_m), (point.xy_m, b.xy_m)]
-            _leg_terrain(terrain_height_m, ends, spacing_m, lon0, lat0)
+        if remembered is not None:  # the two new legs in one call
+            remembered.legs([(a.xy_m, point.xy_m), (point.xy_m, b.xy_m)], spacing_m, lon0, lat0)
     return waypoints, added, raised
 
 
@@ -1599,11 +1587,10 @@ def _track_samples(
     own heights and indices, as :func:`_keep_legs_clear` checks them.
     """
     pairs = list(itertools.pairwise(waypoints))
-    if terrain_height_m is not None:
-        sampled = _leg_terrain(
-            terrain_height_m, [(a.xy_m, b.xy_m) for a, b in pairs],
-            options.leg_sample_spacing_m, lon0, lat0,
-        )  # fmt: skip
+    remembered = _remembered(terrain_height_m)
+    if remembered is not None:
+        leg_ends = [(a.xy_m, b.xy_m) for a, b in pairs]
+        sampled = remembered.legs(leg_ends, options.leg_sample_spacing_m, lon0, lat0)
         legs = [
             (
                 leg.points_m,
@@ -1656,10 +1643,9 @@ def _limit_climb(
         lengths = np.hypot(step[:, 0], step[:, 1])
         starts = np.concatenate([[0.0], np.cumsum(lengths)])
         counts = [len(f) for _, f, _ in legs]
+        fraction = np.concatenate([f for _, f, _ in legs])  # each sample's part of its leg
         # each sample's distance along the track: its leg's start plus its part of the leg
-        along = np.repeat(starts[:-1], counts) + np.concatenate([f for _, f, _ in legs]) * (
-            np.repeat(lengths, counts)
-        )
+        along = np.repeat(starts[:-1], counts) + fraction * np.repeat(lengths, counts)
         floor = terrain + clearance_m
         ends = np.cumsum(counts)
         first = np.concatenate([[0], ends[:-1]])
@@ -1676,16 +1662,16 @@ def _limit_climb(
         # chord flown at each sample, its worst dip below the floor, else its worst rise
         # above the profile.
         targets = np.array([w.target_m for w in waypoints])
-        fraction = np.concatenate([f for _, f, _ in legs])
         chord = np.repeat(targets[:-1], counts) + fraction * np.repeat(np.diff(targets), counts)
-        dip = _first_max_in_runs(floor - chord, first, ends)
+        deficit, excess = floor - chord, chord - profile
+        dip = _first_max_in_runs(deficit, first, ends)
         interior = (fraction > 0.0) & (fraction < 1.0)
-        dips = ((floor - chord)[dip] > slack_m) & interior[dip]
+        dips = (deficit[dip] > slack_m) & interior[dip]
         # no dip below the floor: does the leg fly needlessly high (a chord over a convex
         # stretch, e.g. a late climb)? keep within tolerance_m of the profile
-        high = _first_max_in_runs(chord - profile, first, ends)
+        high = _first_max_in_runs(excess, first, ends)
         worst_at = np.where(dips, dip, high)
-        wanted = (dips | ((chord - profile)[high] > vertical_tolerance_m)) & interior[worst_at]
+        wanted = (dips | (excess[high] > vertical_tolerance_m)) & interior[worst_at]
         inserted = bool(wanted.any())
         for k in np.flatnonzero(wanted)[::-1]:  # from the end: indices ahead stay valid
             a, b = waypoints[k], waypoints[k + 1]

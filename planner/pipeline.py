@@ -216,7 +216,7 @@ class TerrainModel:
     @cached_property
     def graph(self) -> SurfaceGraph:
         """The chord graph of the global planner, built on first use and kept."""
-        return surface_graph(self.mesh)
+        return surface_graph(self.mesh, self.face_slope_deg)  # the slope limit's own slopes
 
     @cached_property
     def graph_matrix(self) -> GraphMatrix:

@@ -86,9 +86,10 @@ def vertex_slopes_deg(mesh: Mesh, face_slope_deg: FloatArray) -> FloatArray:
     return out
 
 
-def surface_graph(mesh: Mesh) -> SurfaceGraph:
+def surface_graph(mesh: Mesh, face_slope_deg: FloatArray | None = None) -> SurfaceGraph:
     """Return the chord graph of `mesh` (16-neighbour stencil on full raster grids).
 
+    `face_slope_deg` is :func:`face_slopes_deg` of the mesh when the caller has it.
     The chords' lengths and grades are computed :data:`CHORD_CHUNK` chords at a time: a
     full 1201 x 1201 grid has 11.5 M chords, and their temporaries all at once took
     about 2.9 GB on top of the tile (the peak of a full-grid plan).
@@ -97,7 +98,9 @@ def surface_graph(mesh: Mesh) -> SurfaceGraph:
     tails, heads = pairs
     # the vehicle drives the real terrain: lengths and grades from the source heights
     real = np.column_stack([mesh.vertices[:, :2], mesh.raw_z_m])
-    around = vertex_slopes_deg(mesh, face_slopes_deg(mesh))
+    if face_slope_deg is None:
+        face_slope_deg = face_slopes_deg(mesh)
+    around = vertex_slopes_deg(mesh, face_slope_deg)
     vertex_of = _grid_vertex_of(mesh) if mesh.is_full_grid else None
     n = len(tails)
     length_m, slope_deg, ground_deg = np.empty(n), np.empty(n), np.empty(n)

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 from planner.errors import NoPathError, PointOffTerrainError
 from planner.features import extract_features
@@ -25,10 +24,10 @@ from planner.mesh import block_mean
 from planner.params import MeshParams, SearchParams
 from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest
-from planner.search import densify
 from planner.tactics import Tactic
 from planner.types import Terrain
 from tests.benchmarks.terrains import shipped_terrains
+from tests.planner.planning_terrains import mean_gap_m
 
 pytestmark = pytest.mark.bench
 
@@ -114,12 +113,6 @@ def test_auto_method_share(shared_dem_dir: Path) -> None:
     )
 
 
-def _mean_gap_m(a: np.ndarray, b: np.ndarray, step_m: float) -> float:
-    """Mean distance between two plan-view polylines (P, 2+) metres, each way, averaged."""
-    a, b = densify(a[:, :2], step_m), densify(b[:, :2], step_m)
-    return 0.5 * float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
-
-
 def test_covert_path_across_resolutions_and_meshes(shared_dem_dir: Path) -> None:
     # Issue 11's check: the covert path planned on the fine and on a 3x coarser version
     # of one terrain, and on the full grid and its 5 m TIN, should differ by under 5 % of
@@ -178,6 +171,6 @@ def _path_gaps(
             on_fine, on_coarse, on_tin = (plan_path(m, request) for m in (fine, coarse, tin))
         except (NoPathError, PointOffTerrainError):
             continue
-        gaps["coarse"].append(_mean_gap_m(on_fine.xyz_m, on_coarse.xyz_m, step_m) / straight_m)
-        gaps["tin"].append(_mean_gap_m(on_fine.xyz_m, on_tin.xyz_m, step_m) / straight_m)
+        gaps["coarse"].append(mean_gap_m(on_fine.xyz_m, on_coarse.xyz_m, step_m) / straight_m)
+        gaps["tin"].append(mean_gap_m(on_fine.xyz_m, on_tin.xyz_m, step_m) / straight_m)
     return gaps

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from planner.mesh import build_mesh
 from planner.params import MeshParams
 from planner.pipeline import TerrainModel, obstacle_fields
-from planner.types import FeatureLines, Terrain
+from planner.search import densify
+from planner.types import FeatureLines, FloatArray, Terrain
 
 # Gap terrain (spec section 8, paper Fig. 9-10): 41 x 61 vertices, 20 m cells (4,800
 # triangles); a 25 m Gaussian ridge (sigma 40 m) along y = 400 m with a gap at
@@ -153,3 +155,13 @@ def hill_model() -> TerrainModel:
     x, y = cols * s, (ny - 1 - rows) * s
     z = 60.0 * np.exp(-0.5 * (((x - 600.0) / 150.0) ** 2 + ((y - 400.0) / 150.0) ** 2))
     return _model(z, s, _lines(((0.0, 790.0), (1200.0, 790.0)), z=0.0))
+
+
+def mean_gap_m(a: FloatArray, b: FloatArray, step_m: float = 5.0) -> float:
+    """Mean distance between two plan-view polylines (P, 2+) metres, each way, averaged.
+
+    Both are densified every `step_m` and each point's nearest point of the other
+    counts, so the figure is the polyline distance to within ``step_m / 2``.
+    """
+    a, b = densify(a[:, :2], step_m), densify(b[:, :2], step_m)
+    return 0.5 * float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())

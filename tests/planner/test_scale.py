@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 from planner.errors import InvalidTerrainError
 from planner.features import extract_features
@@ -23,10 +22,10 @@ from planner.params import FeatureParams, MeshParams
 from planner.pipeline import plan_path, prepare_terrain
 from planner.pipeline_types import PlanRequest
 from planner.scale import select_feature_scale
-from planner.search import densify
 from planner.tactics import Tactic
 from planner.terrain import read_terrain
-from planner.types import FeatureLines, FloatArray, Terrain
+from planner.types import FeatureLines, Terrain
+from tests.planner.planning_terrains import mean_gap_m
 
 
 def rough_terrain(cell_m: float, *, size_m: float = 400.0, relief: float = 1.0) -> Terrain:
@@ -191,12 +190,6 @@ def test_grid_and_tin_share_lines_and_lengths(shared_dem: Callable[[str], Path])
         gaps[-1] /= straight_m
     assert np.median(gaps) < 0.02, gaps
     assert np.mean(np.array(gaps) < 0.05) >= 0.75, gaps
-
-
-def mean_gap_m(a: FloatArray, b: FloatArray, step_m: float = 5.0) -> float:
-    """Mean distance between two plan-view polylines (P, 2+) metres, each way, averaged."""
-    a, b = densify(a[:, :2], step_m), densify(b[:, :2], step_m)
-    return 0.5 * float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
 def test_the_demo_network_is_salient() -> None:
