@@ -354,6 +354,7 @@ class GeodesicSolver:
             state[blocked] = 2  # "accepted" at infinity: never updated, never read as finite
         band = np.unique(src)
         state[band] = 1
+        slot = np.empty(n, dtype=np.int32 if n < 2**31 else np.int64)  # dedup scratch
         indptr, target_of, partner_of = self._indptr, self._target, self._partner
         geometry, delta = self._geometry, self._delta_m
         groups = 0
@@ -382,15 +383,19 @@ class GeodesicSolver:
                 ends = np.cumsum(count)
                 entry = np.repeat(begin - ends + count, count) + np.arange(int(ends[-1]))
                 target = target_of[entry]
-                open_ = np.flatnonzero(state[target] != 2)
+                seen = state[target]
+                open_ = np.flatnonzero(seen != 2)
                 entry, target = entry[open_], target[open_]
                 from_m = np.repeat(final[group], count)[open_]
                 via_m = final[partner_of[entry]]  # inf unless the partner is accepted
                 update_m = _face_update(geometry[entry], from_m, via_m, planar)
                 np.minimum.at(tentative, target, update_m)
-                fresh = target[state[target] == 0]
+                fresh = target[seen[open_] == 0]
                 if fresh.size:
-                    fresh = np.unique(fresh)
+                    # each new vertex once, without a sort: whichever of its repeats was
+                    # written last keeps its slot (the band is a set; order changes nothing)
+                    slot[fresh] = np.arange(fresh.size, dtype=slot.dtype)
+                    fresh = fresh[slot[fresh] == np.arange(fresh.size, dtype=slot.dtype)]
                     state[fresh] = 1
                     band = np.concatenate([band, fresh])
         return final
