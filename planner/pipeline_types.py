@@ -343,7 +343,8 @@ class PlannedPath:
     report : PathReport
     baselines : dict of str to PathReport
         The same figures for ``"straight"`` (the straight line draped on the terrain),
-        ``"shortest"`` (the plain shortest geodesic path over the surface) and, when the
+        ``"shortest"`` (the plain shortest path over the surface, on the planner's chord
+        graph with every chord open, straightened as the route is) and, when the
         vehicle has limits, ``"shortest_within_limits"`` (the shortest path it may drive:
         the fair yardstick of what the tactic bought).
     baseline_xyz_m : dict of str to ndarray of shape (P_b, 3), float64

@@ -304,6 +304,37 @@ def test_report_has_baselines(gap):
     assert path.report.min_obstacle_distance_m > straight.min_obstacle_distance_m
 
 
+@pytest.mark.parametrize("method", [Method.GLOBAL, Method.AUTO])
+def test_the_shortest_baseline_is_the_geodesic_of_a_developable_surface(method) -> None:
+    """An escarpment z = 150 tanh((x - 600 m) / 60 m), the same at every y: unrolled flat
+    (developable), the geodesic is a straight line.
+
+    On the mesh (linear between the 10 m posts) its length is hypot(arc length of the
+    mesh's profile between the two x, the y difference). The baseline must come within
+    half a percent of it and never below it; the straight line, which crosses the
+    escarpment obliquely, is 1.5 % longer.
+    """
+    cell = 10.0
+    x_posts = np.arange(121) * cell
+    profile = 200.0 + 150.0 * np.tanh((x_posts - 600.0) / 60.0)
+    model = prepare_terrain(Terrain.from_grid(np.tile(profile, (81, 1)), cell))
+    (x0, y0), (x1, y1) = (355.0, 95.0), (845.0, 705.0)
+    fine = np.linspace(x0, x1, 100_001)
+    arc_m = float(np.sum(np.hypot(np.diff(fine), np.diff(np.interp(fine, x_posts, profile)))))
+    geodesic_m = float(np.hypot(arc_m, y1 - y0))
+    assert geodesic_m > 1.1 * float(np.hypot(x1 - x0, y1 - y0))  # the folds matter
+    path = plan_path(
+        model,
+        PlanRequest(
+            start_xy_m=(x0, y0), goal_xy_m=(x1, y1), method=method,
+            params=SearchParams(max_slope_deg=90),
+        ),
+    )  # fmt: skip
+    shortest = path.baselines["shortest"].length_m
+    assert 0.9995 * geodesic_m <= shortest <= 1.005 * geodesic_m
+    assert path.baselines["straight"].length_m > 1.01 * geodesic_m
+
+
 def test_flat_plain_without_lines_plans_straight():
     """No ridge or valley lines: no repulsion, the path is the straight line."""
     from planner.pipeline import prepare_terrain
