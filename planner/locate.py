@@ -43,13 +43,20 @@ class SurfaceLocator:
         )
         self._twice_area = np.where(np.abs(twice_area) > 0, twice_area, np.inf)
 
-    def locate(self, xy_m: FloatArray) -> tuple[IndexArray, FloatArray]:
+    def locate(
+        self, xy_m: FloatArray, *, near: IndexArray | None = None
+    ) -> tuple[IndexArray, FloatArray]:
         """Return the face holding each point and its barycentric coordinates.
 
         Parameters
         ----------
         xy_m : ndarray of shape (N, 2), float64
             Plan positions, local ENU metres.
+        near : ndarray of shape (N,), int64, optional
+            A face at or next to each point (-1: none known), e.g. where the point was
+            before a small move: that face and the three across its edges are tested
+            first, and only the points none of them holds go to the search. A point on
+            an edge may then get the other face holding it.
 
         Returns
         -------
@@ -59,6 +66,17 @@ class SurfaceLocator:
             Weights of the face's corners (NaN where off the mesh).
         """
         xy = np.atleast_2d(np.asarray(xy_m, dtype=np.float64))
+        if near is not None:
+            hint = np.asarray(near, dtype=np.int64).reshape(-1)
+            if hint.shape != (len(xy),):
+                raise ValueError(f"near needs one face per point ({len(xy)}), got {hint.shape}")
+            around = self.face_neighbours[np.maximum(hint, 0)]
+            cand = np.where(hint[:, None] >= 0, np.column_stack([hint, around]), -1)
+            faces, weights = self._test(xy, cand)
+            miss = np.flatnonzero(faces < 0)
+            if len(miss):
+                faces[miss], weights[miss] = self.locate(xy[miss])
+            return faces, weights
         faces, weights = self._locate(xy, min(4, self._k))
         miss = np.flatnonzero(faces < 0)
         if len(miss) and self._k > 4:
@@ -67,7 +85,12 @@ class SurfaceLocator:
 
     def _locate(self, xy: FloatArray, k: int) -> tuple[IndexArray, FloatArray]:
         _, cand = self._tree.query(xy, k=k)
-        cand = np.asarray(cand, dtype=np.int64).reshape(len(xy), k)
+        return self._test(xy, np.asarray(cand, dtype=np.int64).reshape(len(xy), k))
+
+    def _test(self, xy: FloatArray, cand: IndexArray) -> tuple[IndexArray, FloatArray]:
+        """Return the first of each point's candidate faces (N, k) that holds it (-1: none)."""
+        valid = cand >= 0
+        cand = np.maximum(cand, 0)
         # (N, k, 3) signed edge functions; the barycentric weight of corner j is the
         # edge function of the edge opposite j, divided by twice the face area.
         a = self._a[cand]  # (N, k, 3, 2)
@@ -76,7 +99,7 @@ class SurfaceLocator:
         cross = e[..., 0] * rel[..., 1] - e[..., 1] * rel[..., 0]  # (N, k, 3)
         bary = np.roll(cross, -1, axis=2) / self._twice_area[cand][..., None]
         tolerance = -1e-9
-        inside: BoolArray = np.asarray((bary >= tolerance).all(axis=2))
+        inside: BoolArray = np.asarray((bary >= tolerance).all(axis=2)) & valid
         hit = np.any(inside, axis=1)
         first = np.argmax(inside, axis=1)
         rows = np.arange(len(xy))

@@ -450,6 +450,10 @@ def entry_pace(
     return np.where(matrix.forward, ahead[matrix.arc], back[matrix.arc])
 
 
+_LIMIT_TRIES = 3
+"""Cost limits tried (each twice the last) before the search runs unbounded."""
+
+
 def least_cost_path(
     mesh: Mesh,
     graph: SurfaceGraph,
@@ -508,10 +512,22 @@ def least_cost_path(
         entries *= entry_pace
     csr = csr_matrix((entries, matrix.indices, matrix.indptr), shape=(n, n))
     (s_corners, _), (g_corners, g_dist) = start, goal
-    dist, pred, _ = dijkstra(
-        csr, directed=True, indices=s_corners, return_predecessors=True, min_only=True
-    )
-    total = dist[g_corners] + g_dist * cost_per_m[g_corners]
+    # The search stops at a cost limit, raised until the goal lies within it: a corner
+    # left out costs more than the limit, so the best one inside is the best of all (and
+    # its predecessors are the unbounded search's). A first limit of 1.2 times the
+    # straight length at the endpoints' cost leaves out half the tile or more.
+    xy = mesh.vertices[:, :2]
+    straight_m = float(np.hypot(*(xy[g_corners].mean(axis=0) - xy[s_corners].mean(axis=0))))
+    ends_cost = 0.5 * float(cost_per_m[s_corners].mean() + cost_per_m[g_corners].mean())
+    limits = [1.2 * straight_m * ends_cost * 2.0**k for k in range(_LIMIT_TRIES)] + [np.inf]
+    for limit in limits:
+        dist, pred, _ = dijkstra(
+            csr, directed=True, indices=s_corners, return_predecessors=True, min_only=True,
+            limit=limit,
+        )  # fmt: skip
+        total = dist[g_corners] + g_dist * cost_per_m[g_corners]
+        if float(np.min(total)) <= limit:
+            break
     if not np.isfinite(total).any():
         raise NoPathError(
             "the goal cannot be reached from the start within the vehicle's limits "
@@ -559,6 +575,9 @@ def relax_path(
     if len(original) < 3:
         return original.copy()
     path = original.copy()
+    # where each point is: a point moves less than a face per sweep, so its face or one
+    # next to it holds it again (three times faster than searching afresh)
+    held, _ = locator.locate(path)
     for _ in range(iterations):  # a few sweeps over the path, each vectorised
         target = path.copy()
         target[1:-1] = 0.5 * path[1:-1] + 0.25 * (path[:-2] + path[2:])
@@ -566,12 +585,13 @@ def relax_path(
         far = np.linalg.norm(offset, axis=1)
         scale = np.where(far > max_shift_m, max_shift_m / np.maximum(far, 1e-12), 1.0)
         target = original + offset * scale[:, None]
-        faces, _ = locator.locate(target)
+        faces, _ = locator.locate(target, near=held)
         good = faces >= 0
         if ok_at is not None:
             corners = locator.mesh.faces[np.maximum(faces, 0)]
             good &= ok_at[corners].all(axis=1)
         path = np.where(good[:, None], target, path)
+        held = np.where(good, faces, held)
     return path
 
 

@@ -75,6 +75,30 @@ def test_locate_agrees_with_a_search_over_all_faces(mesh: Mesh) -> None:
     assert 0 < on.sum() < len(xy)
 
 
+def test_locate_near_a_known_face_agrees_with_the_search(mesh: Mesh) -> None:
+    """Points moved a little from where they were found, the old faces given as hints
+    (some wrong, some -1): the same on/off answers, and every face found holds its point."""
+    locator = SurfaceLocator(mesh)
+    rng = np.random.default_rng(RNG_SEED)
+    before = query_points(mesh, 400)
+    hint, _ = locator.locate(before)
+    hint[::7] = -1  # no hint
+    hint[3::7] = rng.integers(0, len(mesh.faces), hint[3::7].shape)  # a wrong one
+    after = before + rng.normal(0.0, 4.0, before.shape)  # a few metres: a face or so
+    faces, bary = locator.locate(after, near=hint)
+    plain, plain_bary = locator.locate(after)
+    np.testing.assert_array_equal(faces >= 0, plain >= 0)
+    brute = brute_force_barycentric(mesh, after)
+    rows = np.flatnonzero(faces >= 0)
+    assert (brute[rows, faces[rows]] >= -1e-9).all()
+    np.testing.assert_allclose(bary[rows], brute[rows, faces[rows]], atol=1e-9)
+    assert np.isnan(bary[faces < 0]).all()
+    same = faces == plain  # only points on a shared edge may get the other face
+    assert same.mean() > 0.95
+    with pytest.raises(ValueError, match="one face per point"):
+        locator.locate(after, near=hint[:-1])
+
+
 def test_points_in_the_hole_and_outside_are_off_the_mesh() -> None:
     mesh = holed_grid_mesh()
     locator = SurfaceLocator(mesh)

@@ -451,6 +451,44 @@ def test_paths_avoid_no_go_areas(hilly: Mesh) -> None:
     assert path_cost(mesh, path, cost, goal) > path_cost(mesh, free, cost, goal) + 10.0
 
 
+@pytest.mark.parametrize("tries", [1, 3])
+def test_the_cost_limits_give_the_unbounded_searchs_path(
+    hilly: Mesh, monkeypatch: pytest.MonkeyPatch, tries: int
+) -> None:
+    """A wall with a gap at its far end: the least-cost way is a detour far beyond the
+    first limits (1.2 x the straight length at the endpoints' cost), so the search raises
+    them, and the path must be the one the unbounded search (no limits tried) finds."""
+    mesh = hilly
+    graph = surface_graph(mesh)
+    matrix = GraphMatrix.of(graph, mesh.n_vertices)
+    wall = np.array([[64.0, -10.0], [76.0, -10.0], [76.0, 95.0], [64.0, 95.0]])
+    allowed = arc_allowed(mesh, graph, max_slope_deg=90.0, polygons=(wall,))
+    cost = np.random.default_rng(5).uniform(1.0, 4.0, mesh.n_vertices)
+    searched: list[float] = []
+    real = search.dijkstra
+
+    def counted(*args: object, **kwargs: float) -> object:
+        searched.append(kwargs["limit"])
+        return real(*args, **kwargs)
+
+    paths = {}
+    for k in (0, tries):  # 0: unbounded at once, the oracle
+        monkeypatch.setattr(search, "_LIMIT_TRIES", k)
+        monkeypatch.setattr(search, "dijkstra", counted)
+        searched.clear()
+        for goal_xy in [(124.0, 47.0), (30.0, 20.0)]:
+            start, goal = endpoint(mesh, (13.0, 7.0)), endpoint(mesh, goal_xy)
+            paths[k, goal_xy] = least_cost_path(mesh, graph, matrix, allowed, cost, start, goal)
+        if k:
+            # the detour overran the first limit (and, with one try, ran unbounded);
+            # the short route was found within the first limit
+            assert len(searched) >= 3 and searched[1] > searched[0]
+            assert searched[-1] < searched[0]
+            assert (searched[1] == np.inf) == (k == 1)
+    for goal_xy in [(124.0, 47.0), (30.0, 20.0)]:
+        np.testing.assert_array_equal(paths[tries, goal_xy], paths[0, goal_xy])
+
+
 def test_a_wall_across_the_tile_means_no_path(hilly: Mesh) -> None:
     graph = surface_graph(hilly)
     wall = np.array([[64.0, -10.0], [76.0, -10.0], [76.0, 200.0], [64.0, 200.0]])
