@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -125,15 +125,15 @@ class LocalFrame:
     @cached_property
     def crs(self) -> CRS:
         """The local frame as a pyproj CRS."""
-        return CRS.from_proj4(self.proj4)
+        return _frame_projection(self.proj4)[0]
 
     @cached_property
     def _to_geo(self) -> Transformer:
-        return Transformer.from_crs(self.crs, WGS84, always_xy=True)
+        return _frame_projection(self.proj4)[1]
 
     @cached_property
     def _from_geo(self) -> Transformer:
-        return Transformer.from_crs(WGS84, self.crs, always_xy=True)
+        return _frame_projection(self.proj4)[2]
 
     def __getstate__(self) -> dict[str, Any]:
         # Transformers are rebuilt on demand; only the two numbers define the frame.
@@ -177,6 +177,22 @@ class LocalFrame:
         transformer = Transformer.from_crs(self.crs, crs, always_xy=True)
         xs, ys = transformer.transform(np.asarray(x_m, float), np.asarray(y_m, float))
         return np.asarray(xs, float), np.asarray(ys, float)
+
+
+@lru_cache(maxsize=64)
+def _frame_projection(proj4: str) -> tuple[CRS, Transformer, Transformer]:
+    """Return a local frame's CRS and its transformers to and from WGS84, made once.
+
+    Every request on a tile rebuilds its frame from the tile's metadata, and making the
+    two transformers costs ~17 ms each, more than the rest of a request's conversions;
+    pyproj's transformers are thread-safe (3.1+), so one pair serves every thread.
+    """
+    crs = CRS.from_proj4(proj4)
+    return (
+        crs,
+        Transformer.from_crs(crs, WGS84, always_xy=True),
+        Transformer.from_crs(WGS84, crs, always_xy=True),
+    )
 
 
 def lonlat_of(crs: CRS, x: Any, y: Any) -> tuple[FloatArray, FloatArray]:
