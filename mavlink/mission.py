@@ -1453,9 +1453,12 @@ def _keep_legs_clear(
     added = raised = 0
     remembered = _remembered(terrain_height_m)
     if remembered is not None:
-        # every leg's terrain in one call; below, only the legs an insertion makes are new
-        ends = [(a.xy_m, b.xy_m) for a, b in itertools.pairwise(waypoints)]
-        remembered.legs(ends, spacing_m, lon0, lat0)
+        # every leg's terrain in one call, then the legs the insertions will make, a
+        # level of them per call; the loop below then finds nearly all of them known
+        _foresee_insertions(
+            waypoints, clearance_m, slack_m, spacing_m, remembered, lon0, lat0,
+            budget=capacity - len(waypoints),
+        )  # fmt: skip
     k = 0
     while k < len(waypoints) - 1:
         a, b = waypoints[k], waypoints[k + 1]
@@ -1512,6 +1515,38 @@ def _keep_legs_clear(
         if remembered is not None:  # the two new legs in one call
             remembered.legs([(a.xy_m, point.xy_m), (point.xy_m, b.xy_m)], spacing_m, lon0, lat0)
     return waypoints, added, raised
+
+
+def _foresee_insertions(
+    waypoints: list[_Waypoint], clearance_m: float, slack_m: float, spacing_m: float,
+    remembered: _RememberedTerrain, lon0: float, lat0: float, *, budget: int,
+) -> None:  # fmt: skip
+    """Ask the terrain, one call per level, for the legs :func:`_keep_legs_clear` will make.
+
+    The loop there inserts a waypoint at a leg's worst sample and checks the two new
+    legs next, one terrain call per insertion (hundreds per route, each costing far more
+    than its few samples). Here the same decisions are taken for all the legs of a level
+    at once, assuming no leg is raised instead, and the next level's legs are asked for
+    in one call. Only the memory is filled: the loop still decides every leg itself, so
+    its missions are those it would build alone. Where a raise changes a target, it meets
+    a leg not foreseen and asks for it then. Stops after `budget` insertions (beyond,
+    the mission cannot hold them anyway).
+    """
+    level = [(a.xy_m, a.target_m, b.xy_m, b.target_m) for a, b in itertools.pairwise(waypoints)]
+    while level and budget >= 0:
+        legs = remembered.legs([(a, b) for a, _, b, _ in level], spacing_m, lon0, lat0)
+        below = []
+        for (a, a_m, b, b_m), leg in zip(level, legs, strict=True):
+            deficit_m = leg.terrain_m + clearance_m - (a_m + leg.fraction * (b_m - a_m))
+            worst = int(np.argmax(deficit_m))
+            interior = 0.0 < leg.fraction[worst] < 1.0
+            long_enough = float(np.hypot(*(b - a))) > 2 * spacing_m
+            if deficit_m[worst] <= slack_m or not (interior and long_enough):
+                continue  # clear, or raised (not foreseen)
+            point, point_m = leg.points_m[worst], float(leg.terrain_m[worst]) + clearance_m
+            below += [(a, a_m, point, point_m), (point, point_m, b, b_m)]
+            budget -= 1
+        level = below
 
 
 @dataclass(frozen=True)

@@ -339,6 +339,42 @@ def test_legs_remembered_give_the_missions_of_asking_again(
     assert points_remembered < 0.5 * points_afresh, (points_remembered, points_afresh)
 
 
+def test_foreseen_insertions_give_the_same_missions_in_far_fewer_calls(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The clearance loop inserts waypoints one at a time; asking the terrain for a level
+    # of the insertions to come per call must change no mission, only the call count.
+    t = np.linspace(0.0, 1.0, 1500)
+    lon = 8.0 + 0.2 * t + 0.002 * np.sin(40 * t)
+    lat = 47.0 + 0.01 * np.sin(7 * t)
+    calls: list[int] = []
+
+    def terrain(q_lon: np.ndarray, q_lat: np.ndarray) -> np.ndarray:
+        calls.append(len(q_lon))
+        return hill(q_lon, q_lat) + 25.0 * np.cos(np.asarray(q_lon) * 3000.0)
+
+    options = MissionOptions(vertical_datum="MSL", clearance_m=40.0, leg_sample_spacing_m=10.0)
+
+    def build() -> tuple[tuple[Mission, ...], int]:
+        calls.clear()
+        missions = build_missions(lon, lat, hill(lon, lat), profile="ardupilot-copter",
+                                  options=options, terrain_height_m=terrain)  # fmt: skip
+        return missions, len(calls)
+
+    foreseen, foreseen_calls = build()
+
+    def first_level_only(waypoints: Any, *args: Any, **kwargs: Any) -> None:
+        remembered, spacing_m, lon0, lat0 = args[3], args[2], args[4], args[5]
+        ends = [(a.xy_m, b.xy_m) for a, b in itertools.pairwise(waypoints)]
+        remembered.legs(ends, spacing_m, lon0, lat0)
+
+    monkeypatch.setattr(mission_module, "_foresee_insertions", first_level_only)
+    one_by_one, one_by_one_calls = build()
+    assert [m.items for m in foreseen] == [m.items for m in one_by_one]
+    assert foreseen[0].clearance_waypoints_added > 20  # the terrain made the loop insert many
+    assert foreseen_calls < 0.3 * one_by_one_calls, (foreseen_calls, one_by_one_calls)
+
+
 def test_the_terrain_callback_answers_each_query_once_and_the_mission_is_unchanged() -> None:
     # A route that must be split and searched over tolerances builds many missions: the
     # callback sees each distinct query once, and the missions are those of a callback
