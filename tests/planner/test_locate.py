@@ -86,7 +86,7 @@ def test_locate_near_a_known_face_agrees_with_the_search(mesh: Mesh) -> None:
     hint[3::7] = rng.integers(0, len(mesh.faces), hint[3::7].shape)  # a wrong one
     after = before + rng.normal(0.0, 4.0, before.shape)  # a few metres: a face or so
     faces, bary = locator.locate(after, near=hint)
-    plain, plain_bary = locator.locate(after)
+    plain, _ = locator.locate(after)
     np.testing.assert_array_equal(faces >= 0, plain >= 0)
     brute = brute_force_barycentric(mesh, after)
     rows = np.flatnonzero(faces >= 0)
