@@ -183,15 +183,20 @@ class LocalFrame:
 def _frame_projection(proj4: str) -> tuple[CRS, Transformer, Transformer]:
     """Return a local frame's CRS and its transformers to and from WGS84, made once.
 
-    Every request on a tile rebuilds its frame from the tile's metadata, and making the
-    two transformers costs ~17 ms each, more than the rest of a request's conversions;
-    pyproj's transformers are thread-safe (3.1+), so one pair serves every thread.
+    Every request on a tile rebuilds its frame from the tile's metadata, and a
+    transformer made from two CRSs costs ~17 ms (PROJ searches its database for the
+    operation), more than the rest of a request's conversions. pyproj's transformers
+    are thread-safe by making one per thread on first use, so each new thread of the API
+    would pay that again: these are rebuilt from the operation PROJ chose (its pipeline
+    definition), which costs 0.2 ms per thread and gives bit-identical coordinates.
     """
     crs = CRS.from_proj4(proj4)
+    to_geo = Transformer.from_crs(crs, WGS84, always_xy=True)
+    from_geo = Transformer.from_crs(WGS84, crs, always_xy=True)
     return (
         crs,
-        Transformer.from_crs(crs, WGS84, always_xy=True),
-        Transformer.from_crs(WGS84, crs, always_xy=True),
+        Transformer.from_pipeline(to_geo.definition),
+        Transformer.from_pipeline(from_geo.definition),
     )
 
 

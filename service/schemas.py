@@ -954,8 +954,25 @@ def _rounded(value: float | None) -> float | None:
     return None if value is None else round(float(value), 2)
 
 
+_COLLECTION_START = '{"type":"FeatureCollection","features":['
+_DECODER = json.JSONDecoder()
+
+
 def path_feature(path_geojson: str) -> dict[str, Any]:
-    """Return the ``role == "path"`` Feature of a plan's GeoJSON document."""
+    """Return the ``role == "path"`` Feature of a plan's GeoJSON document.
+
+    The worker writes the path as the first Feature, compactly: that one is decoded
+    alone. The ridge/valley lines after it are most of the document (650 kB on the demo
+    tile), and decoding them all on every GET of a plan took 25 ms of the API's time.
+    Any other document is decoded whole.
+    """
+    if path_geojson.startswith(_COLLECTION_START):
+        try:
+            first, _ = _DECODER.raw_decode(path_geojson, len(_COLLECTION_START))
+        except ValueError:
+            first = None
+        if isinstance(first, dict) and (first.get("properties") or {}).get("role") == "path":
+            return first
     document = json.loads(path_geojson)
     for feature in document.get("features", []):
         if (feature.get("properties") or {}).get("role") == "path":

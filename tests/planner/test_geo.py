@@ -66,6 +66,37 @@ def test_frame_survives_pickling():
     np.testing.assert_allclose(copy.from_lonlat([1.1], [2.1]), frame.from_lonlat([1.1], [2.1]))
 
 
+def test_frames_convert_exactly_as_transformers_made_from_the_two_crss() -> None:
+    # The frame's transformers are rebuilt from PROJ's own pipeline (cheap in every new
+    # thread); they must give the very coordinates of pyproj's CRS-to-CRS transformers,
+    # in this thread and in another, and one frame's pair is shared by equal frames.
+    import threading
+
+    from pyproj import Transformer
+
+    from planner.geo import WGS84
+
+    frame = LocalFrame(lon0_deg=-84.21, lat0_deg=36.37)
+    rng = np.random.default_rng(3)
+    lon, lat = rng.uniform(-84.6, -83.8, 5000), rng.uniform(36.0, 36.7, 5000)
+    x, y = Transformer.from_crs(WGS84, frame.crs, always_xy=True).transform(lon, lat)
+    back = Transformer.from_crs(frame.crs, WGS84, always_xy=True).transform(x, y)
+    got: dict[str, tuple[np.ndarray, ...]] = {}
+
+    def convert(key: str) -> None:
+        fresh = LocalFrame(lon0_deg=-84.21, lat0_deg=36.37)  # equal frame, shared pair
+        got[key] = (*fresh.from_lonlat(lon, lat), *fresh.to_lonlat(x, y))
+
+    convert("here")
+    other = threading.Thread(target=convert, args=("other thread",))
+    other.start()
+    other.join()
+    for key, (gx, gy, glon, glat) in got.items():
+        for mine, theirs in ((gx, x), (gy, y), (glon, back[0]), (glat, back[1])):
+            np.testing.assert_array_equal(mine, theirs, err_msg=key)
+    assert LocalFrame(lon0_deg=-84.21, lat0_deg=36.37)._from_geo is frame._from_geo
+
+
 def test_frame_rejects_non_coordinates():
     with pytest.raises(InvalidInputError):
         LocalFrame(lon0_deg=413630.0, lat0_deg=379766.0)

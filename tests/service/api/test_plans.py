@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import sqlite3
@@ -11,6 +12,7 @@ import pytest
 from starlette.testclient import TestClient
 
 from service.main import create_app
+from service.schemas import path_feature
 from service.work.worker import RESIDENT_WATCH
 from tests.service.conftest import LOCAL, local_lonlat, make_settings, upload, wait_for
 
@@ -81,6 +83,19 @@ def test_covert_then_surveil_on_one_tile(shared_client: TestClient, demo_tile) -
     assert full.headers["content-type"] == "application/geo+json"
     roles = {f["properties"].get("role") for f in full.json()["features"]}
     assert {"path", "start", "goal"} <= roles
+    # the plan's path is the document's path Feature (decoded alone, the lines unread)
+    (whole,) = [f for f in full.json()["features"] if f["properties"]["role"] == "path"]
+    assert covert["result"]["path"] == whole
+
+
+def test_the_path_feature_is_found_in_any_layout() -> None:
+    path = {"type": "Feature", "geometry": None, "properties": {"role": "path", "n": [1, 2]}}
+    line = {"type": "Feature", "geometry": None, "properties": {"role": "feature_line"}}
+    for features in ([path, line], [line, path]):  # the worker writes it first
+        document = {"type": "FeatureCollection", "features": features}
+        for text in (json.dumps(document, separators=(",", ":")), json.dumps(document, indent=1)):
+            assert path_feature(text) == path
+    assert path_feature(json.dumps({"type": "FeatureCollection", "features": [line]})) == {}
 
 
 def test_same_request_twice_plans_once(shared_client: TestClient, demo_tile) -> None:
