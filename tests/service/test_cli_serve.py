@@ -330,3 +330,24 @@ def test_serve_and_replan_help_list_every_setting_and_the_readme_example_works(
     config.write_text(EXAMPLE_TOML)
     settings = Settings.from_toml(config)
     assert settings.auth_mode == "token" and settings.vehicles["uav1"].profile == "ardupilot-copter"
+
+
+def test_the_server_runs_on_the_c_parser_and_libuv() -> None:
+    # uvicorn picks httptools and uvloop when installed (pyproject lists them: per status
+    # poll they cut the API's time by a quarter); the pure-Python h11 would run silently
+    import uvicorn
+    from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+    config = uvicorn.Config(lambda scope, receive, send: None, loop="auto", http="auto")
+    config.load()
+    assert config.http_protocol_class is HttpToolsProtocol
+    if sys.platform != "win32":
+        import uvloop
+
+        factory = config.get_loop_factory()
+        assert factory is not None
+        loop = factory()
+        try:
+            assert isinstance(loop, uvloop.Loop)
+        finally:
+            loop.close()
