@@ -287,17 +287,13 @@ def obstacle_fields(
     opened: list[FloatArray | None] = []
     for kind, relief in (("ridge", above), ("valley", below)):
         check_stop(should_stop, f"{kind} distance field")
-        lines = _drape_lines(mesh, locator, features.of_kind(kind).polylines)
+        # the relief along each line comes from the same point location as its heights
+        lines, along = _drape_lines(mesh, locator, features.of_kind(kind).polylines, relief)
         if not lines:
             full.append(np.full(mesh.n_vertices, np.inf))
             opened.append(None)
             continue
         full.append(solver.distance_to_polylines_m(lines, should_stop=should_stop))
-        # one location query for every line's points (thousands of lines on a full
-        # tile: a call per line cost seconds of per-call overhead), split back per line
-        splits = np.cumsum([len(line) for line in lines])[:-1]
-        relief_along = locator.interpolate(relief, np.vstack([line[:, :2] for line in lines]))
-        along = np.split(relief_along, splits)
         pieces, passes = open_passes(
             lines, along, half_gap_m=PASS_HALF_GAP_SCALES * features.scale_m
         )
@@ -318,21 +314,33 @@ def obstacle_fields(
 
 
 def _drape_lines(
-    mesh: Mesh, locator: SurfaceLocator | None, lines: tuple[FloatArray, ...]
-) -> list[FloatArray]:
-    """Lay polylines onto `mesh`: resampled every half edge, heights from the mesh."""
+    mesh: Mesh, locator: SurfaceLocator | None, lines: tuple[FloatArray, ...], along: FloatArray
+) -> tuple[list[FloatArray], list[FloatArray]]:
+    """Lay polylines onto `mesh`: resampled every half edge, heights from the mesh.
+
+    Returns the draped lines (P_i, 3) and `along` (V,) interpolated at their points
+    (P_i,). All points of all lines are located in one query: thousands of lines on a
+    full tile, where a call per line cost seconds of per-call overhead.
+    """
     if not lines:
-        return []
+        return [], []
     locator = locator or SurfaceLocator(mesh)
     points, sizes = densify_all(lines, 0.5 * mesh.mean_edge_length_m)
-    z = locator.interpolate(mesh.vertices[:, 2], points[:, :2])
-    points[:, 2] = z
-    out = []
-    for piece in np.split(points, np.cumsum(sizes)[:-1]):
-        keep = np.isfinite(piece[:, 2])  # a point over a hole of the mesh is dropped
+    faces, bary = locator.locate(points[:, :2])
+    on = faces >= 0
+    corners = mesh.faces[faces[on]]
+    points[:, 2] = np.nan  # a point over a hole of the mesh is dropped
+    points[on, 2] = np.einsum("ij,ij->i", bary[on], mesh.vertices[:, 2][corners])
+    values = np.full(len(points), np.nan)
+    values[on] = np.einsum("ij,ij->i", bary[on], along[corners])
+    out, out_along = [], []
+    cuts = np.cumsum(sizes)[:-1]
+    for piece, value in zip(np.split(points, cuts), np.split(values, cuts), strict=True):
+        keep = np.isfinite(piece[:, 2])
         if keep.sum() >= 1:
             out.append(piece[keep])
-    return out
+            out_along.append(value[keep])
+    return out, out_along
 
 
 def prepare_terrain(
