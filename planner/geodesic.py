@@ -308,20 +308,30 @@ class GeodesicSolver:
         InvalidInputError
             If there is no point, or a point is not finite.
         """
-        starts, ends = _polyline_segments(polylines)
+        starts, ends, follows = _polyline_segments(polylines)
         step_m = 0.25 * self._mesh.mean_edge_length_m
         n_sub = np.maximum(np.ceil(np.linalg.norm(ends - starts, axis=1) / step_m), 1).astype(int)
-        seg = np.repeat(np.arange(len(starts)), n_sub + 1)
-        within = np.arange(len(seg)) - np.repeat(np.cumsum(n_sub + 1) - (n_sub + 1), n_sub + 1)
-        frac = within / np.repeat(n_sub, n_sub + 1)
+        # samples j = 0 .. n_sub along each segment; where the next segment goes on from
+        # its end, that end is the next one's first sample, taken once and measured to
+        # both (lines from a raster have a point every cell: most segments get n_sub = 1,
+        # and sampling shared ends twice doubled the nearest-vertex queries)
+        ends_here = np.append(~follows[1:], True)
+        count = n_sub + ends_here
+        seg = np.repeat(np.arange(len(starts)), count)
+        within = np.arange(len(seg)) - np.repeat(np.cumsum(count) - count, count)
+        frac = within / np.repeat(n_sub, count)
         samples = starts[seg] + frac[:, None] * (ends[seg] - starts[seg])
         k = max(1, min(int(seeds_per_sample), self._mesh.n_vertices))
         _, nearest = self._plan_tree.query(samples[:, :2], k=k)
         nearest = np.asarray(nearest, dtype=np.int64).reshape(len(samples), k)
         vertex = nearest.ravel()
         pair_seg = np.repeat(seg, k)
-        offset_m = _point_segment_distance(
-            self._mesh.vertices[vertex], starts[pair_seg], ends[pair_seg]
+        points = self._mesh.vertices[vertex]
+        offset_m = _point_segment_distance(points, starts[pair_seg], ends[pair_seg])
+        shared = np.repeat((within == 0) & follows[seg], k)
+        before = pair_seg[shared] - 1
+        offset_m[shared] = np.minimum(
+            offset_m[shared], _point_segment_distance(points[shared], starts[before], ends[before])
         )
         query.setdefault("front", "plane")
         return self.distance_m(vertex, initial_m=offset_m, **query)
@@ -485,8 +495,12 @@ def _vertex_indices(values: Any, n: int, name: str) -> IndexArray:
     return index
 
 
-def _polyline_segments(polylines: Sequence[Any]) -> tuple[FloatArray, FloatArray]:
-    starts, ends = [], []
+def _polyline_segments(polylines: Sequence[Any]) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Return the segments' starts and ends (S, 3), and (S,) whether each goes on from the last.
+
+    A single point is one segment of length zero.
+    """
+    starts, ends, follows = [], [], []
     for line in polylines:
         points = np.array(line, dtype=np.float64).reshape(-1, 3)
         if not np.isfinite(points).all():
@@ -495,9 +509,12 @@ def _polyline_segments(polylines: Sequence[Any]) -> tuple[FloatArray, FloatArray
             points = np.vstack([points, points])
         starts.append(points[:-1])
         ends.append(points[1:])
+        goes_on = np.ones(len(points) - 1, dtype=bool)
+        goes_on[0] = False
+        follows.append(goes_on)
     if not starts:
         raise InvalidInputError("need at least one polyline point")
-    return np.concatenate(starts), np.concatenate(ends)
+    return np.concatenate(starts), np.concatenate(ends), np.concatenate(follows)
 
 
 def _point_segment_distance(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:

@@ -178,6 +178,20 @@ def test_polyline_band_on_a_plane(plane: Mesh) -> None:
     assert relative_error(u, exact).mean() < 0.01
 
 
+def test_a_polyline_and_its_segments_apart_give_the_same_field(plane: Mesh) -> None:
+    # Consecutive segments share their end samples once, measured to both segments; a
+    # line given as separate two-point pieces samples every end twice. The fields must
+    # be bit-identical (the march starts from the smaller offset either way).
+    rng = np.random.default_rng(8)
+    x = np.cumsum(rng.uniform(5.0, 60.0, 40)) + 30.0
+    line = np.column_stack([x, 300.0 + np.cumsum(rng.normal(0.0, 25.0, 40)), np.zeros(40)])
+    solver = GeodesicSolver(plane)
+    whole = solver.distance_to_polylines_m([line, line[[5]]])  # and a single point
+    apart = solver.distance_to_polylines_m([*itertools.pairwise(line), line[[5]]])
+    np.testing.assert_array_equal(whole, apart)
+    assert np.isfinite(whole).all()
+
+
 def test_polyline_along_an_oblique_ridge() -> None:
     """A straight crest on z = H exp(-s^2 / 2 sigma^2): the distance is the profile's arc length.
 
