@@ -78,27 +78,79 @@ def open_passes(
     passes : int
         Openings cut.
     """
+    depths = [-np.nan_to_num(np.asarray(h, dtype=np.float64)) for h in relief_m]
+    if len(depths) != len(lines):
+        raise ValueError(f"{len(lines)} lines but {len(depths)} relief profiles")
+    # no dip can be more prominent than the line's whole span of relief: most lines
+    # (thousands on a full tile) are passed over without the peak search
+    searched = [
+        i for i, (line, depth) in enumerate(zip(lines, depths, strict=True))
+        if len(line) >= 3 and np.ptp(depth) >= drop_m
+    ]  # fmt: skip
+    dips_of = _dips(
+        [depths[i] for i in searched], [lines[i] for i in searched], drop_m, half_gap_m
+    )
     pieces: list[FloatArray] = []
     passes = 0
-    for line, h in zip(lines, relief_m, strict=True):
-        depth = -np.nan_to_num(np.asarray(h, dtype=np.float64))
-        # no dip can be more prominent than the line's whole span of relief: most lines
-        # (thousands on a full tile) are passed over without the peak search
-        if len(line) < 3 or np.ptp(depth) < drop_m:
+    cut_of = dict(zip(searched, dips_of, strict=True))
+    for i, line in enumerate(lines):
+        found = cut_of.get(i)
+        if found is None or not found[0]:
             pieces.append(line)
             continue
-        along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
-        dips, _ = find_peaks(depth, prominence=drop_m)
-        if not dips.size:
-            pieces.append(line)
-            continue
-        passes += int(dips.size)
-        cut = (np.abs(along[:, None] - along[dips][None, :]) <= half_gap_m).any(axis=1)
-        kept = np.flatnonzero(~cut)
+        passes += found[0]
+        kept = np.flatnonzero(~found[1])
         if kept.size:
             runs = np.split(kept, np.flatnonzero(np.diff(kept) > 1) + 1)
             pieces.extend(line[run] for run in runs)
     return pieces, passes
+
+
+def _dips(
+    depths: list[FloatArray], lines: list[FloatArray], drop_m: float, half_gap_m: float
+) -> list[tuple[int, BoolArray]]:
+    """Each line's passes: (how many, (P_i,) bool the points within `half_gap_m` of one).
+
+    One peak search over all the lines laid end to end, each parted from the next by a
+    sample higher than any: a peak's prominence is measured out to the first higher
+    sample on each side or the signal's end, so the parting sample ends every search
+    exactly where the line's own end would (the same peaks and prominences as searching
+    each line alone), and is itself dropped. Distances along the lines likewise run on
+    one axis with a gap wider than `half_gap_m` between lines.
+    """
+    if not depths:
+        return []
+    sizes = np.array([len(d) for d in depths])
+    wall = max(float(np.max(d)) for d in depths) + 1.0 + abs(drop_m)
+    joined = np.concatenate([np.append(d, wall) for d in depths])
+    starts = np.concatenate([[0], np.cumsum(sizes + 1)[:-1]])
+    # a window reaching past either end of the longest line changes no prominence (the
+    # parting samples end every search first), and spares scipy a whole-signal scan
+    # per peak: 0.02 s instead of 1.8 s for 130 k peaks
+    peaks, _ = find_peaks(joined, prominence=drop_m, wlen=2 * int(sizes.max()) + 3)
+    peaks = peaks[joined[peaks] < wall]
+    owner = np.searchsorted(starts, peaks, side="right") - 1
+    steps = [np.linalg.norm(np.diff(line, axis=0), axis=1) for line in lines]
+    local = np.concatenate([np.concatenate([[0.0], np.cumsum(step)]) for step in steps])
+    line_of = np.repeat(np.arange(len(depths)), sizes)
+    # the lines on one axis, each parted from the next by more than the gap, to find the
+    # dips on either side of every point; distances are then taken along its own line
+    lengths = np.array([float(step.sum()) for step in steps])
+    offset = np.concatenate([[0.0], np.cumsum(lengths + 2.0 * half_gap_m + 1.0)[:-1]])
+    on_axis = local + offset[line_of]
+    dip = peaks - owner  # the joined index less the parting samples before it
+    nearest = np.full(len(local), np.inf)
+    if dip.size:
+        at = np.searchsorted(on_axis[dip], on_axis)
+        for side in (np.maximum(at - 1, 0), np.minimum(at, dip.size - 1)):
+            same = owner[side] == line_of
+            nearest = np.minimum(
+                nearest, np.where(same, np.abs(local - local[dip[side]]), np.inf)
+            )
+    cut = nearest <= half_gap_m
+    counts = np.bincount(owner, minlength=len(depths))
+    point_cuts = np.split(cut, np.cumsum(sizes)[:-1])
+    return [(int(c), pc) for c, pc in zip(counts, point_cuts, strict=True)]
 
 
 def longest_edge_m(mesh: Mesh) -> FloatArray:

@@ -32,6 +32,41 @@ def test_no_pass_where_the_dip_is_shallower_than_the_drop() -> None:
     assert open_passes([line], [monotone], half_gap_m=150.0)[1] == 0
 
 
+def test_passes_of_many_lines_are_those_of_each_line_alone() -> None:
+    # One peak search runs over all the lines end to end; its passes and pieces must be
+    # those of searching each line by itself (scipy's find_peaks and the cut per line).
+    from scipy.signal import find_peaks
+
+    rng = np.random.default_rng(12)
+    lines, heights = [], []
+    for _ in range(300):
+        n = int(rng.integers(1, 120))
+        xy = np.cumsum(rng.uniform(5.0, 15.0, (n, 2)), axis=0)
+        lines.append(np.column_stack([xy, np.zeros(n)]))
+        unknown = rng.choice([0.0, np.nan], n, p=[0.95, 0.05])
+        heights.append(np.cumsum(rng.normal(0.0, 6.0, n)) + unknown)
+    half_gap_m, drop_m = 40.0, 10.0
+    pieces, passes = open_passes(lines, heights, half_gap_m=half_gap_m, drop_m=drop_m)
+    expected, expected_passes = [], 0
+    for line, h in zip(lines, heights, strict=True):
+        depth = -np.nan_to_num(h)
+        dips = find_peaks(depth, prominence=drop_m)[0] if len(line) >= 3 else np.zeros(0, int)
+        if not dips.size:
+            expected.append(line)
+            continue
+        expected_passes += dips.size
+        along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+        kept = np.flatnonzero(~(np.abs(along[:, None] - along[dips]) <= half_gap_m).any(axis=1))
+        if kept.size:
+            expected += [line[run] for run in np.split(kept, np.flatnonzero(np.diff(kept) > 1) + 1)]
+    assert passes == expected_passes > 50
+    assert len(pieces) == len(expected)
+    for got, want in zip(pieces, expected, strict=True):
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValueError, match="relief profiles"):
+        open_passes(lines, heights[:-1], half_gap_m=half_gap_m)
+
+
 def test_fill_unreached_rises_from_the_nearest_reached_vertex() -> None:
     xy = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [30.0, 0.0]])
     distance = np.array([5.0, np.inf, np.inf, 2.0])
