@@ -87,9 +87,7 @@ def open_passes(
         i for i, (line, depth) in enumerate(zip(lines, depths, strict=True))
         if len(line) >= 3 and np.ptp(depth) >= drop_m
     ]  # fmt: skip
-    dips_of = _dips(
-        [depths[i] for i in searched], [lines[i] for i in searched], drop_m, half_gap_m
-    )
+    dips_of = _dips([depths[i] for i in searched], [lines[i] for i in searched], drop_m, half_gap_m)
     pieces: list[FloatArray] = []
     passes = 0
     cut_of = dict(zip(searched, dips_of, strict=True))
@@ -144,9 +142,7 @@ def _dips(
         at = np.searchsorted(on_axis[dip], on_axis)
         for side in (np.maximum(at - 1, 0), np.minimum(at, dip.size - 1)):
             same = owner[side] == line_of
-            nearest = np.minimum(
-                nearest, np.where(same, np.abs(local - local[dip[side]]), np.inf)
-            )
+            nearest = np.minimum(nearest, np.where(same, np.abs(local - local[dip[side]]), np.inf))
     cut = nearest <= half_gap_m
     counts = np.bincount(owner, minlength=len(depths))
     point_cuts = np.split(cut, np.cumsum(sizes)[:-1])
