@@ -35,6 +35,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from planner.curvature import MeshTopology, mesh_topology, principal_curvatures
+from planner.locate import query_workers
 from planner.mesh import _smooth_tin, block_mean, build_mesh
 from planner.params import FeatureParams, MeshParams
 from planner.scale import select_feature_scale
@@ -210,7 +211,9 @@ def interior_vertices(
     edge = ids[extent[lab] >= min_hole_m]
     if not len(edge):
         return np.ones(n, dtype=bool)
-    distance, _ = cKDTree(xy[edge]).query(xy, distance_upper_bound=band_m)
+    distance, _ = cKDTree(xy[edge]).query(
+        xy, distance_upper_bound=band_m, workers=query_workers(len(xy))
+    )
     return np.asarray(~np.isfinite(distance), dtype=bool)
 
 

@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import InvalidInputError, PlanningTimeout
+from planner.locate import query_workers
 from planner.types import BoolArray, FloatArray, IndexArray, Mesh
 
 if TYPE_CHECKING:
@@ -322,7 +323,7 @@ class GeodesicSolver:
         frac = within / np.repeat(n_sub, count)
         samples = starts[seg] + frac[:, None] * (ends[seg] - starts[seg])
         k = max(1, min(int(seeds_per_sample), self._mesh.n_vertices))
-        _, nearest = self._plan_tree.query(samples[:, :2], k=k)
+        _, nearest = self._plan_tree.query(samples[:, :2], k=k, workers=query_workers(len(samples)))
         nearest = np.asarray(nearest, dtype=np.int64).reshape(len(samples), k)
         vertex = nearest.ravel()
         pair_seg = np.repeat(seg, k)

@@ -15,6 +15,19 @@ from scipy.spatial import cKDTree
 
 from planner.types import BoolArray, FloatArray, IndexArray, Mesh
 
+PARALLEL_QUERY_POINTS = 20_000
+"""k-d tree queries of at least this many points run on every core."""
+
+
+def query_workers(n_points: int) -> int:
+    """Return the ``workers`` of a k-d tree query of `n_points`: -1 (all cores) or 1.
+
+    A query's answers do not depend on its threads. Big batches (every line point of a
+    tile, every unreached vertex) go about twice as fast on two cores; small ones run
+    in one, where starting threads would cost more than it saves.
+    """
+    return -1 if n_points >= PARALLEL_QUERY_POINTS else 1
+
 
 class SurfaceLocator:
     """Point location and interpolation on one mesh, in plan view.
@@ -84,7 +97,7 @@ class SurfaceLocator:
         return faces, weights
 
     def _locate(self, xy: FloatArray, k: int) -> tuple[IndexArray, FloatArray]:
-        _, cand = self._tree.query(xy, k=k)
+        _, cand = self._tree.query(xy, k=k, workers=query_workers(len(xy)))
         return self._test(xy, np.asarray(cand, dtype=np.int64).reshape(len(xy), k))
 
     def _test(self, xy: FloatArray, cand: IndexArray) -> tuple[IndexArray, FloatArray]:

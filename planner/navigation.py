@@ -34,6 +34,7 @@ import numpy as np
 from scipy.signal import find_peaks
 from scipy.spatial import cKDTree
 
+from planner.locate import query_workers
 from planner.types import BoolArray, FloatArray, Mesh
 
 PASS_DROP_M = 10.0
@@ -182,7 +183,8 @@ def fill_unreached(xy_m: FloatArray, distance_m: FloatArray) -> FloatArray:
     reached = np.isfinite(distance_m)
     if reached.all() or not reached.any():
         return distance_m
-    gap, nearest = cKDTree(xy_m[reached]).query(xy_m[~reached])
+    wanted = xy_m[~reached]
+    gap, nearest = cKDTree(xy_m[reached]).query(wanted, workers=query_workers(len(wanted)))
     out = distance_m.copy()
     out[~reached] = distance_m[reached][nearest] + gap
     return out
