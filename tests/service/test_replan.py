@@ -405,7 +405,7 @@ def test_killed_mid_run_the_next_run_finishes_without_repeating(tmp_path: Path) 
     assert code == 0 and report["status"] == "done", report
     assert report["recovered_plans"] == [plan_id]
     assert report["queued"] == []  # revision 2 was queued by the killed run, not again
-    assert [(s["revision"], s["status"]) for s in report["settled"]] == [(2, "done")]
+    assert [(s["revision"], s["status"]) for s in report["settled"]] == [(2, "done")], report
     assert report["settled"][0]["change"]["changed"] is True
     with sqlite3.connect(settings.database_path) as conn:
         revisions = conn.execute(
