@@ -12,6 +12,7 @@ Termination follows OMPL: every stage takes ``should_stop`` and raises
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from contextlib import suppress
 from dataclasses import dataclass, field, replace
@@ -454,9 +455,9 @@ def plan_path(
                 raise PointInNoGoError(name, *end.xy_m)
     straight_m = float(np.hypot(goal.xy_m[0] - start.xy_m[0], goal.xy_m[1] - start.xy_m[1]))
     descends = not avoid_observers and request.method in (Method.AUTO, Method.POTENTIAL)
-    # Only the descents need the goal distance (their attraction); the paper's potential
-    # may climb in rho_goal where the repulsion falls faster, so the march goes on past
-    # the start's distance by the straight length.
+    # Only the descents need the goal distance (their attraction), and only where the
+    # walk can go: past the start's distance by what the descent may climb in it, plus a
+    # margin for the gradient fits (_descent_climb_m).
     if descends:
         check_stop(should_stop, "goal distance field")
         progress("goal distance field", 0.0)
@@ -465,7 +466,9 @@ def plan_path(
             [goal.face],
             [goal.barycentric],
             until_reached=start.corners,
-            beyond_m=straight_m + 2.0 * lengths.transition_m + 20.0 * rho_e,
+            beyond_m=_descent_climb_m(model, request, lengths, start, straight_m)
+            + 2.0 * lengths.transition_m
+            + 20.0 * rho_e,
             should_stop=should_stop,
         )
         if descends
@@ -633,6 +636,33 @@ def plan_path(
         motion=motion,
         objective=request.objective,
     )
+
+
+def _descent_climb_m(
+    model: TerrainModel, request: PlanRequest, lengths: Lengths, start: _Endpoint, straight_m: float
+) -> float:
+    """How far past the start's goal distance the paper's descent can go, metres.
+
+    The walk descends ``U = U_att(rho_goal) + U_rep``, and ``U_rep >= 0``: wherever it
+    goes, ``U_att(rho_goal) <= U(start)``, so ``rho_goal`` exceeds the start's by at most
+    what ``U_att`` gains for ``U_rep(start)``: ``U_rep d / zeta`` on its cone, at most
+    ``d sqrt(2 U_rep / zeta)`` on its parabola (the start's face corners give the largest
+    ``U_rep``). A start clear of the lines has ``U_rep = 0``: the march stops at the
+    start's distance, where it went on by the straight length before (twice the radius).
+    Never more than that straight length.
+    """
+    params = request.params
+    obstacle = model.fields.obstacle_m(request.tactic)[start.corners]
+    u_rep = float(
+        np.max(
+            repulsive_potential(obstacle, lengths.keep_off_m, params.repulsion, clamp=params.clamp)
+        )
+    )
+    if not (params.zeta > 0 and math.isfinite(u_rep)):
+        return straight_m
+    d_m = lengths.transition_m
+    climb = max(u_rep * d_m / params.zeta, d_m * math.sqrt(2.0 * u_rep / params.zeta))
+    return min(straight_m, climb)
 
 
 def _endpoints(model: TerrainModel, request: PlanRequest) -> tuple[_Endpoint, _Endpoint]:

@@ -133,6 +133,41 @@ def test_global_method_goes_through_the_gap_too(gap):
     np.testing.assert_allclose(path.xyz_m[-1, :2], GAP_GOAL)
 
 
+@pytest.mark.parametrize(
+    ("start", "goal", "share"),
+    [((3300.0, 4100.0), (5900.0, 5200.0), 0.75), ((2000.0, 7000.0), (4500.0, 6000.0), 1.0)],
+    ids=["start clear of the lines", "start near a line"],
+)
+def test_the_goal_field_stops_where_the_descent_cannot_go(monkeypatch, start, goal, share):
+    """The goal distance is marched only as far past the start's as U_rep(start) lets the
+    descent climb: the paths are those of a field marched over the whole tile."""
+    from planner import pipeline
+
+    cell = 30.0
+    rows, cols = np.indices((301, 301))
+    x, y = cols * cell, (300 - rows) * cell
+    z = 300 + 30 * np.sin(x / 150.0) * np.cos(y / 180.0) + 20 * np.sin((x + y) / 120.0)
+    model = prepare_terrain(Terrain.from_grid(z, cell))
+    marched: list[int] = []
+    real = pipeline.GeodesicSolver.distance_to_points_m
+
+    def counted(self, *args, **kwargs):
+        field = real(self, *args, **kwargs)
+        marched.append(int(np.isfinite(field).sum()))
+        return field
+
+    monkeypatch.setattr(pipeline.GeodesicSolver, "distance_to_points_m", counted)
+    request = PlanRequest(start_xy_m=start, goal_xy_m=goal)
+    paths = [plan_path(model, request)]
+    monkeypatch.setattr(pipeline, "_descent_climb_m", lambda *args: 1e9)
+    paths.append(plan_path(model, request))
+    np.testing.assert_array_equal(paths[0].xyz_m, paths[1].xyz_m)
+    assert paths[0].descent_note == paths[1].descent_note
+    unbounded = marched[len(marched) // 2]
+    assert unbounded == model.mesh.n_vertices
+    assert marched[0] <= share * unbounded
+
+
 def test_descent_steps_are_small_and_smooth(gap):
     path = plan_gap(gap, zeta=0.8)
     steps = np.linalg.norm(np.diff(path.xyz_m, axis=0), axis=1)[:-1]  # the last hop joins the goal
