@@ -7,6 +7,7 @@ API's answers are the same document.
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -71,8 +72,40 @@ def plan_report(path: PlannedPath, model: TerrainModel, request: PlanRequest) ->
     return report
 
 
-def plan_geojson(
+def plan_geojson_text(
     path: PlannedPath, model: TerrainModel, request: PlanRequest, *, decimals: int = 7
+) -> str:
+    """Return :func:`plan_geojson` as compact strict JSON, the lines serialised once per tile.
+
+    The same bytes as ``json.dumps(plan_geojson(...), allow_nan=False,
+    separators=(",", ":"))``: the ridge/valley lines, most of the document and the same
+    for every plan on the tile (650 kB on the demo tile, 50 ms to build and serialise),
+    are kept as text on `model` and joined after the path, start and goal.
+    """
+    head = json.dumps(
+        plan_geojson(path, model, request, decimals=decimals, lines=False),
+        allow_nan=False,
+        separators=(",", ":"),
+    )
+    if decimals not in model._lines_json:
+        georef = model.mesh.georef
+        assert georef is not None  # plan_geojson refused a terrain without one
+        lines = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
+        for feature in lines["features"]:
+            feature["properties"]["role"] = "feature_line"
+        text = json.dumps(lines["features"], allow_nan=False, separators=(",", ":"))
+        model._lines_json[decimals] = text[1:-1]  # the members, without the brackets
+    members = model._lines_json[decimals]
+    return f"{head[:-2]},{members}]}}" if members else head
+
+
+def plan_geojson(
+    path: PlannedPath,
+    model: TerrainModel,
+    request: PlanRequest,
+    *,
+    decimals: int = 7,
+    lines: bool = True,
 ) -> dict[str, Any]:
     """Return the path, its start and goal, and the tile's ridge/valley lines as GeoJSON.
 
@@ -80,6 +113,8 @@ def plan_geojson(
     ``[lon_deg, lat_deg, elevation_m]`` (terrain elevation under the path, metres above
     ``properties.vertical_datum``) carrying the tactic, method, fallback reason and the
     report with its baselines. This is the document ``ridgevalley mission`` reads.
+    ``lines=False`` leaves the ridge/valley lines out (:func:`plan_geojson_text` adds
+    them as text it keeps).
 
     Raises
     ------
@@ -101,9 +136,12 @@ def plan_geojson(
         coords = finite_json(coords)
     # strict JSON already (its own check over whole arrays): walking its hundreds of
     # thousands of numbers here again took seconds on a full tile
-    lines = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
-    for feature in lines["features"]:
-        feature["properties"]["role"] = "feature_line"
+    line_features: list[dict[str, Any]] = []
+    if lines:
+        found = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
+        line_features = found["features"]
+        for feature in line_features:
+            feature["properties"]["role"] = "feature_line"
     summary = path.summary()
     features: list[dict[str, Any]] = [
         {
@@ -130,7 +168,7 @@ def plan_geojson(
         },
         _point("start", list(coords[0])),  # own lists: editing a point leaves the path
         _point("goal", list(coords[-1])),
-        *lines["features"],
+        *line_features,
     ]  # fmt: skip
     return {"type": "FeatureCollection", "features": features}
 

@@ -155,6 +155,9 @@ class TerrainModel:
     )
     _relief: dict[float, FloatArray] = field(default_factory=dict, init=False, repr=False)
     _pace: dict[GroundMotion, FloatArray] = field(default_factory=dict, init=False, repr=False)
+    _lines_json: dict[int, str] = field(default_factory=dict, init=False, repr=False)
+    """The tile's lines as plan GeoJSON Features, compact JSON by decimals
+    (:func:`planner.export.plan_geojson_text`)."""
 
     @cached_property
     def visibility(self) -> FloatArray:

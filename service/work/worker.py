@@ -33,7 +33,7 @@ from typing import Any
 
 from mavlink import MissionError
 from planner import InvalidInputError, PlannerError, PlanningTimeout
-from planner.export import plan_geojson, plan_report
+from planner.export import plan_geojson_text, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
@@ -392,7 +392,7 @@ def _plan(
     tracker("mission", "done" if products.missions else "failed")
     # The report the CLI writes as report.json (without its file names).
     summary = {**plan_report(path, model, request), **products.report()}
-    geojson = json.dumps(plan_geojson(path, model, request), allow_nan=False, separators=(",", ":"))
+    geojson = plan_geojson_text(path, model, request)
     result = PlanResult(
         plan_id=plan.id,
         summary=summary,
