@@ -301,15 +301,19 @@ def test_every_leg_clears_the_terrain(frame: Frame) -> None:
         assert np.all(flown >= hill(s_lon, lat[:1]) + 60.0 - 0.5)  # sampling at 5 m of a 150 m hill
 
 
+def wiggly_route() -> tuple[np.ndarray, np.ndarray]:
+    """A route of 1,500 points over the hill, wiggling so the leg checks have work."""
+    t = np.linspace(0.0, 1.0, 1500)
+    return 8.0 + 0.2 * t + 0.002 * np.sin(40 * t), 47.0 + 0.01 * np.sin(7 * t)
+
+
 def test_legs_remembered_give_the_missions_of_asking_again(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # The climb limit re-checks every leg after each insertion: the remembered legs
     # must give exactly the missions a callback asked afresh for every leg gives, while
     # the callback is asked for far fewer points.
-    t = np.linspace(0.0, 1.0, 1500)
-    lon = 8.0 + 0.2 * t + 0.002 * np.sin(40 * t)
-    lat = 47.0 + 0.01 * np.sin(7 * t)
+    lon, lat = wiggly_route()
     asked: list[int] = []
 
     def terrain(q_lon: np.ndarray, q_lat: np.ndarray) -> np.ndarray:
@@ -344,9 +348,7 @@ def test_foreseen_insertions_give_the_same_missions_in_far_fewer_calls(
 ) -> None:
     # The clearance loop inserts waypoints one at a time; asking the terrain for a level
     # of the insertions to come per call must change no mission, only the call count.
-    t = np.linspace(0.0, 1.0, 1500)
-    lon = 8.0 + 0.2 * t + 0.002 * np.sin(40 * t)
-    lat = 47.0 + 0.01 * np.sin(7 * t)
+    lon, lat = wiggly_route()
     calls: list[int] = []
 
     def terrain(q_lon: np.ndarray, q_lat: np.ndarray) -> np.ndarray:
@@ -379,9 +381,7 @@ def test_the_terrain_callback_answers_each_query_once_and_the_mission_is_unchang
     # A route that must be split and searched over tolerances builds many missions: the
     # callback sees each distinct query once, and the missions are those of a callback
     # that recomputes every time (the same answers, so the same missions).
-    t = np.linspace(0.0, 1.0, 1500)
-    lon = 8.0 + 0.2 * t + 0.002 * np.sin(40 * t)
-    lat = 47.0 + 0.01 * np.sin(7 * t)
+    lon, lat = wiggly_route()
     ground = hill(lon, lat)
     queries: list[bytes] = []
 
