@@ -1474,9 +1474,7 @@ def _keep_legs_clear(
             lo = int(inner[0])
             samples_m = path_m[inner]
             terrain_m = path_ground_m[inner]
-        flown_m = a.target_m + fraction * (b.target_m - a.target_m)
-        deficit_m = terrain_m + clearance_m - flown_m
-        worst = int(np.argmax(deficit_m))
+        deficit_m, worst = _leg_deficit(terrain_m, fraction, a.target_m, b.target_m, clearance_m)
         if deficit_m[worst] <= slack_m:
             k += 1
             continue
@@ -1517,6 +1515,18 @@ def _keep_legs_clear(
     return waypoints, added, raised
 
 
+def _leg_deficit(
+    terrain_m: FloatArray, fraction: FloatArray, a_m: float, b_m: float, clearance_m: float
+) -> tuple[FloatArray, int]:
+    """How far each sample of a leg flown from `a_m` to `b_m` is below the clearance, and the worst.
+
+    One computation for :func:`_keep_legs_clear` and :func:`_foresee_insertions`, so the
+    foresight takes the loop's very decisions.
+    """
+    deficit_m = terrain_m + clearance_m - (a_m + fraction * (b_m - a_m))
+    return deficit_m, int(np.argmax(deficit_m))
+
+
 def _foresee_insertions(
     waypoints: list[_Waypoint], clearance_m: float, slack_m: float, spacing_m: float,
     remembered: _RememberedTerrain, lon0: float, lat0: float, *, budget: int,
@@ -1537,8 +1547,7 @@ def _foresee_insertions(
         legs = remembered.legs([(a, b) for a, _, b, _ in level], spacing_m, lon0, lat0)
         below = []
         for (a, a_m, b, b_m), leg in zip(level, legs, strict=True):
-            deficit_m = leg.terrain_m + clearance_m - (a_m + leg.fraction * (b_m - a_m))
-            worst = int(np.argmax(deficit_m))
+            deficit_m, worst = _leg_deficit(leg.terrain_m, leg.fraction, a_m, b_m, clearance_m)
             interior = 0.0 < leg.fraction[worst] < 1.0
             long_enough = float(np.hypot(*(b - a))) > 2 * spacing_m
             if deficit_m[worst] <= slack_m or not (interior and long_enough):

@@ -88,12 +88,7 @@ def plan_geojson_text(
         separators=(",", ":"),
     )
     if decimals not in model._lines_json:
-        georef = model.mesh.georef
-        assert georef is not None  # plan_geojson refused a terrain without one
-        lines = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
-        for feature in lines["features"]:
-            feature["properties"]["role"] = "feature_line"
-        text = json.dumps(lines["features"], allow_nan=False, separators=(",", ":"))
+        text = json.dumps(_line_features(model, decimals), allow_nan=False, separators=(",", ":"))
         model._lines_json[decimals] = text[1:-1]  # the members, without the brackets
     members = model._lines_json[decimals]
     return f"{head[:-2]},{members}]}}" if members else head
@@ -136,12 +131,7 @@ def plan_geojson(
         coords = finite_json(coords)
     # strict JSON already (its own check over whole arrays): walking its hundreds of
     # thousands of numbers here again took seconds on a full tile
-    line_features: list[dict[str, Any]] = []
-    if lines:
-        found = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
-        line_features = found["features"]
-        for feature in line_features:
-            feature["properties"]["role"] = "feature_line"
+    line_features = _line_features(model, decimals) if lines else []
     summary = path.summary()
     features: list[dict[str, Any]] = [
         {
@@ -171,6 +161,17 @@ def plan_geojson(
         *line_features,
     ]  # fmt: skip
     return {"type": "FeatureCollection", "features": features}
+
+
+def _line_features(model: TerrainModel, decimals: int) -> list[dict[str, Any]]:
+    """Return the tile's ridge/valley lines as the plan document's Features (role feature_line)."""
+    georef = model.mesh.georef
+    if georef is None:
+        raise ValueError("GeoJSON needs a georeferenced terrain")
+    found = features_geojson(model.features, georef.frame.to_lonlat, decimals=decimals)
+    for feature in found["features"]:
+        feature["properties"]["role"] = "feature_line"
+    return list(found["features"])
 
 
 def _point(role: str, coordinate: list[float]) -> dict[str, Any]:

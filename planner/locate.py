@@ -124,7 +124,10 @@ class SurfaceLocator:
 
     def interpolate(self, values: FloatArray, xy_m: FloatArray) -> FloatArray:
         """Return `values` (V,) interpolated at plan points `xy_m` (N, 2); NaN off the mesh."""
-        faces, bary = self.locate(xy_m)
+        return self.interpolate_at(values, *self.locate(xy_m))
+
+    def interpolate_at(self, values: FloatArray, faces: IndexArray, bary: FloatArray) -> FloatArray:
+        """Return `values` (V,) at points already located (:meth:`locate`'s output); NaN off."""
         out = np.full(len(faces), np.nan)
         on = faces >= 0
         out[on] = np.einsum("ij,ij->i", bary[on], values[self.mesh.faces[faces[on]]])

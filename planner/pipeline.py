@@ -330,17 +330,13 @@ def _drape_lines(
         return [], []
     locator = locator or SurfaceLocator(mesh)
     points, sizes = densify_all(lines, 0.5 * mesh.mean_edge_length_m)
-    faces, bary = locator.locate(points[:, :2])
-    on = faces >= 0
-    corners = mesh.faces[faces[on]]
-    points[:, 2] = np.nan  # a point over a hole of the mesh is dropped
-    points[on, 2] = np.einsum("ij,ij->i", bary[on], mesh.vertices[:, 2][corners])
-    values = np.full(len(points), np.nan)
-    values[on] = np.einsum("ij,ij->i", bary[on], along[corners])
+    located = locator.locate(points[:, :2])
+    points[:, 2] = locator.interpolate_at(mesh.vertices[:, 2], *located)  # NaN over a hole
+    values = locator.interpolate_at(along, *located)
     out, out_along = [], []
     cuts = np.cumsum(sizes)[:-1]
     for piece, value in zip(np.split(points, cuts), np.split(values, cuts), strict=True):
-        keep = np.isfinite(piece[:, 2])
+        keep = np.isfinite(piece[:, 2])  # a point over a hole of the mesh is dropped
         if keep.sum() >= 1:
             out.append(piece[keep])
             out_along.append(value[keep])

@@ -134,11 +134,11 @@ def test_global_method_goes_through_the_gap_too(gap):
 
 
 @pytest.mark.parametrize(
-    ("start", "goal", "share"),
-    [((3300.0, 4100.0), (5900.0, 5200.0), 0.75), ((2000.0, 7000.0), (4500.0, 6000.0), 1.0)],
+    ("start", "goal", "near_line"),
+    [((3300.0, 4100.0), (5900.0, 5200.0), False), ((2000.0, 7000.0), (4500.0, 6000.0), True)],
     ids=["start clear of the lines", "start near a line"],
 )
-def test_the_goal_field_stops_where_the_descent_cannot_go(monkeypatch, start, goal, share):
+def test_the_goal_field_stops_where_the_descent_cannot_go(monkeypatch, start, goal, near_line):
     """The goal distance is marched only as far past the start's as U_rep(start) lets the
     descent climb: the paths are those of a field marched over the whole tile."""
     from planner import pipeline
@@ -158,6 +158,11 @@ def test_the_goal_field_stops_where_the_descent_cannot_go(monkeypatch, start, go
 
     monkeypatch.setattr(pipeline.GeodesicSolver, "distance_to_points_m", counted)
     request = PlanRequest(start_xy_m=start, goal_xy_m=goal)
+    start_end, _ = pipeline._endpoints(model, request)
+    lengths = model.lengths(request.params)
+    climb = pipeline._descent_climb_m(
+        model, request, lengths, start_end, float(np.hypot(*np.subtract(goal, start)))
+    )
     paths = [plan_path(model, request)]
     monkeypatch.setattr(pipeline, "_descent_climb_m", lambda *args: 1e9)
     paths.append(plan_path(model, request))
@@ -165,7 +170,11 @@ def test_the_goal_field_stops_where_the_descent_cannot_go(monkeypatch, start, go
     assert paths[0].descent_note == paths[1].descent_note
     unbounded = marched[len(marched) // 2]
     assert unbounded == model.mesh.n_vertices
-    assert marched[0] <= share * unbounded
+    if near_line:  # the repulsion at the start lets the walk climb: the march goes on
+        assert climb > 0.0
+    else:  # no repulsion at the start: the march stops at the start's distance
+        assert climb == 0.0
+        assert marched[0] <= 0.75 * unbounded
 
 
 def test_descent_steps_are_small_and_smooth(gap):
