@@ -264,6 +264,23 @@ class TerrainModel:
         """Every length of a plan with `params` on this tile, metres."""
         return params.lengths(self.features.scale_m)
 
+    def warm(self, method: Method = Method.AUTO) -> None:
+        """Build now what the first plan of `method` on this tile would build on first use.
+
+        The point location, the face slopes, the longest edges, the chord graph and its
+        matrix, the sight grid and the visibility index; the geodesic solver too unless
+        `method` is ``global`` (only the descent marches fields per plan). Afterwards a
+        plan pays for its endpoints only. The service warms an idle worker this way once
+        another has planned on the tile (0.7 s of a first plan on the 1201 x 801 demo).
+        """
+        # each cached property builds and keeps its product on first use
+        products: list[object] = [
+            self.locator, self.face_slope_deg, self.longest_edge_m, self.graph,
+            self.graph_matrix, self.sight_grid, self.visibility, self.slope_window_m,
+        ]  # fmt: skip
+        if method != Method.GLOBAL:
+            products.append(self.solver)
+
 
 def obstacle_fields(
     mesh: Mesh,

@@ -170,6 +170,10 @@ class Settings(BaseSettings):
     worker_models: int = Field(
         default=2, ge=0, le=16, description="prepared tiles each worker keeps in memory"
     )
+    warm_workers: bool = Field(
+        default=True,
+        description="once a plan on a tile is done, load its model into the idle workers",
+    )
     busy_timeout_s: float = Field(default=30.0, gt=0, description="SQLite busy timeout")
     poll_interval_s: float = Field(default=0.5, gt=0, description="job queue poll interval")
 

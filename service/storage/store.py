@@ -26,7 +26,7 @@ import re
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
@@ -793,6 +793,16 @@ class Store:
             size_bytes=row["size_bytes"],
             payload=bytes(row["payload"]),
         )
+
+    def cache_has(self, keys: Sequence[str]) -> bool:
+        """Say whether every one of `keys` has a cache entry (its payload is not read)."""
+        marks = ",".join("?" * len(keys))
+        (found,) = (
+            self.read()
+            .execute(f"SELECT COUNT(*) FROM stage_cache WHERE key IN ({marks})", tuple(keys))
+            .fetchone()
+        )
+        return int(found) == len(set(keys))
 
     def cache_put(self, row: CacheRow) -> None:
         """Insert or replace a cache entry."""

@@ -32,6 +32,7 @@ import multiprocessing
 import os
 import secrets
 import signal
+from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -46,11 +47,13 @@ from service.work.worker import (
     RESIDENT_WATCH,
     FeatureSpec,
     JobSpec,
+    WarmSpec,
     WorkerLimits,
     _worker_init,
     resident_bytes,
     run_features,
     run_plan,
+    run_warm,
 )
 
 log = logging.getLogger(__name__)
@@ -83,6 +86,16 @@ class Slot:
         self.cancelled = False  # its plan was cancelled, maybe before its worker existed
         self.closed = False
         self.over_memory: int | None = None  # resident bytes it was killed at, if it was
+        # tiles whose model its worker holds, least recently used first (as the worker's
+        # own memory of ``worker_models`` models, which it mirrors by tile)
+        self.tiles: OrderedDict[str, None] = OrderedDict()
+
+    def holds(self, tile_id: str, keep: int) -> None:
+        """Note that the worker now holds `tile_id`'s model (keeping `keep` at most)."""
+        self.tiles[tile_id] = None
+        self.tiles.move_to_end(tile_id)
+        while len(self.tiles) > keep:
+            self.tiles.popitem(last=False)
 
     @staticmethod
     def _new() -> ProcessPoolExecutor:
@@ -108,6 +121,7 @@ class Slot:
     def reset(self) -> None:
         """Replace a broken executor by a fresh one (not once the slot is shut down)."""
         self.executor.shutdown(wait=False, cancel_futures=True)
+        self.tiles.clear()  # a fresh worker holds nothing
         if not self.closed:
             self.executor = self._new()
 
@@ -318,7 +332,59 @@ class JobRunner:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._wake.wait(), self.settings.poll_interval_s)
                 continue
-            self._spawn(self._run(slot, plan, lease))
+            self._spawn(self._run(self._prefer(slot, plan.tile_id), plan, lease))
+
+    def _prefer(self, slot: Slot, tile_id: str) -> Slot:
+        """Return a free slot whose worker holds `tile_id`'s model, else `slot` (taken, free).
+
+        A plan on a tile some idle worker holds runs there from memory (0.35 s on the demo
+        tile) rather than in a worker that would load it from the stage cache first (1.35
+        s). The other free slots stay free.
+        """
+        if tile_id in slot.tiles:
+            return slot
+        others = [self._free.get_nowait() for _ in range(self._free.qsize())]
+        chosen = next((other for other in others if tile_id in other.tiles), slot)
+        for other in [slot, *others]:
+            if other is not chosen:
+                self._free.put_nowait(other)
+        return chosen
+
+    def _warm_idle(self, plan: PlanRecord) -> None:
+        """Load `plan`'s model into every idle worker that does not hold its tile yet.
+
+        Run after a plan is done, so its stages are in the cache. The next plans on the
+        tile then find a worker ready on whichever slot is free. A plan queued meanwhile
+        for another tile waits for at most one warm-up (the time to load a model); none
+        waits while plans are queued, since a queued plan takes a free slot first.
+        """
+        s = self.settings
+        if not s.warm_workers or s.worker_models <= 0:
+            return
+        idle = [self._free.get_nowait() for _ in range(self._free.qsize())]
+        for slot in idle:
+            if plan.tile_id in slot.tiles or slot.closed:
+                self._free.put_nowait(slot)
+            else:
+                self._spawn(self._warm(slot, plan))
+
+    async def _warm(self, slot: Slot, plan: PlanRecord) -> None:
+        """Run :func:`run_warm` for `plan` on `slot` (taken from the free slots), then free it."""
+        spec = WarmSpec(plan_id=plan.id, **WorkerLimits.of(self.settings))
+        killed = False
+        try:
+            future = await asyncio.to_thread(_submit, slot, run_warm, spec)
+            if await asyncio.wait_for(asyncio.wrap_future(future), self.settings.plan_timeout_s):
+                slot.holds(plan.tile_id, self.settings.worker_models)
+        except TimeoutError:
+            slot.kill()
+            killed = True
+        except Exception as exc:  # a warm-up only saves the next plan time
+            log.info("warming a worker for tile %s failed: %s", plan.tile_id, exc)
+        finally:
+            if killed or _broken(slot):
+                slot.reset()
+            self._free.put_nowait(slot)
 
     async def _dispatch_dask(self) -> None:
         """Claim plans while the cluster has free threads (or a local slot, as fallback)."""
@@ -471,7 +537,7 @@ class JobRunner:
         s = self.settings
         slot.plan_id = plan.id
         self._running[plan.id] = lease
-        killed = False
+        killed = warm = False
         watch: asyncio.Task[None] | None = None
         try:
             future: Future[str] = await asyncio.to_thread(
@@ -486,6 +552,9 @@ class JobRunner:
                     asyncio.wrap_future(future), s.plan_timeout_s + s.hard_kill_grace_s
                 )
                 log.info("plan %s: %s", plan.id, status)
+                if status == "done":
+                    slot.holds(plan.tile_id, s.worker_models)
+                    warm = True
             except TimeoutError:
                 # The worker ignored its deadline (stuck in one long call): fail, then kill.
                 await self._db(self._overran, plan.id, lease)
@@ -515,6 +584,8 @@ class JobRunner:
             if killed or _broken(slot):
                 slot.reset()
             self._free.put_nowait(slot)
+            if warm:
+                self._warm_idle(plan)
 
 
 class RunnerClosedError(Exception):

@@ -37,7 +37,7 @@ from planner.export import plan_geojson_text, plan_report
 from planner.exposure import sight_options
 from planner.features import features_geojson
 from planner.pipeline import TerrainModel, plan_path
-from planner.pipeline_types import PlanRequest
+from planner.pipeline_types import Method, PlanRequest
 from planner.tactics import tactic_spec
 from service import schemas
 from service.config import Settings
@@ -91,6 +91,13 @@ class JobSpec(WorkerLimits):
 
     plan_id: str
     lease: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class WarmSpec(WorkerLimits):
+    """Load the model plan `plan_id` ran on into an idle worker (:func:`run_warm`)."""
+
+    plan_id: str
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -285,6 +292,56 @@ def run_plan(job: JobSpec) -> str:
             job, memory_limit_bytes=job.memory_limit_bytes * ADDRESS_SPACE_FACTOR
         )
     return attempt(_store(job.database_path, job.busy_timeout_s), job, limit_memory=True)
+
+
+def _quiet(stage: str, state: str, fraction: float) -> None:
+    """Report no progress (a warm-up belongs to no plan)."""
+
+
+def run_warm(spec: WarmSpec) -> bool:
+    """Load the tile model of plan ``spec.plan_id`` into this worker, ready to plan on.
+
+    The runner sends this to an idle worker once another has planned on the tile, so the
+    next plan there starts from memory rather than the stage cache, and finds the per-tile
+    structures of :meth:`~planner.pipeline.TerrainModel.warm` built (on the demo tile a
+    first plan in a fresh worker took 1.35 s, against 0.35 s from memory). Only cached
+    stages are read: a model that would need computing is left alone (False). Returns
+    True when the model is in this worker's memory. Never raises: a warm-up that fails
+    (memory, time, a deleted tile) costs the next plan its load, nothing else.
+    """
+    if spec.worker_models <= 0:
+        return False
+    deadline = time.monotonic() + spec.timeout_s
+    limit = spec.memory_limit_bytes * (ADDRESS_SPACE_FACTOR if RESIDENT_WATCH else 1)
+    try:
+        store = _store(spec.database_path, spec.busy_timeout_s)
+        plan = store.get_plan(spec.plan_id)
+        tile = None if plan is None else store.get_tile(plan.tile_id)
+        if plan is None or tile is None:
+            return False
+        create = schemas.PlanCreate.model_validate(plan.request["create"])
+        keys = StageKeys.of(
+            tile.id, schemas.mesh_params(create.mesh, tile), schemas.feature_params(create.features)
+        )
+        stages = [keys.mesh, keys.features, keys.fields, keys.sight, keys.visibility]
+        if not store.cache_has(stages):
+            return False
+        with memory_limit(limit):
+            model = _model(
+                store, tile, create, max_cells=spec.max_dem_cells, keep=spec.worker_models,
+                progress=_quiet,
+                should_stop=lambda: time.monotonic() > deadline,
+            )  # fmt: skip
+            model.warm(Method(create.method))
+        return True
+    except MemoryError:
+        with _MODELS_LOCK:
+            _MODELS.clear()
+        gc.collect()
+        return False
+    except Exception:  # a failed warm-up must never take the worker down
+        log.warning("warming the model of plan %s failed", spec.plan_id, exc_info=True)
+        return False
 
 
 def attempt(store: PlanStore, job: JobSpec, *, limit_memory: bool) -> str:

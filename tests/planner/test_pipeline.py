@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from functools import cached_property
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from planner.errors import (
     PointOffTerrainError,
 )
 from planner.params import ExposureParams, MeshParams, SearchParams
-from planner.pipeline import plan_path, prepare_terrain
+from planner.pipeline import TerrainModel, plan_path, prepare_terrain
 from planner.pipeline_types import Method, PlanRequest
 from planner.tactics import Tactic
 from planner.types import Terrain
@@ -578,3 +579,18 @@ def test_no_path_says_what_slope_limit_would_connect_and_that_limit_does():
 
     again = pickle.loads(pickle.dumps(info.value))
     assert again.connecting_slope_deg == limit and str(again) == str(info.value)
+
+
+@pytest.mark.parametrize("method", [Method.GLOBAL, Method.AUTO])
+def test_a_warmed_model_builds_nothing_more_for_a_plan(method):
+    """What :meth:`TerrainModel.warm` builds is all a plan of that method builds per tile."""
+    model = gap_model()
+    per_tile = {
+        name for name, value in vars(TerrainModel).items() if isinstance(value, cached_property)
+    }
+    model.warm(method)
+    warmed = per_tile & set(vars(model))
+    assert {"graph", "graph_matrix", "locator", "sight_grid"} <= warmed
+    assert ("solver" in warmed) == (method is not Method.GLOBAL)  # a global plan marches nothing
+    plan_path(model, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=method))
+    assert per_tile & set(vars(model)) == warmed

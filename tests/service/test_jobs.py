@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import resource
+import sqlite3
 import subprocess
 import sys
 import time
@@ -16,7 +18,7 @@ import pytest
 from service.storage.store import Store
 from service.work.runner import JobRunner, ServiceBusyError
 from service.work.worker import ProgressTracker, RemotePlannerError, memory_limit, process_alive
-from tests.service.conftest import make_settings
+from tests.service.conftest import local_lonlat, make_settings, upload, wait_for
 
 
 def test_memory_limit_applies_to_the_block_only() -> None:
@@ -137,3 +139,74 @@ def test_a_request_waiting_for_a_busy_worker_waits_a_bounded_time(tmp_path: Path
     assert isinstance(waiting, ServiceBusyError) and waiting.code == "busy"
     assert waited < 1.0
     assert after == 3
+
+
+def _cache_reads(db: Path) -> dict[str, float]:
+    """Each stage-cache entry's last use (a worker loading a model reads it)."""
+    with contextlib.closing(sqlite3.connect(db)) as conn:
+        return dict(conn.execute("SELECT key, last_used_at FROM stage_cache").fetchall())
+
+
+def _record_worker_pids(db: Path) -> None:
+    """Keep each plan's worker pid (the plan row forgets it when the plan ends)."""
+    with contextlib.closing(sqlite3.connect(db)) as conn, conn:
+        conn.executescript(
+            "CREATE TABLE ran_on (plan_id TEXT, pid INTEGER);"
+            " CREATE TRIGGER keep_pid AFTER UPDATE OF worker_pid ON plans"
+            " WHEN NEW.worker_pid IS NOT NULL"
+            " BEGIN INSERT INTO ran_on VALUES (NEW.id, NEW.worker_pid); END;"
+        )
+
+
+def _worker_pid(db: Path, plan_id: str) -> int:
+    with contextlib.closing(sqlite3.connect(db)) as conn:
+        (pid,) = conn.execute("SELECT pid FROM ran_on WHERE plan_id = ?", (plan_id,)).fetchone()
+    return int(pid)
+
+
+def _post(client: Any, tile: dict[str, Any], fx: float) -> str:
+    body = {
+        "tile_id": tile["id"], "method": "global", "profile": "ardupilot-copter",
+        "start": local_lonlat(tile, fx, 0.3), "goal": local_lonlat(tile, 1.0 - fx, 0.7),
+    }  # fmt: skip
+    response = client.post("/v1/plans", json=body)
+    assert response.status_code == 202, response.text
+    return str(response.json()["id"])
+
+
+def _idle(client: Any, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while client.get("/v1/health").json()["busy_workers"]:
+        assert time.monotonic() < deadline, "the workers stayed busy"
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_plans_on_a_tile_run_on_workers_that_hold_its_model(
+    tmp_path: Path, client_for: Any, crest_tif: bytes, warm: bool
+) -> None:
+    """After the first plan on a tile, no plan there loads the model from the cache again.
+
+    With ``warm_workers`` the idle worker loads it at once, so two plans at a time both
+    plan from memory. Without, the next plan goes to the worker that holds the model,
+    though the other one is free as well.
+    """
+    settings = make_settings(tmp_path, workers=2, warm_workers=warm)
+    db = settings.database_path
+    client = client_for(settings)
+    _record_worker_pids(db)
+    tile = upload(client, crest_tif, name="crest.tif")
+    first = _post(client, tile, 0.1)
+    assert wait_for(client, f"/v1/plans/{first}")["status"] == "done"
+    _idle(client)  # a warm-up, if any, is over
+    before = _cache_reads(db)
+    if warm:
+        ids = [_post(client, tile, 0.15), _post(client, tile, 0.2)]  # both workers at once
+        assert all(wait_for(client, f"/v1/plans/{i}")["status"] == "done" for i in ids)
+        assert len({_worker_pid(db, i) for i in ids}) == 2
+    else:
+        for fx in (0.15, 0.2, 0.25):  # one at a time, both workers free each time
+            plan_id = _post(client, tile, fx)
+            assert wait_for(client, f"/v1/plans/{plan_id}")["status"] == "done"
+            assert _worker_pid(db, plan_id) == _worker_pid(db, first)
+    assert _cache_reads(db) == before, "a worker loaded the model from the stage cache again"
