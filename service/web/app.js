@@ -899,16 +899,16 @@
     };
   }
 
-  // Poll a plan until it ends, showing its progress, then its result or its error.
+  // Follow a plan until it ends, showing its progress, then its result or its error.
   async function follow(plan) {
     let current = plan;
     const tile = state.loadToken;
     while (current.status === "queued" || current.status === "running") {
       if (tile !== state.loadToken) return;  // another tile was chosen meanwhile
       showProgress(current);
-      await new Promise((r) => setTimeout(r, 500));
+      // answered at the plan's end, or after half a second with its progress
+      current = await (await api(`/v1/plans/${current.id}?wait_s=0.5`)).json();
       if (tile !== state.loadToken) return;
-      current = await (await api(`/v1/plans/${current.id}`)).json();
     }
     if (tile !== state.loadToken) return;
     showProgress(current);

@@ -32,6 +32,7 @@ import multiprocessing
 import os
 import secrets
 import signal
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
@@ -150,6 +151,8 @@ class JobRunner:
         self._tasks: set[asyncio.Task[None]] = set()
         self._dispatcher: asyncio.Task[None] | None = None
         self._running: dict[str, str] = {}  # plan id -> lease
+        # plan id -> the event its waiters (GET with wait_s) wait on, while any waits
+        self._ends: weakref.WeakValueDictionary[str, asyncio.Event] = weakref.WeakValueDictionary()
         self._loop: asyncio.AbstractEventLoop | None = None
         # Decoding has its own worker, so an upload never waits behind a plan and a plan
         # never behind an upload; the event loop only waits for it.
@@ -214,6 +217,24 @@ class JobRunner:
         """Wake the dispatcher: a plan was queued (callable from any thread)."""
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._wake.set)
+
+    def end_of(self, plan_id: str) -> asyncio.Event:
+        """Return an event set when an attempt of `plan_id` in this process ends (loop only).
+
+        Take it before reading the plan's status, so an attempt that ends in between
+        still sets it. Attempts that another process runs (a second service on the
+        database) set nothing: a waiter reads the status again now and then.
+        """
+        event = self._ends.get(plan_id)
+        if event is None:
+            event = self._ends[plan_id] = asyncio.Event()
+        return event
+
+    def _ended(self, plan_id: str) -> None:
+        """Wake whoever waits for `plan_id` (its status is final, or queued again)."""
+        event = self._ends.pop(plan_id, None)
+        if event is not None:
+            event.set()
 
     @property
     def workers(self) -> int:
@@ -464,6 +485,7 @@ class JobRunner:
         finally:
             self._running.pop(plan.id, None)
             self._remote.pop(plan.id, None)
+            self._ended(plan.id)
             self._wake.set()  # a thread of the cluster is free again
             await dask.forget(lease)
 
@@ -522,6 +544,8 @@ class JobRunner:
         nothing it did is stored. An attempt on the Dask cluster is asked to stop (callable
         from any thread).
         """
+        if self._loop is not None:  # a queued plan ends here: its waiters answer at once
+            self._loop.call_soon_threadsafe(self._ended, plan_id)
         lease = self._remote.get(plan_id)
         if lease is not None and self._dask is not None and self._loop is not None:
             asyncio.run_coroutine_threadsafe(self._dask.stop(lease), self._loop)
@@ -584,6 +608,7 @@ class JobRunner:
             if killed or _broken(slot):
                 slot.reset()
             self._free.put_nowait(slot)
+            self._ended(plan.id)
             if warm:
                 self._warm_idle(plan)
 

@@ -3,7 +3,9 @@
 1. cold vs cached: the first plan on a fresh tile (mesh, lines, distance fields, path)
    against a second plan on the same tile with new endpoints (path only);
 2. 20 concurrent plans (distinct endpoints) on the cached tile: latency of each from its
-   POST to ``done``, median and p95, and the throughput.
+   POST to ``done``, median and p95, and the throughput. Clients wait with one
+   ``GET /v1/plans/{id}?wait_s=30`` each; ``RIDGEVALLEY_BENCH_POLL_S=0.1`` makes them poll
+   every 0.1 s instead (the figures recorded before ``wait_s`` existed).
 
 Run with ``make bench`` (or ``pytest tests/benchmarks/bench_service.py -m bench -s``).
 All traffic is loopback; the request count is fixed (22 plans).
@@ -11,6 +13,7 @@ All traffic is loopback; the request count is fixed (22 plans).
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -26,6 +29,8 @@ from tests.service.test_cli_serve import Server
 pytestmark = [pytest.mark.bench, pytest.mark.timeout(600)]
 
 CONCURRENT = 20
+POLL_S = float(os.environ.get("RIDGEVALLEY_BENCH_POLL_S", "0"))
+"""0: clients wait for each plan with ``GET ...?wait_s=30``; else they poll this often."""
 
 
 def _plan(client: httpx.Client, body: dict[str, object]) -> tuple[float, dict[str, object]]:
@@ -34,10 +39,12 @@ def _plan(client: httpx.Client, body: dict[str, object]) -> tuple[float, dict[st
     assert response.status_code == 202, response.text
     location = response.headers["location"]
     while True:
-        plan = client.get(location).json()
+        if POLL_S:
+            time.sleep(POLL_S)
+        # one request answered at the plan's end (wait_s), or a poll every POLL_S
+        plan = client.get(location, params={"wait_s": 0 if POLL_S else 30}).json()
         if plan["status"] in ("done", "failed"):
             return time.perf_counter() - start, plan
-        time.sleep(0.1)  # a client's poll; faster polling by 20 clients would steal the CPU
 
 
 def _p95(values: list[float]) -> float:
@@ -81,7 +88,8 @@ def test_cold_cached_and_concurrent_plans(tmp_path: Path) -> None:
         server.stop()
 
     print(f"\nridgevalley service on {DemoDEM.name} ({tile['size']['rows']} x "
-          f"{tile['size']['cols']} cells), 2 workers, 2 cores")  # fmt: skip
+          f"{tile['size']['cols']} cells), 2 workers, 2 cores; clients "
+          f"{f'poll every {POLL_S:g} s' if POLL_S else 'wait (wait_s)'}")  # fmt: skip
     print(f"  cold plan (first on the tile):   {cold_s:6.2f} s   stages: {stage_s}")
     print(
         f"  cached plan (new endpoints):     {cached_s:6.2f} s   ({cold_s / cached_s:.1f}x faster)"

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query, Response
+from fastapi.concurrency import run_in_threadpool
 
 from planner import LocalFrame
 from planner.errors import InvalidInputError
@@ -137,13 +140,47 @@ def list_plans(
     return PlanList(items=[plan_public(p, None) for p in plans], total=total)
 
 
+WAIT_RECHECK_S = 1.0
+"""How often a waiting GET reads the plan again: a plan run by another process on the
+same database (a second service) wakes no waiter here."""
+
+
 @router.get("/{plan_id}", responses=problem_responses(404))
-def show(plan_id: str, store: StoreDep) -> PlanPublic:
-    """Show a plan: status, progress by stage, and the path, report and mission when done."""
-    plan = store.get_plan(plan_id)
-    if plan is None:
-        raise NotFoundError("plan", plan_id)
-    return plan_public(plan, store.get_result(plan_id) if plan.status == "done" else None)
+async def show(
+    plan_id: str,
+    store: StoreDep,
+    jobs: JobsDep,
+    wait_s: Annotated[
+        float,
+        Query(
+            ge=0,
+            le=60,
+            description="wait up to this long for a queued or running plan to end (done or "
+            "failed) before answering, instead of polling; 0: answer at once",
+        ),
+    ] = 0.0,
+) -> PlanPublic:
+    """Show a plan: status, progress by stage, and the path, report and mission when done.
+
+    With ``wait_s`` the answer comes as soon as the plan is done or failed, or after
+    ``wait_s`` with its status then (still ``queued`` or ``running``): one request instead
+    of a poll every fraction of a second, answered the moment the worker finishes.
+    """
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + wait_s
+    while True:
+        ended = jobs.end_of(plan_id)  # before the read: an end in between still wakes us
+        plan = await run_in_threadpool(store.get_plan, plan_id)
+        if plan is None:
+            raise NotFoundError("plan", plan_id)
+        left = deadline - loop.time()
+        if plan.status in ("done", "failed") or left <= 0:
+            break
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(ended.wait(), min(left, WAIT_RECHECK_S))
+    if plan.status != "done":
+        return plan_public(plan, None)
+    return await run_in_threadpool(lambda: plan_public(plan, store.get_result(plan_id)))
 
 
 @router.get(

@@ -6,11 +6,14 @@ import json
 import math
 import re
 import sqlite3
+import time
+from datetime import UTC, datetime
 from typing import Any
 
 import pytest
 from starlette.testclient import TestClient
 
+from service.api.routes import plans as plan_routes
 from service.main import create_app
 from service.schemas import path_feature
 from service.work.worker import RESIDENT_WATCH
@@ -331,3 +334,25 @@ def test_objective_time_for_a_rover(shared_client: TestClient, demo_tile) -> Non
     assert report["travel_time_s"] is None and report["energy_wh"] is None
     bad = client.post("/v1/plans", json=plan_body(demo_tile, motion={"efficiency": 0}))
     assert bad.status_code == 422 and "efficiency" in bad.text
+
+
+def test_a_get_with_wait_answers_when_the_plan_ends(
+    client: TestClient, crest_tif, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``wait_s``: one GET that answers at the plan's end, instead of a poll loop."""
+    monkeypatch.setattr(plan_routes, "WAIT_RECHECK_S", 30.0)  # only the worker's end wakes it
+    tile = upload(client, crest_tif, name="crest.tif")
+    location = client.post("/v1/plans", json=plan_body(tile)).headers["location"]
+    started = time.monotonic()
+    short = client.get(location, params={"wait_s": 0.05})  # the cold plan takes longer
+    assert short.status_code == 200 and short.json()["status"] in ("queued", "running")
+    assert time.monotonic() - started >= 0.05
+    plan = client.get(location, params={"wait_s": 60}).json()
+    answered = datetime.now(UTC)
+    assert plan["status"] == "done", plan["error"]
+    finished = datetime.fromisoformat(plan["finished_at"])
+    assert (answered - finished).total_seconds() < 0.5
+    assert client.get(location, params={"wait_s": 60}).json() == plan  # done: at once
+    assert client.get("/v1/plans/nope", params={"wait_s": 5}).status_code == 404
+    refused = client.get(location, params={"wait_s": 61})
+    assert refused.status_code == 422 and "wait_s" in refused.text
