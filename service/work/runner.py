@@ -151,6 +151,7 @@ class JobRunner:
         self._tasks: set[asyncio.Task[None]] = set()
         self._dispatcher: asyncio.Task[None] | None = None
         self._running: dict[str, str] = {}  # plan id -> lease
+        self._closing = False
         # plan id -> the event its waiters (GET with wait_s) wait on, while any waits
         self._ends: weakref.WeakValueDictionary[str, asyncio.Event] = weakref.WeakValueDictionary()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -191,6 +192,7 @@ class JobRunner:
         return self
 
     async def __aexit__(self, *exc_info: object) -> None:
+        self._closing = True  # no warm-ups from here on
         if self._dispatcher is not None:
             self._dispatcher.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -380,7 +382,7 @@ class JobRunner:
         waits while plans are queued, since a queued plan takes a free slot first.
         """
         s = self.settings
-        if not s.warm_workers or s.worker_models <= 0:
+        if self._closing or not s.warm_workers or s.worker_models <= 0:
             return
         idle = [self._free.get_nowait() for _ in range(self._free.qsize())]
         for slot in idle:
