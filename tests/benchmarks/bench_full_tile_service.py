@@ -2,7 +2,8 @@
 
 Uploads ``N00E010.hgt`` (from ``../shared/data/dem``) to an app on TestClient and plans
 covert on it twice: on the default TIN, then on the full grid (``mesh.simplify_m: 0``,
-1.44 M vertices). Prints each plan's status, wall time from POST to its end and its stage
+1.44 M vertices); between them, two warm plans on the TIN with new endpoints (``auto``
+and ``global``). Prints each plan's status, wall time from POST to its end and its stage
 times, and for a plan stopped by the resident-memory limit, the error the user reads.
 Default settings except ``plan_timeout_s`` (600 s, so that the time limit does not end
 the measurement first).
@@ -52,4 +53,18 @@ def test_full_srtm_tile_on_the_default_tin_and_the_full_grid(tmp_path: Path) -> 
             print(f"  {name:12s} {plan['status']:6s} {wall_s:6.1f} s  ({stages})")
             if plan["status"] != "done":
                 print(f"    {plan['error']['code']}: {plan['error']['detail']}")
+            if i == 0:  # warm: new endpoints on the cached TIN, the worker holding it
+                for method, fx in (("auto", 0.25), ("global", 0.3)):
+                    warm = {**body, "method": method, "start": local_lonlat(tile, fx, 0.35)}
+                    started = time.perf_counter()
+                    location = client.post("/v1/plans", json=warm).headers["location"]
+                    again = client.get(location, params={"wait_s": 60}).json()
+                    took_s = time.perf_counter() - started
+                    status = again["status"]
+                    print(f"  warm {method:7s} {status:6s} {took_s:6.2f} s  ({_stages(again)})")
         assert plan["status"] in ("done", "failed")
+
+
+def _stages(plan: dict[str, object]) -> str:
+    stages = plan["progress"]["stages"]  # type: ignore[index]
+    return ", ".join(f"{s['name']} {s['seconds']:.2f} s" for s in stages if s["seconds"])
