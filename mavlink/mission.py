@@ -73,7 +73,8 @@ class _RememberedTerrain:
     def __init__(self, terrain_height_m: TerrainHeightFn) -> None:
         self._ask = terrain_height_m
         self._known: dict[bytes, FloatArray] = {}
-        self._legs: dict[tuple[bytes, float, float, float], _LegSamples] = {}
+        # per (spacing, lon0, lat0): the leg's two ends' bytes -> its samples
+        self._legs: dict[tuple[float, float, float], dict[bytes, _LegSamples]] = {}
 
     def __call__(self, lon_deg: FloatArray, lat_deg: FloatArray) -> FloatArray:
         lon = np.ascontiguousarray(lon_deg, dtype=np.float64)
@@ -94,8 +95,9 @@ class _RememberedTerrain:
         `ends_m` holds each leg's ends in the local metres of ``(lon0, lat0)``. Legs not
         seen before are sampled and asked for in one call.
         """
-        keys = [(np.concatenate([a, b]).tobytes(), spacing_m, lon0, lat0) for a, b in ends_m]
-        new = {key: ends for key, ends in zip(keys, ends_m, strict=True) if key not in self._legs}
+        known = self._legs.setdefault((spacing_m, lon0, lat0), {})
+        keys = [a.tobytes() + b.tobytes() for a, b in ends_m]
+        new = {key: ends for key, ends in zip(keys, ends_m, strict=True) if key not in known}
         if new:
             sampled = [sample_leg_m(a, b, spacing_m) for a, b in new.values()]
             points_m = np.concatenate([points for points, _ in sampled])
@@ -108,8 +110,19 @@ class _RememberedTerrain:
             for key, (points, fraction), under in zip(
                 new, sampled, np.split(terrain_m, cuts), strict=True
             ):
-                self._legs[key] = _LegSamples(points, fraction, under)
-        return [self._legs[key] for key in keys]
+                known[key] = _LegSamples(points, fraction, under)
+        return [known[key] for key in keys]
+
+    def leg(
+        self, a_m: FloatArray, b_m: FloatArray, spacing_m: float, lon0: float, lat0: float
+    ) -> _LegSamples:
+        """One leg of :meth:`legs`: from memory without building lists when it is known."""
+        known = self._legs.get((spacing_m, lon0, lat0))
+        found = None if known is None else known.get(a_m.tobytes() + b_m.tobytes())
+        if found is not None:
+            return found
+        (leg,) = self.legs([(a_m, b_m)], spacing_m, lon0, lat0)
+        return leg
 
 
 @dataclass(frozen=True)
@@ -1463,7 +1476,7 @@ def _keep_legs_clear(
     while k < len(waypoints) - 1:
         a, b = waypoints[k], waypoints[k + 1]
         if remembered is not None:
-            (leg,) = remembered.legs([(a.xy_m, b.xy_m)], spacing_m, lon0, lat0)
+            leg = remembered.leg(a.xy_m, b.xy_m, spacing_m, lon0, lat0)
             samples_m, fraction, terrain_m = leg.points_m, leg.fraction, leg.terrain_m
         else:
             # Dense path points between the two waypoints, placed by projection on the leg.
@@ -1620,13 +1633,14 @@ def _track_samples(
     waypoints: list[_Waypoint], path_m: FloatArray, path_ground_m: FloatArray,
     options: MissionOptions, terrain_height_m: TerrainHeightFn | None, lon0: float,
     lat0: float,
-) -> tuple[list[tuple[FloatArray, FloatArray, FloatArray]], FloatArray]:  # fmt: skip
-    """Sample every leg: ``[(points_m (S_k, 2), fraction (S_k,), index (S_k,))]``, terrain.
+) -> tuple[list[tuple[FloatArray, FloatArray, FloatArray | None]], FloatArray]:  # fmt: skip
+    """Sample every leg: ``[(points_m (S_k, 2), fraction (S_k,), index (S_k,) or None)]``, terrain.
 
     The terrain under all samples comes concatenated, in leg order.
 
     With `terrain_height_m`: every ``leg_sample_spacing_m`` along the leg, with one call for
-    the whole track; `index` is interpolated along the path. Without: the dense path
+    the whole track; `index` is None: a sample's path index is its leg ends' interpolated
+    at its fraction (the caller computes it for the few samples it needs). Without: the dense path
     points between the two waypoints, ordered by their position along the leg, with their
     own heights and indices, as :func:`_keep_legs_clear` checks them.
     """
@@ -1635,16 +1649,13 @@ def _track_samples(
     if remembered is not None:
         leg_ends = [(a.xy_m, b.xy_m) for a, b in pairs]
         sampled = remembered.legs(leg_ends, options.leg_sample_spacing_m, lon0, lat0)
-        legs = [
-            (
-                leg.points_m,
-                leg.fraction,
-                a.path_index + leg.fraction * (b.path_index - a.path_index),
-            )
-            for leg, (a, b) in zip(sampled, pairs, strict=True)
-        ]
-        return legs, np.concatenate([leg.terrain_m for leg in sampled])
-    legs, heights = [], []
+        # index None: the leg's ends' path indices interpolated, for the samples used
+        return (
+            [(leg.points_m, leg.fraction, None) for leg in sampled],
+            np.concatenate([leg.terrain_m for leg in sampled]),
+        )
+    legs: list[tuple[FloatArray, FloatArray, FloatArray | None]] = []
+    heights: list[FloatArray] = []
     positions = np.arange(len(path_ground_m), dtype=np.float64)
     for a, b in pairs:
         inner, along = _path_points_on_leg(a, b, path_m)
@@ -1729,7 +1740,9 @@ def _limit_climb(
             )
             waypoints.insert(k + 1, _Waypoint(
                 xy_m=at, ground_m=float(terrain[at_sample]),
-                target_m=float(profile[at_sample]), path_index=float(index[worst]),
+                target_m=float(profile[at_sample]),
+                path_index=float(index[worst]) if index is not None
+                else a.path_index + float(leg_fraction[worst]) * (b.path_index - a.path_index),
                 inserted=True, on_path=terrain_height_m is None and not on_leg,
             ))  # fmt: skip
         if len(waypoints) > capacity:
