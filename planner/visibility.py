@@ -320,20 +320,22 @@ class SightGrid:
 
 
 def bilinear(z: FloatArray, r: FloatArray, c: FloatArray) -> FloatArray:
-    """Return `z` (H, W) interpolated bilinearly at fractional rows `r`, columns `c` (any shape).
+    """Return `z` (H, W) interpolated bilinearly at fractional rows `r`, columns `c`.
 
-    Rows and columns are clamped to the grid. ``scipy.ndimage.map_coordinates`` at order 1
-    reads the four corners and blends them in one compiled pass: twice as fast as the
-    dozen numpy passes over every point it replaced, on the long sight lines that
-    dominate the cost, and equal to them to 1e-12 relative.
+    `r` and `c` broadcast together (any shape, scalars too); the result has their shape,
+    float64 whatever the dtype of `z`. Rows and columns are clamped to the grid.
+    ``scipy.ndimage.map_coordinates`` at order 1 reads the four corners and blends them in
+    one compiled pass: twice as fast as the dozen numpy passes over every point it
+    replaced, on the long sight lines that dominate the cost, and equal to them to 1e-12
+    relative.
     """
+    z = np.asarray(z, dtype=np.float64)
     h, w = z.shape
-    r = np.clip(r, 0.0, h - 1.0)
-    c = np.clip(c, 0.0, w - 1.0)
-    return np.asarray(
-        ndimage.map_coordinates(z, (r, c), order=1, mode="nearest", prefilter=False),
-        dtype=np.float64,
-    )
+    rows, cols = np.broadcast_arrays(np.asarray(r, np.float64), np.asarray(c, np.float64))
+    shape = rows.shape
+    coords = np.stack([np.clip(rows, 0.0, h - 1.0).ravel(), np.clip(cols, 0.0, w - 1.0).ravel()])
+    out = ndimage.map_coordinates(z, coords, order=1, mode="nearest", prefilter=False)
+    return np.asarray(out, dtype=np.float64).reshape(shape)
 
 
 # -- exact line of sight -----------------------------------------------------------------

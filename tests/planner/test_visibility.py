@@ -1,9 +1,9 @@
 """Line of sight, viewsheds and route exposure against oracles.
 
 Oracles: a wall between observer and target; a paraboloid dome and a flat Earth with
-known horizons; a brute-force walk along each sight line (scipy's bilinear
-``map_coordinates``, an independent interpolation) on random crops of real DEMs; and
-the exact line of sight itself for the ray-fan viewshed.
+known horizons; a brute-force walk along each sight line (with a bilinear written out
+here, independent of the ``map_coordinates`` the planner reads the grid with) on random
+crops of real DEMs; and the exact line of sight itself for the ray-fan viewshed.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.ndimage import map_coordinates
 
 from planner.errors import PointOffTerrainError
 from planner.exposure import random_observers
@@ -23,6 +22,7 @@ from planner.visibility import (
     Observer,
     SightGrid,
     SightOptions,
+    bilinear,
     exposure_of_route,
     line_of_sight,
     viewshed,
@@ -124,12 +124,37 @@ def _shared_crops(shared_dem_dir: Path) -> list[tuple[str, SightGrid]]:
     return out
 
 
+def _bilinear_by_hand(z: np.ndarray, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The four corners of each point's cell, blended (points clamped to the grid)."""
+    h, w = z.shape
+    r, c = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
+    r0, c0 = np.minimum(np.floor(r).astype(int), h - 2), np.minimum(np.floor(c).astype(int), w - 2)
+    u, v = r - r0, c - c0
+    top = (1 - v) * z[r0, c0] + v * z[r0, c0 + 1]
+    bottom = (1 - v) * z[r0 + 1, c0] + v * z[r0 + 1, c0 + 1]
+    return (1 - u) * top + u * bottom
+
+
+def test_bilinear_reads_the_grid_as_its_corners_blend() -> None:
+    rng = np.random.default_rng(8)
+    z = rng.normal(0, 100, (37, 53)).cumsum(axis=0)
+    r, c = rng.uniform(-2, 38, (40, 30)), rng.uniform(-2, 54, (40, 30))  # some off the grid
+    r[0, :3], c[0, :3] = 36.0, [52.0, 0.0, 17.5]  # on the last row and column
+    got = bilinear(z, r, c)
+    assert got.shape == r.shape and got.dtype == np.float64
+    np.testing.assert_allclose(got, _bilinear_by_hand(z, r, c), rtol=1e-12, atol=1e-9)
+    assert bilinear(z, 36.0, 52.0) == z[-1, -1]  # scalars, and the far corner exactly
+    column = bilinear(z, r[:, :1], c[:1, :])  # (40, 1) with (1, 30): they broadcast
+    np.testing.assert_allclose(column, _bilinear_by_hand(z, *np.broadcast_arrays(r[:, :1], c[:1])))
+    assert bilinear(np.eye(3, dtype=bool), 0.5, 0.5) == 0.5  # a mask reads as its share
+
+
 def _brute_force(grid: SightGrid, a: np.ndarray, b: np.ndarray, eye: float, tgt: float) -> bool:
-    """Walk the sight line a -> b (row, col) at 64 samples per cell, scipy's bilinear."""
+    """Walk the sight line a -> b (row, col) at 64 samples per cell."""
     n = int(64 * np.abs(b - a).sum()) + 2
     t = np.linspace(0.0, 1.0, n)
     points = a[:, None] + t[None, :] * (b - a)[:, None]
-    ground = map_coordinates(grid.z_m, points, order=1, mode="nearest")
+    ground = _bilinear_by_hand(grid.z_m, points[0], points[1])
     za, zb = ground[0] + eye, ground[-1] + tgt
     return bool((ground[1:-1] - (za + t[1:-1] * (zb - za)) <= 1e-9).all())
 
