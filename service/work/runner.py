@@ -374,37 +374,52 @@ class JobRunner:
         return chosen
 
     def _warm_idle(self, plan: PlanRecord) -> None:
-        """Load `plan`'s model into every idle worker that does not hold its tile yet.
+        """Load `plan`'s model into each idle worker without its tile that has room for it.
 
         Run after a plan is done, so its stages are in the cache. The next plans on the
-        tile then find a worker ready on whichever slot is free. A plan queued meanwhile
-        for another tile waits for at most one warm-up (the time to load a model); none
-        waits while plans are queued, since a queued plan takes a free slot first.
+        tile then find a worker ready on whichever slot is free. A worker already holding
+        ``worker_models`` tiles is left alone: a warm-up never evicts a model that the
+        next plans on another tile may need. A plan that comes for another tile while
+        every free slot warms waits for one load at most.
         """
         s = self.settings
         if self._closing or not s.warm_workers or s.worker_models <= 0:
             return
         idle = [self._free.get_nowait() for _ in range(self._free.qsize())]
         for slot in idle:
-            if plan.tile_id in slot.tiles or slot.closed:
+            if plan.tile_id in slot.tiles or slot.closed or len(slot.tiles) >= s.worker_models:
                 self._free.put_nowait(slot)
             else:
                 self._spawn(self._warm(slot, plan))
 
     async def _warm(self, slot: Slot, plan: PlanRecord) -> None:
-        """Run :func:`run_warm` for `plan` on `slot` (taken from the free slots), then free it."""
-        spec = WarmSpec(plan_id=plan.id, **WorkerLimits.of(self.settings))
+        """Run :func:`run_warm` for `plan` on `slot` (taken from the free slots), then free it.
+
+        Under the limits of a plan: the resident-memory watch, and the plan's time limit
+        (the worker gives up at it; the runner kills it after the grace, as for a plan).
+        """
+        s = self.settings
+        spec = WarmSpec(plan_id=plan.id, **WorkerLimits.of(s))
         killed = False
+        watch: asyncio.Task[None] | None = None
         try:
             future = await asyncio.to_thread(_submit, slot, run_warm, spec)
-            if await asyncio.wait_for(asyncio.wrap_future(future), self.settings.plan_timeout_s):
-                slot.holds(plan.tile_id, self.settings.worker_models)
+            if RESIDENT_WATCH:
+                watch = asyncio.create_task(_watch_memory(slot, s.plan_memory_mb * 2**20))
+            held = await asyncio.wait_for(
+                asyncio.wrap_future(future), s.plan_timeout_s + s.hard_kill_grace_s
+            )
+            if held:
+                slot.holds(plan.tile_id, s.worker_models)
         except TimeoutError:
             slot.kill()
             killed = True
         except Exception as exc:  # a warm-up only saves the next plan time
             log.info("warming a worker for tile %s failed: %s", plan.tile_id, exc)
         finally:
+            if watch is not None:
+                watch.cancel()
+            slot.over_memory = None
             if killed or _broken(slot):
                 slot.reset()
             self._free.put_nowait(slot)

@@ -304,10 +304,11 @@ def run_warm(spec: WarmSpec) -> bool:
     The runner sends this to an idle worker once another has planned on the tile, so the
     next plan there starts from memory rather than the stage cache, and finds the per-tile
     structures of :meth:`~planner.pipeline.TerrainModel.warm` built (on the demo tile a
-    first plan in a fresh worker took 1.35 s, against 0.35 s from memory). Only cached
-    stages are read: a model that would need computing is left alone (False). Returns
-    True when the model is in this worker's memory. Never raises: a warm-up that fails
-    (memory, time, a deleted tile) costs the next plan its load, nothing else.
+    first plan in a fresh worker took 1.35 s, against 0.35 s from memory). It goes on
+    only when every stage of the model has a cache entry (False otherwise); an entry
+    found corrupt is then recomputed, as a plan would. Returns True when the model is in
+    this worker's memory. Never raises: a warm-up that fails (memory, time, a deleted
+    tile) costs the next plan its load, nothing else.
     """
     if spec.worker_models <= 0:
         return False
