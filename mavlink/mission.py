@@ -96,7 +96,7 @@ class _RememberedTerrain:
         seen before are sampled and asked for in one call.
         """
         known = self._legs.setdefault((spacing_m, lon0, lat0), {})
-        keys = [a.tobytes() + b.tobytes() for a, b in ends_m]
+        keys = [_leg_key(a, b) for a, b in ends_m]
         new = {key: ends for key, ends in zip(keys, ends_m, strict=True) if key not in known}
         if new:
             sampled = [sample_leg_m(a, b, spacing_m) for a, b in new.values()]
@@ -118,11 +118,16 @@ class _RememberedTerrain:
     ) -> _LegSamples:
         """One leg of :meth:`legs`: from memory without building lists when it is known."""
         known = self._legs.get((spacing_m, lon0, lat0))
-        found = None if known is None else known.get(a_m.tobytes() + b_m.tobytes())
+        found = None if known is None else known.get(_leg_key(a_m, b_m))
         if found is not None:
             return found
         (leg,) = self.legs([(a_m, b_m)], spacing_m, lon0, lat0)
         return leg
+
+
+def _leg_key(a_m: FloatArray, b_m: FloatArray) -> bytes:
+    """Return a leg's memory key: its two ends' bytes, (2,) float64 each."""
+    return a_m.tobytes() + b_m.tobytes()
 
 
 @dataclass(frozen=True)
@@ -1639,17 +1644,17 @@ def _track_samples(
     The terrain under all samples comes concatenated, in leg order.
 
     With `terrain_height_m`: every ``leg_sample_spacing_m`` along the leg, with one call for
-    the whole track; `index` is None: a sample's path index is its leg ends' interpolated
-    at its fraction (the caller computes it for the few samples it needs). Without: the dense path
-    points between the two waypoints, ordered by their position along the leg, with their
-    own heights and indices, as :func:`_keep_legs_clear` checks them.
+    the whole track; `index` is None, since a sample's path index is its leg ends'
+    interpolated at its fraction (the caller computes it for the few samples it needs).
+    Without: the dense path points between the two waypoints, ordered by their position
+    along the leg, with their own heights and indices, as :func:`_keep_legs_clear` checks
+    them.
     """
     pairs = list(itertools.pairwise(waypoints))
     remembered = _remembered(terrain_height_m)
     if remembered is not None:
         leg_ends = [(a.xy_m, b.xy_m) for a, b in pairs]
         sampled = remembered.legs(leg_ends, options.leg_sample_spacing_m, lon0, lat0)
-        # index None: the leg's ends' path indices interpolated, for the samples used
         return (
             [(leg.points_m, leg.fraction, None) for leg in sampled],
             np.concatenate([leg.terrain_m for leg in sampled]),
@@ -1738,11 +1743,14 @@ def _limit_climb(
                 if on_leg
                 else points_m[worst]
             )
+            path_index = (
+                a.path_index + float(leg_fraction[worst]) * (b.path_index - a.path_index)
+                if index is None
+                else float(index[worst])
+            )
             waypoints.insert(k + 1, _Waypoint(
                 xy_m=at, ground_m=float(terrain[at_sample]),
-                target_m=float(profile[at_sample]),
-                path_index=float(index[worst]) if index is not None
-                else a.path_index + float(leg_fraction[worst]) * (b.path_index - a.path_index),
+                target_m=float(profile[at_sample]), path_index=path_index,
                 inserted=True, on_path=terrain_height_m is None and not on_leg,
             ))  # fmt: skip
         if len(waypoints) > capacity:

@@ -121,6 +121,13 @@ def check_stop(should_stop: StopCheck, stage: str) -> None:
         raise PlanningTimeout(f"planning stopped during {stage}")
 
 
+_PER_TILE = (
+    "locator", "face_slope_deg", "longest_edge_m", "graph", "graph_matrix", "sight_grid",
+    "visibility", "slope_window_m",
+)  # fmt: skip
+"""The cached properties of :class:`TerrainModel` that plans build on first use (``warm``)."""
+
+
 @dataclass(frozen=True, eq=False)
 class TerrainModel:
     """Everything on one tile that does not depend on the endpoints.
@@ -271,15 +278,11 @@ class TerrainModel:
         matrix, the sight grid and the visibility index; the geodesic solver too unless
         `method` is ``global`` (only the descent marches fields per plan). Afterwards a
         plan pays for its endpoints only. The service warms an idle worker this way once
-        another has planned on the tile (0.7 s of a first plan on the 1201 x 801 demo).
+        another has planned on the tile (0.7 s of a first plan on the 344 x 403 demo).
         """
-        # each cached property builds and keeps its product on first use
-        products: list[object] = [
-            self.locator, self.face_slope_deg, self.longest_edge_m, self.graph,
-            self.graph_matrix, self.sight_grid, self.visibility, self.slope_window_m,
-        ]  # fmt: skip
-        if method != Method.GLOBAL:
-            products.append(self.solver)
+        built = [*_PER_TILE, *(() if method == Method.GLOBAL else ("solver",))]
+        for name in built:
+            getattr(self, name)  # a cached property builds and keeps its product
 
 
 def obstacle_fields(

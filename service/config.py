@@ -172,7 +172,8 @@ class Settings(BaseSettings):
     )
     warm_workers: bool = Field(
         default=True,
-        description="once a plan on a tile is done, load its model into the idle workers",
+        description="once a plan on a tile is done, load its model into the idle workers "
+        "with room for it",
     )
     busy_timeout_s: float = Field(default=30.0, gt=0, description="SQLite busy timeout")
     poll_interval_s: float = Field(default=0.5, gt=0, description="job queue poll interval")

@@ -85,6 +85,10 @@ class StageKeys:
     sight: str
     visibility: str
 
+    def model(self) -> list[str]:
+        """Return the keys of every stage a :class:`TerrainModel` is built from."""
+        return [self.mesh, self.features, self.fields, self.sight, self.visibility]
+
     @classmethod
     def of(cls, tile_id: str, mesh_params: MeshParams, feature_params: FeatureParams) -> StageKeys:
         """Keys for `tile_id`: each stage depends on its own parameters and those before it."""

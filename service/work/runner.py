@@ -357,6 +357,16 @@ class JobRunner:
                 continue
             self._spawn(self._run(self._prefer(slot, plan.tile_id), plan, lease))
 
+    def _take_free(self) -> list[Slot]:
+        """Take every free slot now (no await: the caller puts back those it does not use)."""
+        return [self._free.get_nowait() for _ in range(self._free.qsize())]
+
+    def _watch(self, slot: Slot) -> asyncio.Task[None] | None:
+        """Start watching the resident memory of `slot`'s worker (None: it cannot be read)."""
+        if not RESIDENT_WATCH:
+            return None
+        return asyncio.create_task(_watch_memory(slot, self.settings.plan_memory_mb * 2**20))
+
     def _prefer(self, slot: Slot, tile_id: str) -> Slot:
         """Return a free slot whose worker holds `tile_id`'s model, else `slot` (taken, free).
 
@@ -366,7 +376,7 @@ class JobRunner:
         """
         if tile_id in slot.tiles:
             return slot
-        others = [self._free.get_nowait() for _ in range(self._free.qsize())]
+        others = self._take_free()
         chosen = next((other for other in others if tile_id in other.tiles), slot)
         for other in [slot, *others]:
             if other is not chosen:
@@ -385,7 +395,7 @@ class JobRunner:
         s = self.settings
         if self._closing or not s.warm_workers or s.worker_models <= 0:
             return
-        idle = [self._free.get_nowait() for _ in range(self._free.qsize())]
+        idle = self._take_free()
         for slot in idle:
             if plan.tile_id in slot.tiles or slot.closed or len(slot.tiles) >= s.worker_models:
                 self._free.put_nowait(slot)
@@ -404,8 +414,7 @@ class JobRunner:
         watch: asyncio.Task[None] | None = None
         try:
             future = await asyncio.to_thread(_submit, slot, run_warm, spec)
-            if RESIDENT_WATCH:
-                watch = asyncio.create_task(_watch_memory(slot, s.plan_memory_mb * 2**20))
+            watch = self._watch(slot)
             held = await asyncio.wait_for(
                 asyncio.wrap_future(future), s.plan_timeout_s + s.hard_kill_grace_s
             )
@@ -586,8 +595,7 @@ class JobRunner:
             )
             if slot.cancelled:  # cancelled while its worker was starting: no pid to kill then
                 slot.kill()
-            if RESIDENT_WATCH:
-                watch = asyncio.create_task(_watch_memory(slot, s.plan_memory_mb * 2**20))
+            watch = self._watch(slot)
             try:
                 status = await asyncio.wait_for(
                     asyncio.wrap_future(future), s.plan_timeout_s + s.hard_kill_grace_s

@@ -237,6 +237,30 @@ class ProgressTracker:
                 entry["state"] = "failed"
 
 
+def _address_space_limit(resident_limit_bytes: int) -> int:
+    """Return the address-space limit of a job whose resident memory may reach the given one.
+
+    Where the runner watches a worker's resident memory (and kills it past the limit),
+    the address space gets only a far backstop: thread pools and allocators reserve much
+    more than they touch. Elsewhere the address space is the only limit there is.
+    """
+    return resident_limit_bytes * (ADDRESS_SPACE_FACTOR if RESIDENT_WATCH else 1)
+
+
+def _drop_models() -> None:
+    """Forget every model this worker holds (after a ``MemoryError``), and collect now."""
+    with _MODELS_LOCK:
+        _MODELS.clear()
+    gc.collect()
+
+
+def _stage_keys(tile: TileRecord, create: schemas.PlanCreate) -> StageKeys:
+    """Return the stage-cache keys of the model that `create` plans on, on `tile`."""
+    return StageKeys.of(
+        tile.id, schemas.mesh_params(create.mesh, tile), schemas.feature_params(create.features)
+    )
+
+
 def _model(
     store: PlanStore,
     tile: TileRecord,
@@ -284,13 +308,7 @@ def run_plan(job: JobSpec) -> str:
     time limit, ``memory_limit`` for the memory limit, ``internal`` for bugs). Returns
     ``"lost"`` when the lease was taken away meanwhile.
     """
-    if RESIDENT_WATCH:
-        # The runner watches this process's resident memory against the limit (and kills
-        # it past the limit); the address space gets only a far backstop, since thread
-        # pools and allocators reserve much more than they touch.
-        job = dataclasses.replace(
-            job, memory_limit_bytes=job.memory_limit_bytes * ADDRESS_SPACE_FACTOR
-        )
+    job = dataclasses.replace(job, memory_limit_bytes=_address_space_limit(job.memory_limit_bytes))
     return attempt(_store(job.database_path, job.busy_timeout_s), job, limit_memory=True)
 
 
@@ -313,7 +331,6 @@ def run_warm(spec: WarmSpec) -> bool:
     if spec.worker_models <= 0:
         return False
     deadline = time.monotonic() + spec.timeout_s
-    limit = spec.memory_limit_bytes * (ADDRESS_SPACE_FACTOR if RESIDENT_WATCH else 1)
     try:
         store = _store(spec.database_path, spec.busy_timeout_s)
         plan = store.get_plan(spec.plan_id)
@@ -321,13 +338,9 @@ def run_warm(spec: WarmSpec) -> bool:
         if plan is None or tile is None:
             return False
         create = schemas.PlanCreate.model_validate(plan.request["create"])
-        keys = StageKeys.of(
-            tile.id, schemas.mesh_params(create.mesh, tile), schemas.feature_params(create.features)
-        )
-        stages = [keys.mesh, keys.features, keys.fields, keys.sight, keys.visibility]
-        if not store.cache_has(stages):
+        if not store.cache_has(_stage_keys(tile, create).model()):
             return False
-        with memory_limit(limit):
+        with memory_limit(_address_space_limit(spec.memory_limit_bytes)):
             model = _model(
                 store, tile, create, max_cells=spec.max_dem_cells, keep=spec.worker_models,
                 progress=_quiet,
@@ -336,9 +349,7 @@ def run_warm(spec: WarmSpec) -> bool:
             model.warm(Method(create.method))
         return True
     except MemoryError:
-        with _MODELS_LOCK:
-            _MODELS.clear()
-        gc.collect()
+        _drop_models()
         return False
     except Exception:  # a failed warm-up must never take the worker down
         log.warning("warming the model of plan %s failed", spec.plan_id, exc_info=True)
@@ -377,9 +388,7 @@ def attempt(store: PlanStore, job: JobSpec, *, limit_memory: bool) -> str:
             return "lost"
         return fail("timeout", f"{exc}: the plan's time limit is {job.timeout_s:g} s")
     except MemoryError:
-        with _MODELS_LOCK:
-            _MODELS.clear()
-        gc.collect()
+        _drop_models()
         limit_mb = job.memory_limit_bytes // 2**20
         return fail("memory_limit", f"the plan needed more than its memory limit of {limit_mb} MiB")
     except LeaseLost:
@@ -482,10 +491,7 @@ def plan_cache_keys(plan: PlanRecord, tile: TileRecord) -> list[str]:
     """
     create = schemas.PlanCreate.model_validate(plan.request["create"])
     request = schemas.plan_request(plan.request, create)
-    keys = StageKeys.of(
-        tile.id, schemas.mesh_params(create.mesh, tile), schemas.feature_params(create.features)
-    )
-    wanted = [keys.mesh, keys.features, keys.fields, keys.sight, keys.visibility]
+    wanted = _stage_keys(tile, create).model()
     if _avoids_observers(request):
         options = sight_options(request.exposure)
         wanted += [viewshed_key(tile.id, observer, options) for observer in request.observers]

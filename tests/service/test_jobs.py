@@ -191,7 +191,9 @@ def test_plans_on_a_tile_run_on_workers_that_hold_its_model(
     plan from memory. Without, the next plan goes to the worker that holds the model,
     though the other one is free as well.
     """
-    settings = make_settings(tmp_path, workers=2, warm_workers=warm)
+    # no queue polls: only a POST wakes the dispatcher, which then takes the slot that has
+    # waited longest (the other worker's), so a plan lands on the holder by choice alone
+    settings = make_settings(tmp_path, workers=2, warm_workers=warm, poll_interval_s=60.0)
     db = settings.database_path
     client = client_for(settings)
     _record_worker_pids(db)
