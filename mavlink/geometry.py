@@ -148,6 +148,46 @@ def douglas_peucker(xy_m: FloatArray, tolerance_m: float) -> IndexArray:
     return np.flatnonzero(keep).astype(np.int64)
 
 
+def sample_legs_m(
+    a_m: FloatArray, b_m: FloatArray, spacing_m: float
+) -> tuple[FloatArray, FloatArray, IndexArray]:
+    """:func:`sample_leg_m` for many legs at once, with the very same samples.
+
+    Parameters
+    ----------
+    a_m, b_m : ndarray of shape (L, 2), float64
+        Each leg's ends in local metres.
+    spacing_m : float
+        Largest distance between consecutive samples, metres, > 0.
+
+    Returns
+    -------
+    points_m : ndarray of shape (S, 2), float64
+        Every leg's samples, leg after leg.
+    fraction : ndarray of shape (S,), float64
+        Each sample's position along its leg, 0 at its `a_m` and 1 at its `b_m`.
+    counts : ndarray of shape (L,), int64
+        Samples per leg (>= 2), so ``np.split(points_m, np.cumsum(counts)[:-1])`` gives
+        each leg's.
+
+    Bit for bit what the one-leg function returns, leg by leg (``np.linspace`` steps by
+    ``1 / (count - 1)`` and ends on exactly 1): the missions built from either are the
+    same. One call instead of a few numpy calls per leg, which the clearance checks of
+    a full tile's route make by the thousand.
+    """
+    a_m = np.asarray(a_m, dtype=np.float64).reshape(-1, 2)
+    delta = np.asarray(b_m, dtype=np.float64).reshape(-1, 2) - a_m
+    length_m = np.hypot(delta[:, 0], delta[:, 1])
+    counts = np.maximum(2, np.ceil(length_m / spacing_m).astype(np.int64) + 1)
+    leg = np.repeat(np.arange(len(counts)), counts)
+    first = np.cumsum(counts) - counts
+    fraction = (np.arange(int(counts.sum())) - first[leg]).astype(np.float64)
+    fraction *= (1.0 / (counts - 1))[leg]
+    fraction[first + counts - 1] = 1.0
+    points_m = a_m[leg] + fraction[:, None] * delta[leg]
+    return points_m, fraction, counts
+
+
 def sample_leg_m(
     a_m: FloatArray, b_m: FloatArray, spacing_m: float
 ) -> tuple[FloatArray, FloatArray]:

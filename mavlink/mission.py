@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
@@ -41,7 +42,7 @@ from mavlink.errors import CapacityError, DatumError, InvalidWaypointError, Unkn
 from mavlink.geometry import (
     douglas_peucker,
     from_local_m,
-    sample_leg_m,
+    sample_legs_m,
     segment_distance_m,
     to_local_m,
 )
@@ -90,7 +91,7 @@ class _RememberedTerrain:
         self, ends_m: Sequence[tuple[FloatArray, FloatArray]], spacing_m: float,
         lon0: float, lat0: float,
     ) -> list[_LegSamples]:  # fmt: skip
-        """Return each leg's samples (:func:`sample_leg_m`) and the terrain under them.
+        """Return each leg's samples (:func:`sample_legs_m`) and the terrain under them.
 
         `ends_m` holds each leg's ends in the local metres of ``(lon0, lat0)``. Legs not
         seen before are sampled and asked for in one call.
@@ -99,18 +100,24 @@ class _RememberedTerrain:
         keys = [_leg_key(a, b) for a, b in ends_m]
         new = {key: ends for key, ends in zip(keys, ends_m, strict=True) if key not in known}
         if new:
-            sampled = [sample_leg_m(a, b, spacing_m) for a, b in new.values()]
-            points_m = np.concatenate([points for points, _ in sampled])
+            ends = list(new.values())
+            points_m, fraction, counts = sample_legs_m(
+                np.array([a for a, _ in ends]), np.array([b for _, b in ends]), spacing_m
+            )
             s_lon, s_lat = from_local_m(points_m, lon0, lat0)
             terrain_m = np.array(self._ask(s_lon, s_lat), dtype=np.float64)
             if terrain_m.shape != s_lon.shape or not np.all(np.isfinite(terrain_m)):
                 raise InvalidWaypointError("terrain_height_m returned a bad array for the legs")
             terrain_m.flags.writeable = False
-            cuts = np.cumsum([len(fraction) for _, fraction in sampled])[:-1]
-            for key, (points, fraction), under in zip(
-                new, sampled, np.split(terrain_m, cuts), strict=True
+            cuts = np.cumsum(counts)[:-1]
+            for key, points, along, under in zip(
+                new,
+                np.split(points_m, cuts),
+                np.split(fraction, cuts),
+                np.split(terrain_m, cuts),
+                strict=True,
             ):
-                known[key] = _LegSamples(points, fraction, under)
+                known[key] = _LegSamples(points, along, under)
         return [known[key] for key in keys]
 
     def leg(
@@ -1411,7 +1418,9 @@ def _build_one(
         vertical_datum=options.vertical_datum,
         frame=frame,
         waypoint_count=len(waypoints),
-        max_cross_track_m=max_cross_track_m(xy_m, flown),
+        max_cross_track_m=max_cross_track_m(
+            xy_m, flown, np.array([w.path_index for w in waypoints])
+        ),
         clearance_waypoints_added=added,
         legs_raised=raised,
         min_agl_m=None if flight is None else flight.min_agl_m,
@@ -1426,7 +1435,9 @@ def _build_one(
     )  # fmt: skip
 
 
-def max_cross_track_m(path_m: FloatArray, legs_m: FloatArray) -> float:
+def max_cross_track_m(
+    path_m: FloatArray, legs_m: FloatArray, leg_index: FloatArray | None = None
+) -> float:
     """Largest distance of any path point from the polyline of legs.
 
     Parameters
@@ -1435,18 +1446,50 @@ def max_cross_track_m(path_m: FloatArray, legs_m: FloatArray) -> float:
         Dense path, local metres.
     legs_m : ndarray of shape (W, 2), float64
         Waypoints, local metres, W >= 1.
+    leg_index : ndarray of shape (W,), float64, optional
+        Each waypoint's (fractional) position in `path_m`, non-decreasing: then only the
+        points that could be the farthest are measured against every leg (below).
 
     Returns
     -------
     float
         Metres; each point is measured against its nearest leg.
+
+    With `leg_index`, a point's distance to the leg it lies along (by position) bounds
+    its distance to the nearest leg from above. Taking the points by that bound, largest
+    first, each against every leg, the largest found is the answer as soon as the next
+    bound is no larger: no later point can exceed it. A route of a full tile has about
+    a thousand points and hundreds of legs, and only a few points need every leg.
     """
     if len(legs_m) == 1:
         return float(np.max(np.hypot(*(path_m - legs_m[0]).T)))
-    best = np.full(len(path_m), np.inf)
-    for a, b in itertools.pairwise(legs_m):
-        best = np.minimum(best, segment_distance_m(path_m, a, b))
-    return float(best.max())
+    if leg_index is None or np.any(np.diff(leg_index) < 0):
+        best = np.full(len(path_m), np.inf)
+        for a, b in itertools.pairwise(legs_m):
+            best = np.minimum(best, segment_distance_m(path_m, a, b))
+        return float(best.max())
+    own = np.searchsorted(leg_index, np.arange(len(path_m)), side="right") - 1
+    own = np.clip(own, 0, len(legs_m) - 2)
+    bound = _segment_distances_m(path_m, legs_m[own], legs_m[own + 1])
+    order = np.argsort(-bound, kind="stable")
+    found = 0.0
+    for chunk in np.array_split(order, max(1, len(order) // 64)):
+        if bound[chunk[0]] <= found:
+            break
+        every = _segment_distances_m(path_m[chunk, None, :], legs_m[None, :-1], legs_m[None, 1:])
+        found = max(found, float(every.min(axis=1).max()))
+    return found
+
+
+def _segment_distances_m(points_m: FloatArray, a_m: FloatArray, b_m: FloatArray) -> FloatArray:
+    """:func:`segment_distance_m` elementwise over broadcast arrays of points and ends (..., 2)."""
+    ab = b_m - a_m
+    rel = points_m - a_m
+    length2 = ab[..., 0] * ab[..., 0] + ab[..., 1] * ab[..., 1]
+    dot = rel[..., 0] * ab[..., 0] + rel[..., 1] * ab[..., 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(length2 > 0, np.clip(dot / length2, 0.0, 1.0), 0.0)
+    return np.asarray(np.hypot(rel[..., 0] - t * ab[..., 0], rel[..., 1] - t * ab[..., 1]))
 
 
 def _keep_legs_clear(
@@ -1470,16 +1513,25 @@ def _keep_legs_clear(
     slack_m = 0.01  # centimetre store of ArduPilot; below this a deficit is rounding
     added = raised = 0
     remembered = _remembered(terrain_height_m)
+    foreseen: dict[bytes, tuple[int, float]] = {}
     if remembered is not None:
         # every leg's terrain in one call, then the legs the insertions will make, a
         # level of them per call; the loop below then finds nearly all of them known
-        _foresee_insertions(
+        foreseen = _foresee_insertions(
             waypoints, clearance_m, slack_m, spacing_m, remembered, lon0, lat0,
             budget=capacity - len(waypoints),
         )  # fmt: skip
     k = 0
     while k < len(waypoints) - 1:
         a, b = waypoints[k], waypoints[k + 1]
+        found = (
+            foreseen.get(_foresight_key(a.xy_m, a.target_m, b.xy_m, b.target_m))
+            if foreseen
+            else None
+        )
+        if found is not None and found[1] <= slack_m:
+            k += 1
+            continue
         if remembered is not None:
             leg = remembered.leg(a.xy_m, b.xy_m, spacing_m, lon0, lat0)
             samples_m, fraction, terrain_m = leg.points_m, leg.fraction, leg.terrain_m
@@ -1492,8 +1544,13 @@ def _keep_legs_clear(
             lo = int(inner[0])
             samples_m = path_m[inner]
             terrain_m = path_ground_m[inner]
-        deficit_m, worst = _leg_deficit(terrain_m, fraction, a.target_m, b.target_m, clearance_m)
-        if deficit_m[worst] <= slack_m:
+        if found is None:
+            deficit_m, worst = _leg_deficit(
+                terrain_m, fraction, a.target_m, b.target_m, clearance_m
+            )
+            found = worst, float(deficit_m[worst])
+        worst, worst_deficit_m = found
+        if worst_deficit_m <= slack_m:
             k += 1
             continue
         length_m = float(np.hypot(*(b.xy_m - a.xy_m)))
@@ -1516,7 +1573,7 @@ def _keep_legs_clear(
             )  # fmt: skip
         else:
             # Too short to split: lift both ends; a higher end never hurts the neighbour legs.
-            lift_m = float(deficit_m[worst]) + slack_m
+            lift_m = worst_deficit_m + slack_m
             a.target_m += lift_m
             b.target_m += lift_m
             raised += 1
@@ -1548,7 +1605,7 @@ def _leg_deficit(
 def _foresee_insertions(
     waypoints: list[_Waypoint], clearance_m: float, slack_m: float, spacing_m: float,
     remembered: _RememberedTerrain, lon0: float, lat0: float, *, budget: int,
-) -> None:  # fmt: skip
+) -> dict[bytes, tuple[int, float]]:  # fmt: skip
     """Ask the terrain, one call per level, for the legs :func:`_keep_legs_clear` will make.
 
     The loop there inserts a waypoint at a leg's worst sample and checks the two new
@@ -1559,21 +1616,48 @@ def _foresee_insertions(
     its missions are those it would build alone. Where a raise changes a target, it meets
     a leg not foreseen and asks for it then. Stops after `budget` insertions (beyond,
     the mission cannot hold them anyway).
+
+    Returns each leg it met, by :func:`_foresight_key`: ``(worst sample, its deficit in
+    metres)`` (the sample -1 where the leg is clear). The loop takes these instead of
+    computing them again; it would find the same, from the same samples, ends and
+    targets.
     """
+    found: dict[bytes, tuple[int, float]] = {}
     level = [(a.xy_m, a.target_m, b.xy_m, b.target_m) for a, b in itertools.pairwise(waypoints)]
     while level and budget >= 0:
         legs = remembered.legs([(a, b) for a, _, b, _ in level], spacing_m, lon0, lat0)
+        # every leg's deficit in one pass: _leg_deficit's very arithmetic, per sample
+        counts = np.array([len(leg.fraction) for leg in legs])
+        first = np.cumsum(counts) - counts
+        a_m = np.repeat(np.array([a_m for _, a_m, _, _ in level]), counts)
+        b_m = np.repeat(np.array([b_m for _, _, _, b_m in level]), counts)
+        fraction = np.concatenate([leg.fraction for leg in legs])
+        terrain_m = np.concatenate([leg.terrain_m for leg in legs])
+        deficit_m = terrain_m + clearance_m - (a_m + fraction * (b_m - a_m))
+        peak_m = np.maximum.reduceat(deficit_m, first)
         below = []
-        for (a, a_m, b, b_m), leg in zip(level, legs, strict=True):
-            deficit_m, worst = _leg_deficit(leg.terrain_m, leg.fraction, a_m, b_m, clearance_m)
+        for k in np.flatnonzero(peak_m <= slack_m).tolist():
+            a, a_m_k, b, b_m_k = level[k]
+            found[_foresight_key(a, a_m_k, b, b_m_k)] = (-1, float(peak_m[k]))
+        for k in np.flatnonzero(peak_m > slack_m).tolist():
+            a, a_m_k, b, b_m_k = level[k]
+            leg = legs[k]
+            deficit_k, worst = _leg_deficit(leg.terrain_m, leg.fraction, a_m_k, b_m_k, clearance_m)
+            found[_foresight_key(a, a_m_k, b, b_m_k)] = (worst, float(deficit_k[worst]))
             interior = 0.0 < leg.fraction[worst] < 1.0
             long_enough = float(np.hypot(*(b - a))) > 2 * spacing_m
-            if deficit_m[worst] <= slack_m or not (interior and long_enough):
-                continue  # clear, or raised (not foreseen)
+            if not (interior and long_enough):
+                continue  # raised (not foreseen)
             point, point_m = leg.points_m[worst], float(leg.terrain_m[worst]) + clearance_m
-            below += [(a, a_m, point, point_m), (point, point_m, b, b_m)]
+            below += [(a, a_m_k, point, point_m), (point, point_m, b, b_m_k)]
             budget -= 1
         level = below
+    return found
+
+
+def _foresight_key(a_m: FloatArray, a_target_m: float, b_m: FloatArray, b_target_m: float) -> bytes:
+    """Return the key of a leg with its ends' targets, as :func:`_foresee_insertions` met it."""
+    return _leg_key(a_m, b_m) + struct.pack("<dd", a_target_m, b_target_m)
 
 
 @dataclass(frozen=True)

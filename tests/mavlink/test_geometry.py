@@ -11,6 +11,7 @@ from mavlink.geometry import (
     douglas_peucker,
     from_local_m,
     sample_leg_m,
+    sample_legs_m,
     segment_distance_m,
     to_local_m,
 )
@@ -65,3 +66,19 @@ def test_leg_samples_respect_spacing() -> None:
     assert np.max(np.diff(points[:, 0])) <= 10.0
     assert fraction[0] == 0.0
     assert fraction[-1] == 1.0
+
+
+def test_many_legs_are_sampled_bit_for_bit_as_one_leg_each() -> None:
+    """The batch sampler must give each leg exactly the one-leg samples (missions depend on it)."""
+    rng = np.random.default_rng(4)
+    for spacing_m in (0.3, 5.0, 10.0, 30.0):
+        a = rng.normal(0.0, 1000.0, (60, 2))
+        b = a + rng.normal(0.0, 1.0, (60, 1)) * rng.choice([0.0, 1.0, 40.0, 3000.0], (60, 1))
+        points, fraction, counts = sample_legs_m(a, b, spacing_m)
+        cuts = np.cumsum(counts)[:-1]
+        for k, (p, f) in enumerate(
+            zip(np.split(points, cuts), np.split(fraction, cuts), strict=True)
+        ):
+            p1, f1 = sample_leg_m(a[k], b[k], spacing_m)
+            assert p.shape == p1.shape
+            assert np.array_equal(p, p1) and np.array_equal(f, f1), (spacing_m, k)

@@ -17,7 +17,7 @@ from mavlink.errors import (
     InvalidWaypointError,
     UnknownProfileError,
 )
-from mavlink.geometry import from_local_m, to_local_m
+from mavlink.geometry import douglas_peucker, from_local_m, to_local_m
 from mavlink.mission import (
     PROFILES,
     Command,
@@ -600,3 +600,32 @@ def test_a_split_rover_route_keeps_its_speed_changes_within_each_part() -> None:
     assert sum(p.speed_changes for p in parts) >= 3
     for part in parts:  # each part commands its own first leg's speed before it drives
         assert _speed_items(part)[0][1] in (1.0, 2.0)
+
+
+def test_the_cross_track_bound_by_position_finds_the_true_nearest_leg() -> None:
+    """With the waypoints' path positions only a few points are measured against every leg.
+
+    The answer must still be the brute-force one, each point against its nearest leg of
+    all, also where a route doubles back and a point lies nearer another leg than its
+    own (then its own leg's distance, the pruning's bound, is too large).
+    """
+    rng = np.random.default_rng(8)
+    doubled_back = 0
+    for trial in range(300):
+        path = np.cumsum(rng.normal(0.0, 10.0, (int(rng.integers(3, 800)), 2)), axis=0)
+        if trial % 2:
+            half = len(path) // 2
+            path[half:] = path[half:][::-1] + rng.normal(0.0, 3.0, (len(path) - half, 2))
+        kept = douglas_peucker(path, float(rng.choice([1.0, 5.0, 20.0])))
+        legs = path[kept]
+        brute = max_cross_track_m(path, legs)
+        pruned = max_cross_track_m(path, legs, kept.astype(np.float64))
+        assert pruned == pytest.approx(brute, rel=1e-12, abs=1e-9), trial
+        own = np.searchsorted(kept, np.arange(len(path)), side="right") - 1
+        own = np.clip(own, 0, len(kept) - 2)
+        a, ab = legs[own], legs[own + 1] - legs[own]
+        length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
+        t = np.clip(np.sum((path - a) * ab, axis=1) / length2, 0, 1)
+        by_own = float(np.max(np.hypot(*(path - a - t[:, None] * ab).T)))
+        doubled_back += by_own > brute + 1e-6
+    assert doubled_back > 10  # the bound alone would have been wrong on these
