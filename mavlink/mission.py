@@ -1634,6 +1634,8 @@ def _foresee_insertions(
         fraction = np.concatenate([leg.fraction for leg in legs])
         terrain_m = np.concatenate([leg.terrain_m for leg in legs])
         deficit_m = terrain_m + clearance_m - (a_m + fraction * (b_m - a_m))
+        # every leg has two samples or more (sample_legs_m), so `first` strictly rises
+        # and each reduceat segment is that leg's samples
         peak_m = np.maximum.reduceat(deficit_m, first)
         below = []
         for k in np.flatnonzero(peak_m <= slack_m).tolist():

@@ -74,6 +74,8 @@ def test_many_legs_are_sampled_bit_for_bit_as_one_leg_each() -> None:
     for spacing_m in (0.3, 5.0, 10.0, 30.0):
         a = rng.normal(0.0, 1000.0, (60, 2))
         b = a + rng.normal(0.0, 1.0, (60, 1)) * rng.choice([0.0, 1.0, 40.0, 3000.0], (60, 1))
+        steps = np.array([[30.0, 40.0], [0.0, 10 * spacing_m], [spacing_m, 0.0]])
+        b[:3] = a[:3] + steps  # lengths exact multiples of the spacing
         points, fraction, counts = sample_legs_m(a, b, spacing_m)
         cuts = np.cumsum(counts)[:-1]
         for k, (p, f) in enumerate(

@@ -343,11 +343,15 @@ def test_legs_remembered_give_the_missions_of_asking_again(
     assert points_remembered < 0.5 * points_afresh, (points_remembered, points_afresh)
 
 
+@pytest.mark.timeout(120)  # a foresight that fed the loop stale deficits raised legs forever
+@pytest.mark.parametrize("spacing_m", [10.0, 60.0])
 def test_foreseen_insertions_give_the_same_missions_in_far_fewer_calls(
-    monkeypatch: pytest.MonkeyPatch,
+    monkeypatch: pytest.MonkeyPatch, spacing_m: float
 ) -> None:
     # The clearance loop inserts waypoints one at a time; asking the terrain for a level
-    # of the insertions to come per call must change no mission, only the call count.
+    # of the insertions to come per call (and taking the deficits it found there) must
+    # change no mission, only the call count. At 60 m samples, legs under 120 m are raised
+    # instead of split: the raised targets must not meet deficits foreseen for the old.
     lon, lat = wiggly_route()
     calls: list[int] = []
 
@@ -355,7 +359,7 @@ def test_foreseen_insertions_give_the_same_missions_in_far_fewer_calls(
         calls.append(len(q_lon))
         return hill(q_lon, q_lat) + 25.0 * np.cos(np.asarray(q_lon) * 3000.0)
 
-    options = MissionOptions(vertical_datum="MSL", clearance_m=40.0, leg_sample_spacing_m=10.0)
+    options = MissionOptions(vertical_datum="MSL", clearance_m=40.0, leg_sample_spacing_m=spacing_m)
 
     def build() -> tuple[tuple[Mission, ...], int]:
         calls.clear()
@@ -373,8 +377,11 @@ def test_foreseen_insertions_give_the_same_missions_in_far_fewer_calls(
     monkeypatch.setattr(mission_module, "_foresee_insertions", first_level_only)
     one_by_one, one_by_one_calls = build()
     assert [m.items for m in foreseen] == [m.items for m in one_by_one]
+    assert [m.legs_raised for m in foreseen] == [m.legs_raised for m in one_by_one]
     assert foreseen[0].clearance_waypoints_added > 20  # the terrain made the loop insert many
     assert foreseen_calls < 0.3 * one_by_one_calls, (foreseen_calls, one_by_one_calls)
+    if spacing_m > 50:
+        assert sum(m.legs_raised for m in foreseen) > 0
 
 
 def test_the_terrain_callback_answers_each_query_once_and_the_mission_is_unchanged() -> None:
@@ -629,3 +636,18 @@ def test_the_cross_track_bound_by_position_finds_the_true_nearest_leg() -> None:
         by_own = float(np.max(np.hypot(*(path - a - t[:, None] * ab).T)))
         doubled_back += by_own > brute + 1e-6
     assert doubled_back > 10  # the bound alone would have been wrong on these
+    # The farthest point far down the bound order: with the first two waypoints both at
+    # index 0, the 150 points on the first leg are bound by the second (up to 150 m off)
+    # though they lie on theirs; the 50 beside the second leg are 5 m off it, behind
+    # them in the order, so the answer needs more than the first chunks of points.
+    legs = np.array([[0.0, 0.0], [150.0, 0.0], [150.0, 1000.0]])
+    path = np.vstack(
+        [np.column_stack([np.arange(150.0), np.zeros(150)]),
+         np.column_stack([np.full(50, 155.0), np.linspace(10.0, 900.0, 50)])]
+    )  # fmt: skip
+    for leg_index in ([0.0, 0.0, 199.0], [0.0, 149.5, 199.0]):
+        assert max_cross_track_m(path, legs, np.array(leg_index)) == pytest.approx(5.0)
+    assert max_cross_track_m(path, legs, np.array([0.0, 199.0, 100.0])) == pytest.approx(5.0)
+    assert max_cross_track_m(path, legs[:2], np.array([0.0, 199.0])) == pytest.approx(
+        max_cross_track_m(path, legs[:2])
+    )
