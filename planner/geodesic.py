@@ -499,23 +499,32 @@ def _vertex_indices(values: Any, n: int, name: str) -> IndexArray:
 def _polyline_segments(polylines: Sequence[Any]) -> tuple[FloatArray, FloatArray, BoolArray]:
     """Return the segments' starts and ends (S, 3), and (S,) whether each goes on from the last.
 
-    A single point is one segment of length zero.
+    A single point is one segment of length zero. All lines in one pass: a full tile
+    has thousands of them.
     """
-    starts, ends, follows = [], [], []
-    for line in polylines:
-        points = np.array(line, dtype=np.float64).reshape(-1, 3)
-        if not np.isfinite(points).all():
-            raise InvalidInputError("polyline points must be finite")
-        if len(points) == 1:
-            points = np.vstack([points, points])
-        starts.append(points[:-1])
-        ends.append(points[1:])
-        goes_on = np.ones(len(points) - 1, dtype=bool)
-        goes_on[0] = False
-        follows.append(goes_on)
-    if not starts:
+    arrays = [np.asarray(line, dtype=np.float64).reshape(-1, 3) for line in polylines]
+    if not arrays or not sum(len(a) for a in arrays):
         raise InvalidInputError("need at least one polyline point")
-    return np.concatenate(starts), np.concatenate(ends), np.concatenate(follows)
+    sizes = np.array([len(a) for a in arrays], dtype=np.int64)
+    if (sizes == 0).any():
+        raise InvalidInputError("a polyline needs at least one point")
+    points = np.concatenate(arrays)
+    if not np.isfinite(points).all():
+        raise InvalidInputError("polyline points must be finite")
+    # a single point is taken twice: one segment from it to itself
+    twice = sizes == 1
+    points = np.repeat(points, np.where(np.repeat(twice, sizes), 2, 1), axis=0)
+    sizes = np.where(twice, 2, sizes)
+    last = np.cumsum(sizes) - 1
+    not_last = np.ones(len(points), dtype=bool)
+    not_last[last] = False
+    not_first = np.ones(len(points), dtype=bool)
+    not_first[last[:-1] + 1] = False
+    not_first[0] = False
+    segments = sizes - 1
+    follows = np.ones(int(segments.sum()), dtype=bool)
+    follows[np.cumsum(segments) - segments] = False
+    return points[not_last], points[not_first], follows
 
 
 def _point_segment_distance(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:

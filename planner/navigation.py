@@ -28,6 +28,7 @@ the descent cannot work there and the caller falls back, saying so.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import numpy as np
@@ -79,15 +80,29 @@ def open_passes(
     passes : int
         Openings cut.
     """
-    depths = [-np.nan_to_num(np.asarray(h, dtype=np.float64)) for h in relief_m]
-    if len(depths) != len(lines):
-        raise ValueError(f"{len(lines)} lines but {len(depths)} relief profiles")
+    if len(relief_m) != len(lines):
+        raise ValueError(f"{len(lines)} lines but {len(relief_m)} relief profiles")
+    profiles = [np.asarray(h, dtype=np.float64).reshape(-1) for h in relief_m]
+    sizes = np.array([len(h) for h in profiles], dtype=np.int64)
+    if (sizes != np.array([len(line) for line in lines], dtype=np.int64)).any():
+        raise ValueError("each line needs one relief value per point")
+    # all profiles in one pass (thousands of lines on a full tile), elementwise as each alone
+    joined = -np.nan_to_num(np.concatenate(profiles)) if len(profiles) else np.zeros(0)
+    bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    depths = [joined[a:b] for a, b in itertools.pairwise(bounds)]
     # no dip can be more prominent than the line's whole span of relief: most lines
     # (thousands on a full tile) are passed over without the peak search
-    searched = [
-        i for i, (line, depth) in enumerate(zip(lines, depths, strict=True))
-        if len(line) >= 3 and np.ptp(depth) >= drop_m
-    ]  # fmt: skip
+    long_enough = np.flatnonzero(sizes >= 3)
+    span = np.zeros(len(sizes))
+    if long_enough.size:
+        firsts = np.asarray(bounds[:-1])[long_enough]
+        # reduceat over the long lines' starts: each segment runs to the next long
+        # line's start, so the shorter lines between are masked out of it first
+        inside = np.repeat(np.isin(np.arange(len(sizes)), long_enough), sizes)
+        high = np.where(inside, joined, -np.inf)
+        low = np.where(inside, joined, np.inf)
+        span[long_enough] = np.maximum.reduceat(high, firsts) - np.minimum.reduceat(low, firsts)
+    searched = np.flatnonzero((sizes >= 3) & (span >= drop_m)).tolist()
     dips_of = _dips([depths[i] for i in searched], [lines[i] for i in searched], drop_m, half_gap_m)
     pieces: list[FloatArray] = []
     passes = 0
@@ -129,7 +144,12 @@ def _dips(
     peaks, _ = find_peaks(joined, prominence=drop_m, wlen=2 * int(sizes.max()) + 3)
     peaks = peaks[joined[peaks] < wall]
     owner = np.searchsorted(starts, peaks, side="right") - 1
-    steps = [np.linalg.norm(np.diff(line, axis=0), axis=1) for line in lines]
+    # every line's point-to-point steps in one pass, cut at the lines' joins
+    every = np.linalg.norm(np.diff(np.concatenate(lines), axis=0), axis=1)
+    ends = np.cumsum(sizes)
+    within = np.concatenate([[0], ends - np.arange(1, len(sizes) + 1)]).tolist()
+    joins = np.delete(every, ends[:-1] - 1)  # the steps from one line's end to the next's start
+    steps = [joins[a:b] for a, b in itertools.pairwise(within)]
     local = np.concatenate([np.concatenate([[0.0], np.cumsum(step)]) for step in steps])
     line_of = np.repeat(np.arange(len(depths)), sizes)
     # the lines on one axis, each parted from the next by more than the gap, to find the
@@ -146,7 +166,8 @@ def _dips(
             nearest = np.minimum(nearest, np.where(same, np.abs(local - local[dip[side]]), np.inf))
     cut = nearest <= half_gap_m
     counts = np.bincount(owner, minlength=len(depths))
-    point_cuts = np.split(cut, np.cumsum(sizes)[:-1])
+    bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    point_cuts = [cut[a:b] for a, b in itertools.pairwise(bounds)]
     return [(int(c), pc) for c, pc in zip(counts, point_cuts, strict=True)]
 
 

@@ -12,6 +12,7 @@ Termination follows OMPL: every stage takes ``should_stop`` and raises
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from contextlib import suppress
@@ -353,14 +354,15 @@ def _drape_lines(
     located = locator.locate(points[:, :2])
     points[:, 2] = locator.interpolate_at(mesh.vertices[:, 2], *located)  # NaN over a hole
     values = locator.interpolate_at(along, *located)
-    out, out_along = [], []
-    cuts = np.cumsum(sizes)[:-1]
-    for piece, value in zip(np.split(points, cuts), np.split(values, cuts), strict=True):
-        keep = np.isfinite(piece[:, 2])  # a point over a hole of the mesh is dropped
-        if keep.sum() >= 1:
-            out.append(piece[keep])
-            out_along.append(value[keep])
-    return out, out_along
+    keep = np.isfinite(points[:, 2])  # a point over a hole of the mesh is dropped
+    kept = np.bincount(
+        np.repeat(np.arange(len(sizes)), sizes), weights=keep, minlength=len(sizes)
+    ).astype(np.int64)
+    bounds = np.concatenate([[0], np.cumsum(kept)]).tolist()
+    points, values = points[keep], values[keep]
+    # a line wholly over a hole of the mesh goes
+    ranges = [(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+    return [points[a:b] for a, b in ranges], [values[a:b] for a, b in ranges]
 
 
 def prepare_terrain(

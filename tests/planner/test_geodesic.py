@@ -388,3 +388,28 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     ab = b - a
     t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
     return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def test_polyline_segments_of_many_lines_are_each_lines_own() -> None:
+    """All lines' segments at once: each line's pairs, a point alone paired with itself."""
+    from planner.geodesic import _polyline_segments
+
+    rng = np.random.default_rng(21)
+    lines = [rng.normal(0.0, 100.0, (int(n), 3)) for n in rng.choice([1, 2, 3, 7, 40], 200)]
+    starts, ends, follows = _polyline_segments(lines)
+    want_s, want_e, want_f = [], [], []
+    for line in lines:
+        pts = np.vstack([line, line]) if len(line) == 1 else line
+        want_s.append(pts[:-1])
+        want_e.append(pts[1:])
+        want_f.append(np.arange(len(pts) - 1) > 0)
+    np.testing.assert_array_equal(starts, np.concatenate(want_s))
+    np.testing.assert_array_equal(ends, np.concatenate(want_e))
+    np.testing.assert_array_equal(follows, np.concatenate(want_f))
+    for bad, why in (
+        ([], "at least one polyline point"),
+        ([np.zeros((2, 3)), np.zeros((0, 3))], "at least one point"),
+        ([np.array([[0.0, 0.0, np.nan]])], "finite"),
+    ):
+        with pytest.raises(InvalidInputError, match=why):
+            _polyline_segments(bad)

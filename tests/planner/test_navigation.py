@@ -65,6 +65,8 @@ def test_passes_of_many_lines_are_those_of_each_line_alone() -> None:
         np.testing.assert_array_equal(got, want)
     with pytest.raises(ValueError, match="relief profiles"):
         open_passes(lines, heights[:-1], half_gap_m=half_gap_m)
+    with pytest.raises(ValueError, match="one relief value per point"):
+        open_passes(lines[:2], [heights[0], heights[1][:-1]], half_gap_m=half_gap_m)
 
 
 def test_fill_unreached_rises_from_the_nearest_reached_vertex() -> None:

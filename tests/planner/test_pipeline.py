@@ -594,3 +594,40 @@ def test_a_warmed_model_builds_nothing_more_for_a_plan(method):
     assert ("solver" in warmed) == (method is not Method.GLOBAL)  # a global plan marches nothing
     plan_path(model, PlanRequest(start_xy_m=GAP_START, goal_xy_m=GAP_GOAL, method=method))
     assert per_tile & set(vars(model)) == warmed
+
+
+def test_lines_over_a_hole_lose_those_points_and_a_line_wholly_over_it_goes() -> None:
+    """The lines laid onto a mesh with a no-data hole, all at once, as each alone."""
+    from planner.locate import SurfaceLocator
+    from planner.mesh import build_mesh
+    from planner.pipeline import _drape_lines
+    from planner.search import densify
+
+    x = np.arange(60) * 10.0
+    z = np.add.outer(0.02 * x, 0.01 * x)
+    z[20:40, 20:40] = np.nan  # a 200 m hole in the middle
+    mesh = build_mesh(Terrain.from_grid(z, 10.0), MeshParams(smooth_m=0))
+    lo, hi = mesh.vertices[:, :2].min(axis=0), mesh.vertices[:, :2].max(axis=0)
+    mid = 0.5 * (lo + hi)
+    lines = (
+        np.array([[lo[0] + 20, mid[1]], [hi[0] - 20, mid[1]]]),  # across the hole
+        np.array([[mid[0] - 20, mid[1] - 20], [mid[0] + 20, mid[1] + 20]]),  # inside it
+        np.array([[lo[0] + 20, lo[1] + 20], [hi[0] - 20, lo[1] + 30]]),  # clear of it
+    )
+    lines = tuple(np.column_stack([line, np.zeros(len(line))]) for line in lines)  # x, y, z
+    along = mesh.vertices[:, 0] * 2.0
+    got, got_along = _drape_lines(mesh, SurfaceLocator(mesh), lines, along)
+    locator = SurfaceLocator(mesh)
+    want, want_along = [], []
+    for line in lines:
+        points = densify(line, 0.5 * mesh.mean_edge_length_m).copy()
+        points[:, 2] = locator.interpolate(mesh.vertices[:, 2], points[:, :2])
+        keep = np.isfinite(points[:, 2])
+        if keep.any():
+            want.append(points[keep])
+            want_along.append(locator.interpolate(along, points[keep, :2]))
+    assert len(got) == len(want) == 2
+    assert len(got[0]) < len(densify(lines[0], 0.5 * mesh.mean_edge_length_m))  # lost points
+    for g, w, ga, wa in zip(got, want, got_along, want_along, strict=True):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ga, wa, rtol=0, atol=1e-9)
