@@ -13,6 +13,7 @@ from __future__ import annotations
 import re
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +73,9 @@ def _pairs(model, rng):
 def test_auto_method_share(shared_dem_dir: Path) -> None:
     print(f"\n--method auto on {PAIRS} random pairs per tactic (seed 11, ground vehicle, 30 deg)")
     total, potential, rejected = 0, 0, 0
+    # the descent's routes auto did not keep, beside the least-cost ones, by figures the
+    # cost does not see: TPI on the raw heights (per tactic) and covert exposure
+    judged: dict[str, list[tuple[float, float, float, float]]] = {t.value: [] for t in Tactic}
     for name, terrain in _terrains(shared_dem_dir).items():
         if terrain.elevation_m.size > 1_000_000:
             continue  # the full SRTM tile: see bench_plan.py
@@ -98,6 +102,15 @@ def test_auto_method_share(shared_dem_dir: Path) -> None:
                     used[f"  by the {path.descent} descent"] += 1
                 if path.fallback_reason and "descent reached the goal" in path.fallback_reason:
                     rejected += 1
+                    descent = plan_path(model, replace(request, method=Method.POTENTIAL))
+                    judged[tactic.value].append(
+                        (
+                            descent.report.mean_relative_height_m,
+                            path.report.mean_relative_height_m,
+                            _seen(descent),
+                            _seen(path),
+                        )
+                    )
                 if path.fallback_reason:
                     # one key per kind of reason: numbers vary per pair
                     reasons[
@@ -111,6 +124,18 @@ def test_auto_method_share(shared_dem_dir: Path) -> None:
         f"it reached the goal within the limits on {potential + rejected} of {total}; auto "
         f"took the least-cost path instead on {rejected}, where the descent's route cost more"
     )
+    for tactic_name, rows in judged.items():
+        if rows:
+            tpi_d, tpi_g, seen_d, seen_g = np.mean(np.array(rows), axis=0)
+            print(
+                f"  those {len(rows)} {tactic_name} routes: mean TPI {tpi_d:+.1f} m (descent) "
+                f"vs {tpi_g:+.1f} m (least-cost); seen {seen_d:.3f} vs {seen_g:.3f} of the route"
+            )
+
+
+def _seen(path) -> float:
+    exposure = path.report.exposure
+    return float("nan") if exposure is None else float(exposure.seen_share)
 
 
 def test_covert_path_across_resolutions_and_meshes(shared_dem_dir: Path) -> None:
