@@ -15,6 +15,15 @@ from scipy.spatial import cKDTree
 
 from planner.types import BoolArray, FloatArray, IndexArray, Mesh
 
+_NEXT = np.array([1, 2, 0])
+"""Each corner's opposite edge: the edge functions rolled by one."""
+
+_INSIDE_TOLERANCE = -1e-9
+"""Barycentric weights this far below 0 still count as inside (points on an edge)."""
+
+COLUMNWISE_POINTS = 5_000
+"""Point-in-face tests of at least this many points go a candidate column at a time."""
+
 PARALLEL_QUERY_POINTS = 20_000
 """k-d tree queries of at least this many points run on every core."""
 
@@ -101,7 +110,33 @@ class SurfaceLocator:
         return self._test(xy, np.asarray(cand, dtype=np.int64).reshape(len(xy), k))
 
     def _test(self, xy: FloatArray, cand: IndexArray) -> tuple[IndexArray, FloatArray]:
-        """Return the first of each point's candidate faces (N, k) that holds it (-1: none)."""
+        """Return the first of each point's candidate faces (N, k) that holds it (-1: none).
+
+        Many points (at least :data:`COLUMNWISE_POINTS`) are tested a candidate column at
+        a time, each on the points no earlier one holds: most points lie in one of their
+        first candidates, so the (N, k, 3) edge functions of every candidate are never
+        formed (half the time for every line point of a full tile). Fewer points are
+        tested against all their candidates in one step, where the steps would cost more
+        than they save. The arithmetic of each test is the same either way, and so are
+        the faces and weights.
+        """
+        if len(xy) < COLUMNWISE_POINTS:
+            return self._first_holding(xy, cand)
+        faces = np.full(len(xy), -1, dtype=np.int64)
+        weights = np.full((len(xy), 3), np.nan)
+        todo = np.arange(len(xy))
+        for column in range(cand.shape[1]):
+            if not todo.size:
+                break
+            face, found = self._first_holding(xy[todo], cand[todo, column : column + 1])
+            inside = face >= 0
+            faces[todo[inside]] = face[inside]
+            weights[todo[inside]] = found[inside]
+            todo = todo[~inside]
+        return faces, weights
+
+    def _first_holding(self, xy: FloatArray, cand: IndexArray) -> tuple[IndexArray, FloatArray]:
+        """:meth:`_test` of all candidates (N, k) at once."""
         valid = cand >= 0
         cand = np.maximum(cand, 0)
         # (N, k, 3) signed edge functions; the barycentric weight of corner j is the
@@ -110,9 +145,8 @@ class SurfaceLocator:
         e = self._edge[cand]
         rel = xy[:, None, None, :] - a
         cross = e[..., 0] * rel[..., 1] - e[..., 1] * rel[..., 0]  # (N, k, 3)
-        bary = np.roll(cross, -1, axis=2) / self._twice_area[cand][..., None]
-        tolerance = -1e-9
-        inside: BoolArray = np.asarray((bary >= tolerance).all(axis=2)) & valid
+        bary = cross[..., _NEXT] / self._twice_area[cand][..., None]
+        inside: BoolArray = np.asarray((bary >= _INSIDE_TOLERANCE).all(axis=2)) & valid
         hit = np.any(inside, axis=1)
         first = np.argmax(inside, axis=1)
         rows = np.arange(len(xy))

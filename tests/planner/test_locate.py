@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
+import planner.locate as locate_module
 from planner.locate import SurfaceLocator, face_neighbours
 from planner.mesh import build_mesh, orient_up
 from planner.params import MeshParams
@@ -36,6 +37,14 @@ def holed_grid_mesh() -> Mesh:
 @pytest.fixture(scope="module", params=["tin", "holed grid"])
 def mesh(request: pytest.FixtureRequest) -> Mesh:
     return tin_mesh() if request.param == "tin" else holed_grid_mesh()
+
+
+@pytest.fixture(autouse=True, params=["at once", "column by column"])
+def candidate_testing(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Every test twice: with the few-point one-step test, and the many-point one."""
+    if request.param == "column by column":
+        monkeypatch.setattr(locate_module, "COLUMNWISE_POINTS", 0)
+    return str(request.param)
 
 
 def brute_force_barycentric(mesh: Mesh, xy: FloatArray) -> FloatArray:
@@ -172,3 +181,19 @@ def test_single_points_and_lists_are_accepted() -> None:
     assert faces.shape == (1,)
     assert bary.shape == (1, 3)
     assert faces[0] >= 0
+
+
+def test_the_two_ways_of_testing_candidates_give_the_same_bits(
+    mesh: Mesh, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Column by column (many points) and all at once (few) must agree bit for bit."""
+    xy = query_points(mesh, 3000)
+    rng = np.random.default_rng(5)
+    locator = SurfaceLocator(mesh)
+    hint = np.where(rng.random(len(xy)) < 0.7, locator.locate(xy)[0], -1)
+    answers = []
+    for threshold in (10**9, 0):
+        monkeypatch.setattr(locate_module, "COLUMNWISE_POINTS", threshold)
+        answers.append((*locator.locate(xy), *locator.locate(xy, near=hint)))
+    for first, second in zip(*answers, strict=True):
+        np.testing.assert_array_equal(first, second)
