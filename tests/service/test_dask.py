@@ -345,11 +345,10 @@ def test_cancel_stops_a_plan_running_on_dask(
     body = plan_body(tile, 0.45, mesh={"simplify_m": 0})
     location = client.post("/v1/plans", json=body).headers["location"]
     prefix = f"ridgevalley-plan-{location.rsplit('/', 1)[1]}"
-    deadline = time.monotonic() + 60
-    while not recorder.ran(prefix) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert recorder.ran(prefix)
-    time.sleep(1.0)
+    # cancel as soon as the worker is computing the tile's stages (about 5 s of work),
+    # not a fixed time after it started: on a loaded machine a second's sleep in this
+    # process let the plan finish first (409 plan_finished)
+    wait_running_on_a_worker(client, location, recorder)
     cancelled = client.delete(location)
     assert cancelled.status_code == 200, cancelled.text
     assert cancelled.json()["error"]["code"] == "cancelled"
