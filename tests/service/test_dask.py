@@ -340,14 +340,15 @@ def test_cancel_stops_a_plan_running_on_dask(
     local, recorder = cluster
     client = client_for(dask_settings(tmp_path, local.scheduler_address))
     health_when(client, "connected")
-    # Pixel-level detail on the whole demo: far longer than this test waits.
+    # Pixel-level detail on the whole demo, unsmoothed: a mesh no earlier test built, so
+    # no worker holds its model (the workers keep the models of earlier tests' demo
+    # plans, and a plan on one ran in about 1 s, all stages cached, before the cancel)
     tile = upload(client, Grid.demo().npz(), name="jacksboro.npz", vertical_datum=DATUM)
-    body = plan_body(tile, 0.45, mesh={"simplify_m": 0})
+    body = plan_body(tile, 0.45, mesh={"simplify_m": 0, "smooth_m": 0})
     location = client.post("/v1/plans", json=body).headers["location"]
     prefix = f"ridgevalley-plan-{location.rsplit('/', 1)[1]}"
     # cancel as soon as the worker is computing the tile's stages (about 5 s of work),
-    # not a fixed time after it started: on a loaded machine a second's sleep in this
-    # process let the plan finish first (409 plan_finished)
+    # not a fixed time after it started
     wait_running_on_a_worker(client, location, recorder)
     cancelled = client.delete(location)
     assert cancelled.status_code == 200, cancelled.text
