@@ -107,6 +107,23 @@ def segment_distance_m(points_m: FloatArray, a_m: FloatArray, b_m: FloatArray) -
     return np.hypot(rel[:, 0] - closest[:, 0], rel[:, 1] - closest[:, 1])
 
 
+def segment_distances_m(points_m: FloatArray, a_m: FloatArray, b_m: FloatArray) -> FloatArray:
+    """:func:`segment_distance_m` elementwise over broadcast arrays of points and ends (..., 2).
+
+    Many points against many segments at once (a route's points against all its legs).
+    Its dot products are elementwise where :func:`segment_distance_m`'s are a BLAS
+    product, so the two may differ in the last bits; the simplification keeps the
+    latter, whose choices the missions on record were made with.
+    """
+    ab = b_m - a_m
+    rel = points_m - a_m
+    length2 = ab[..., 0] * ab[..., 0] + ab[..., 1] * ab[..., 1]
+    dot = rel[..., 0] * ab[..., 0] + rel[..., 1] * ab[..., 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(length2 > 0, np.clip(dot / length2, 0.0, 1.0), 0.0)
+    return np.asarray(np.hypot(rel[..., 0] - t * ab[..., 0], rel[..., 1] - t * ab[..., 1]))
+
+
 def douglas_peucker(xy_m: FloatArray, tolerance_m: float) -> IndexArray:
     """Return the indices of the points kept by Douglas–Peucker simplification.
 

@@ -44,6 +44,7 @@ from mavlink.geometry import (
     from_local_m,
     sample_legs_m,
     segment_distance_m,
+    segment_distances_m,
     to_local_m,
 )
 from mavlink.turns import TurnRadiusError, fillet_corners, largest_turn_radius_m, turn_radius_m
@@ -1470,26 +1471,15 @@ def max_cross_track_m(
         return float(best.max())
     own = np.searchsorted(leg_index, np.arange(len(path_m)), side="right") - 1
     own = np.clip(own, 0, len(legs_m) - 2)
-    bound = _segment_distances_m(path_m, legs_m[own], legs_m[own + 1])
+    bound = segment_distances_m(path_m, legs_m[own], legs_m[own + 1])
     order = np.argsort(-bound, kind="stable")
     found = 0.0
     for chunk in np.array_split(order, max(1, len(order) // 64)):
         if bound[chunk[0]] <= found:
             break
-        every = _segment_distances_m(path_m[chunk, None, :], legs_m[None, :-1], legs_m[None, 1:])
+        every = segment_distances_m(path_m[chunk, None, :], legs_m[None, :-1], legs_m[None, 1:])
         found = max(found, float(every.min(axis=1).max()))
     return found
-
-
-def _segment_distances_m(points_m: FloatArray, a_m: FloatArray, b_m: FloatArray) -> FloatArray:
-    """:func:`segment_distance_m` elementwise over broadcast arrays of points and ends (..., 2)."""
-    ab = b_m - a_m
-    rel = points_m - a_m
-    length2 = ab[..., 0] * ab[..., 0] + ab[..., 1] * ab[..., 1]
-    dot = rel[..., 0] * ab[..., 0] + rel[..., 1] * ab[..., 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(length2 > 0, np.clip(dot / length2, 0.0, 1.0), 0.0)
-    return np.asarray(np.hypot(rel[..., 0] - t * ab[..., 0], rel[..., 1] - t * ab[..., 1]))
 
 
 def _keep_legs_clear(
@@ -1644,7 +1634,9 @@ def _foresee_insertions(
         for k in np.flatnonzero(peak_m > slack_m).tolist():
             a, a_m_k, b, b_m_k = level[k]
             leg = legs[k]
-            deficit_k, worst = _leg_deficit(leg.terrain_m, leg.fraction, a_m_k, b_m_k, clearance_m)
+            # the batch holds this leg's deficits already (_leg_deficit's arithmetic)
+            deficit_k = deficit_m[first[k] : first[k] + counts[k]]
+            worst = int(np.argmax(deficit_k))
             found[_foresight_key(a, a_m_k, b, b_m_k)] = (worst, float(deficit_k[worst]))
             interior = 0.0 < leg.fraction[worst] < 1.0
             long_enough = float(np.hypot(*(b - a))) > 2 * spacing_m

@@ -503,9 +503,9 @@ def _polyline_segments(polylines: Sequence[Any]) -> tuple[FloatArray, FloatArray
     has thousands of them.
     """
     arrays = [np.asarray(line, dtype=np.float64).reshape(-1, 3) for line in polylines]
-    if not arrays or not sum(len(a) for a in arrays):
-        raise InvalidInputError("need at least one polyline point")
     sizes = np.array([len(a) for a in arrays], dtype=np.int64)
+    if not sizes.sum():
+        raise InvalidInputError("need at least one polyline point")
     if (sizes == 0).any():
         raise InvalidInputError("a polyline needs at least one point")
     points = np.concatenate(arrays)

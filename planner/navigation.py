@@ -98,7 +98,7 @@ def open_passes(
         firsts = np.asarray(bounds[:-1])[long_enough]
         # reduceat over the long lines' starts: each segment runs to the next long
         # line's start, so the shorter lines between are masked out of it first
-        inside = np.repeat(np.isin(np.arange(len(sizes)), long_enough), sizes)
+        inside = np.repeat(sizes >= 3, sizes)
         high = np.where(inside, joined, -np.inf)
         low = np.where(inside, joined, np.inf)
         span[long_enough] = np.maximum.reduceat(high, firsts) - np.minimum.reduceat(low, firsts)
@@ -166,7 +166,7 @@ def _dips(
             nearest = np.minimum(nearest, np.where(same, np.abs(local - local[dip[side]]), np.inf))
     cut = nearest <= half_gap_m
     counts = np.bincount(owner, minlength=len(depths))
-    bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    bounds = np.concatenate([[0], ends]).tolist()
     point_cuts = [cut[a:b] for a, b in itertools.pairwise(bounds)]
     return [(int(c), pc) for c, pc in zip(counts, point_cuts, strict=True)]
 
